@@ -49,20 +49,36 @@ def test_exact_orbit_reproduces_the_optimized_gait(rabbit_step):
     assert fig["min_theta_rate"] > 0
 
 
-def test_piecewise_cubic_matches_scipy_and_its_symbolic_form():
+def test_piecewise_quintic_is_exact_on_quintics_and_matches_its_symbolic_form():
     import casadi as ca
-    from scipy.interpolate import CubicSpline
 
-    x = np.linspace(-0.3, 0.4, 9)
-    y = np.column_stack((np.sin(3 * x), x**3 - x))
-    pc = PiecewisePolynomial.cubic_spline(x, y)
+    x = np.array([-0.3, -0.1, 0.0, 0.25, 0.4])
+    coeffs = np.array([[0.3, -1.0, 0.5, 2.0, -3.0, 1.5], [1.0, 0.2, -0.7, 0.0, 4.0, -2.0]])
+    poly = [np.polynomial.Polynomial(c) for c in coeffs]
+    values = [np.column_stack([p.deriv(k)(x) if k else p(x) for p in poly]) for k in range(3)]
+    pq = PiecewisePolynomial.quintic_hermite(x, *values)
     probe = np.linspace(-0.35, 0.45, 41)
-    np.testing.assert_allclose(pc(probe), CubicSpline(x, y, axis=0)(probe), atol=1e-13)
+    for k in range(3):
+        want = np.column_stack([p.deriv(k)(probe) if k else p(probe) for p in poly])
+        np.testing.assert_allclose(pq.derivative(k)(probe), want, atol=1e-11)
     th = ca.SX.sym("th")
-    f = ca.Function("f", [th], [pc.symbolic(th)])
+    f = ca.Function("f", [th], [pq.symbolic(th)])
     np.testing.assert_allclose(
-        np.array([np.array(f(p)).ravel() for p in probe]), pc(probe), atol=1e-13
+        np.array([np.array(f(p)).ravel() for p in probe]), pq(probe), atol=1e-13
     )
+    np.testing.assert_allclose(pq.select([1])(probe)[:, 0], poly[1](probe), atol=1e-11)
+
+
+def test_controller_reproduces_the_optimizer_vector_field(rabbit_step):
+    """On every collocation point the closed loop's accelerations are the optimizer's."""
+    from hybridstab.gait import gait_controller
+    from hybridstab.hybrid import numeric
+
+    robot, res = rabbit_step
+    num = numeric(gait_controller(robot, res).system)
+    nq = robot.nq
+    for q, dq, ddq in zip(res.q, res.dq, res.ddq, strict=True):
+        np.testing.assert_allclose(num.F(np.concatenate((q, dq)))[nq:], ddq, atol=1e-8)
 
 
 def test_gait_folder_round_trip(rabbit_step, tmp_path):
@@ -75,8 +91,9 @@ def test_gait_folder_round_trip(rabbit_step, tmp_path):
     gait = load_gait(tmp_path)
     assert gait.meta["model"] == "rabbit" and gait.meta["optimizer"]["status"] == "Solve_Succeeded"
     assert set(gait.meta["theta"]) == {"torso_pitch", "stance_hip_pitch", "stance_knee"}
-    again = poincare_map(gait.controller.system, gait.x_star)
-    assert np.linalg.norm(again.P - gait.x_star) <= 1e-10  # the reloaded controller is the same
+    again = poincare_map(gait.controller.system, gait.x_star).P
+    np.testing.assert_allclose(again, poincare_map(exact.controller.system, gait.x_star).P, atol=1e-13)
+    assert np.linalg.norm(again - gait.x_star) <= 1e-9  # the fixed point, to integration accuracy
     (tmp_path / "gait.json").write_text('{"format": "other"}')
     with pytest.raises(GaitFileError, match=r"gait.json: format: expected 'hybridstab-gait/1'"):
         load_gait(tmp_path)

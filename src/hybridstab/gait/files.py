@@ -11,11 +11,11 @@
 * ``optimizer``: IPOPT ``status``, ``iterations``, ``seconds`` and its own ``estimates``
   (``cmt``, ``step_length``, ``torque_sq``) beside the exact figures;
 * ``theta``: the phasing variable θ = Σ c_i q_i as ``{coordinate: c_i}``;
-* ``controller``: ``kind`` (``"io-linearization, cubic spline in theta"``), gains ``k0``,
+* ``controller``: ``kind`` (``"io-linearization, C2 piecewise quintic in theta"``), gains ``k0``,
   ``k1``, ``outputs`` (the actuated coordinates);
 * ``spec``: the :class:`~.collocation.GaitSpec` used; ``seed``; ``fixed_point`` (x* on S).
 
-``gait.npz`` arrays: ``spline_knots`` (K+1,), ``spline_coefficients`` (K, 4, m) in powers of
+``gait.npz`` arrays: ``spline_knots`` (K+1,), ``spline_coefficients`` (K, 6, m) in powers of
 (θ − θ_k); ``orbit_t``, ``orbit_x``, ``orbit_u`` (the exact orbit at the simulator's steps);
 ``x_star``; ``colloc_t``, ``colloc_q``, ``colloc_dq``, ``colloc_u``. Loading uses
 ``allow_pickle=False``: no code runs.
@@ -73,7 +73,7 @@ def save_gait(
         "optimizer": {**step.stats, "estimates": step.estimates},
         "theta": {n: float(c) for n, c in zip(robot.coordinates, ctrl.c, strict=True) if c},
         "controller": {
-            "kind": "io-linearization, cubic spline in theta",
+            "kind": "io-linearization, C2 piecewise quintic in theta",
             "k0": ctrl.k0,
             "k1": ctrl.k1,
             "outputs": list(robot.desc.actuated),

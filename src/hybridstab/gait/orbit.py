@@ -2,14 +2,20 @@
 
 The phasing variable is θ(q) = c·q (see :func:`phase_coefficients`), strictly
 increasing over the optimized step. The actuated joints are asked to follow the optimized
-motion as functions of θ: y = q_a − q_{a,d}(θ), with q_{a,d} the C² cubic spline (not-a-knot)
-through the collocation nodes and midpoints. The controller is the input–output linearizing
-feedback of seed eq. (6), ÿ + k1 ẏ + k0 y = 0. Newton shooting then finds the exact fixed
-point of the closed loop, next to the optimizer's, and every gait figure is computed on it.
+motion as functions of θ: y = q_a − q_{a,d}(θ), with q_{a,d} the C² piecewise quintic that
+matches, at every collocation node and midpoint, the optimizer's positions and its first and
+second θ-derivatives (from its velocities and accelerations). The controller is the
+input–output linearizing feedback of seed eq. (6), ÿ + k1 ẏ + k0 y = 0. Newton shooting then
+finds the exact fixed point of the closed loop, next to the optimizer's, and every gait
+figure is computed on it.
 
-Why a spline and not a low-degree Bezier polynomial: the optimizer's motion is not one, and
-a degree-6 least-squares fit (0.01 rad error on RABBIT) moved the closed-loop orbit so far
-that Newton shooting from the optimum diverged.
+Why matching accelerations matters: on the collocation points the closed-loop vector field
+then equals the optimizer's (y = ẏ = 0 and q̈_a is the optimizer's, so the torques are too).
+A cubic spline through the positions alone was off by up to 175 rad/s² there, and on the
+humanoid (unstable zero dynamics) that moved the exact orbit 4–6% off the target speed; with
+the quintic it is within 0.4%. Why not a low-degree Bezier polynomial: the optimizer's motion
+is not one, and a degree-6 least-squares fit (0.01 rad error on RABBIT) moved the closed-loop
+orbit so far that Newton shooting from the optimum diverged.
 """
 
 from __future__ import annotations
@@ -19,7 +25,6 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.interpolate import CubicSpline
 
 from ..hybrid import HybridSystem, PeriodicOrbit, find_periodic_orbit, numeric, simulate
 from ..models.robot import Robot
@@ -49,13 +54,6 @@ class PiecewisePolynomial:
     coefficients: np.ndarray
 
     @classmethod
-    def cubic_spline(cls, theta: np.ndarray, values: np.ndarray) -> PiecewisePolynomial:
-        """The C² cubic spline (not-a-knot) through the samples."""
-        spline = CubicSpline(theta, values, bc_type="not-a-knot", axis=0)
-        # scipy stores c[k, i] for (θ − θ_i)^(3 − k); reorder to ascending powers.
-        return cls(np.asarray(theta, float), np.transpose(spline.c[::-1], (1, 0, 2)))
-
-    @classmethod
     def quintic_hermite(
         cls, theta: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
     ) -> PiecewisePolynomial:
@@ -70,6 +68,10 @@ class PiecewisePolynomial:
         c4 = (-15 * r0 + 7 * r1 * h - r2 * h**2) / h**4
         c5 = (6 * r0 - 3 * r1 * h + r2 * h**2 / 2) / h**5
         return cls(np.asarray(theta, float), np.stack((q0, d0, a0 / 2, c3, c4, c5), axis=1))
+
+    def select(self, columns: list[int]) -> PiecewisePolynomial:
+        """The polynomial of some of the output columns."""
+        return PiecewisePolynomial(self.knots, self.coefficients[:, :, columns])
 
     def derivative(self, order: int = 1) -> PiecewisePolynomial:
         c = self.coefficients
@@ -116,13 +118,22 @@ def gait_controller(
 ) -> GaitController:
     """The virtual-constraint controller that reproduces ``step`` (see module docstring)."""
     c = phase_coefficients(robot)
-    theta = step.q @ c
-    if not np.all(np.diff(theta) > 0):
-        raise ValueError("gait: θ = c·q is not strictly increasing over the optimized step")
     act = [robot.coordinates.index(a) for a in robot.desc.actuated]
-    return build_controller(
-        robot, c, PiecewisePolynomial.cubic_spline(theta, step.q[:, act]), k0, k1
-    )
+    desired = phase_polynomial(c, step.q, step.dq, step.ddq, "the optimized step")
+    return build_controller(robot, c, desired.select(act), k0, k1)
+
+
+def phase_polynomial(
+    c: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, what: str
+) -> PiecewisePolynomial:
+    """The C² quintic q(θ) through samples of (q, q̇, q̈) along a motion, θ = c·q, using
+    dq/dθ = q̇/θ̇ and d²q/dθ² = (q̈ − θ̈ dq/dθ)/θ̇²."""
+    theta, rate, accel = q @ c, dq @ c, ddq @ c
+    if not (np.all(np.diff(theta) > 0) and np.all(rate > 0)):
+        raise ValueError(f"gait: θ = c·q is not strictly increasing over {what}")
+    d1 = dq / rate[:, None]
+    d2 = (ddq - accel[:, None] * d1) / rate[:, None] ** 2
+    return PiecewisePolynomial.quintic_hermite(theta, q, d1, d2)
 
 
 def build_controller(
@@ -170,13 +181,7 @@ def orbit_reference(exact: ExactOrbit) -> PiecewisePolynomial:
     nq = len(c)
     X = exact.x
     F = np.array([num.F(x) for x in X])
-    q, dq, ddq = X[:, :nq], X[:, nq:], F[:, nq:]
-    theta, rate, accel = q @ c, dq @ c, ddq @ c
-    if not np.all(np.diff(theta) > 0):
-        raise ValueError("orbit_reference: θ is not strictly increasing along the orbit")
-    d1 = dq / rate[:, None]
-    d2 = (ddq - accel[:, None] * d1) / rate[:, None] ** 2
-    return PiecewisePolynomial.quintic_hermite(theta, q, d1, d2)
+    return phase_polynomial(c, X[:, :nq], X[:, nq:], F[:, nq:], "the exact orbit")
 
 
 def simpson(values: np.ndarray, T: float) -> float:
