@@ -92,7 +92,8 @@ def test_gait_folder_round_trip(rabbit_step, tmp_path):
     assert gait.meta["model"] == "rabbit" and gait.meta["optimizer"]["status"] == "Solve_Succeeded"
     assert set(gait.meta["theta"]) == {"torso_pitch", "stance_hip_pitch", "stance_knee"}
     again = poincare_map(gait.controller.system, gait.x_star).P
-    np.testing.assert_allclose(again, poincare_map(exact.controller.system, gait.x_star).P, atol=1e-13)
+    before = poincare_map(exact.controller.system, gait.x_star).P
+    np.testing.assert_allclose(again, before, atol=1e-13)
     assert np.linalg.norm(again - gait.x_star) <= 1e-9  # the fixed point, to integration accuracy
     (tmp_path / "gait.json").write_text('{"format": "other"}')
     with pytest.raises(GaitFileError, match=r"gait.json: format: expected 'hybridstab-gait/1'"):
