@@ -106,3 +106,29 @@ def test_infeasible_crossing_is_skipped_and_timing_is_exact_on_a_non_polynomial_
     for k, step in enumerate(steps):
         assert step.duration == pytest.approx(2.5 * np.pi, abs=1e-11)
         assert step.t[-1] == pytest.approx(2.5 * np.pi * (k + 1), abs=1e-11)
+
+
+def test_breaks_are_stepped_onto_not_across():
+    """A vector field with kinks at w·x = b_k: declaring them keeps the solution (closed
+    form below) and saves most of the steps the solver spends shrinking onto each kink."""
+    import dataclasses
+
+    from hybridstab.hybrid import Breaks, HybridSystemError
+
+    x = ca.SX.sym("x", 2)  # x0 runs at unit speed; x1 integrates a piecewise-linear ramp
+    knots = np.linspace(0.1, 1.9, 13)
+    kink = sum(ca.fmax(0, x[0] - k) for k in knots)  # piecewise linear in x0
+    smooth = HybridSystem.from_expressions(
+        x, f=ca.vertcat(1.0, kink), Delta=x, s=2.0 - x[0], sigma=-1.0, name="kinks"
+    )
+    broken = dataclasses.replace(smooth, breaks=Breaks(np.array([1.0, 0.0]), knots))
+    exact = sum((2.0 - k) ** 2 / 2 for k in knots)
+    plain, stepped = (simulate(s, np.zeros(2), 1)[0] for s in (smooth, broken))
+    for run, rel in ((plain, 1e-10), (stepped, 1e-13)):
+        assert run.x_minus[1] == pytest.approx(exact, rel=rel)
+        assert run.duration == pytest.approx(2.0, abs=1e-12)
+    assert len(stepped.t) < 0.5 * len(plain.t)
+    with pytest.raises(HybridSystemError, match="breaks: weights: expected 2 entries"):
+        dataclasses.replace(smooth, breaks=Breaks(np.ones(3), knots))
+    with pytest.raises(HybridSystemError, match="strictly increasing"):
+        Breaks(np.ones(2), knots[::-1])

@@ -61,6 +61,7 @@ class GaitSpec:
     torque_limit: float = 200.0
     cost: Literal["cmt", "torque"] = "cmt"
     regularization: float = 10.0
+    smoothing: float = 0.0
     max_iter: int = 1000
     tol: float = 1e-8
 
@@ -74,6 +75,7 @@ class GaitSpec:
             "torque_limit": self.torque_limit > 0,
             "cost": self.cost in ("cmt", "torque"),
             "regularization": self.regularization >= 0,
+            "smoothing": self.smoothing >= 0,
         }
         for name, ok in checks.items():
             if not ok:
@@ -258,8 +260,10 @@ def design_step(
     work_abs = h * ca.mtimes(ca.sum1(Pp + Pm), w)
     torque_sq = h * ca.mtimes(ca.sum1(U**2), w) / (T * (weight * leg) ** 2)
     cmt = work_abs / (weight * d)
+    # Mean squared torque rate, made dimensionless by the step duration and m g l.
+    rate_sq = ca.sumsqr(ca.diff(U, 1, 1)) * T / (h / 2) / (weight * leg) ** 2
     if spec.cost == "cmt":
-        opti.minimize(cmt + spec.regularization * torque_sq)
+        opti.minimize(cmt + spec.regularization * torque_sq + spec.smoothing * rate_sq)
     else:
         opti.minimize(torque_sq)
 
@@ -271,7 +275,7 @@ def design_step(
     opti.set_initial(U, g["u"].T)
     opti.solver(
         "ipopt",
-        {"print_time": False},
+        {"print_time": False, "expand": True},
         {
             "max_iter": spec.max_iter,
             "tol": spec.tol,
@@ -310,6 +314,7 @@ def design_step(
         estimates={
             "cmt": float(T_opt / N * (w_num @ p_abs) / (weight * spec.speed * T_opt)),
             "torque_sq": float(val(torque_sq)),
+            "torque_rate_sq": float(val(rate_sq)),
             "step_length": float(val(d)),
         },
         stats={

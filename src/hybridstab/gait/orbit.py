@@ -20,13 +20,14 @@ orbit so far that Newton shooting from the optimum diverged.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..hybrid import HybridSystem, PeriodicOrbit, find_periodic_orbit, numeric, simulate
+from ..hybrid import Breaks, HybridSystem, PeriodicOrbit, find_periodic_orbit, numeric, simulate
 from ..models.robot import Robot
 from .collocation import CollocationResult
 
@@ -145,7 +146,9 @@ def build_controller(
     y = q[act] - desired.symbolic(ca.dot(ca.DM(c), q))
     outputs = ca.Function("y", [q], [y], ["q"], ["y"])
     loop = robot.hybrid_system().io_linearized(outputs, k0, k1, name=f"{robot.desc.name}-gait")
-    return GaitController(c, desired, k0, k1, loop)
+    # The closed loop is smooth between the knots of q_{a,d}(θ), θ = c·q.
+    breaks = Breaks(np.concatenate((c, np.zeros_like(c))), desired.knots)
+    return GaitController(c, desired, k0, k1, dataclasses.replace(loop, breaks=breaks))
 
 
 @dataclass(frozen=True)

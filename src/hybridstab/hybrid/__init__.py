@@ -18,9 +18,10 @@ from .poincare import (
     poincare_map,
 )
 from .simulate import Step, simulate
-from .system import HybridSystem
+from .system import Breaks, HybridSystem
 
 __all__ = [
+    "Breaks",
     "FallError",
     "HybridSystem",
     "HybridSystemError",

@@ -13,6 +13,7 @@ import re
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
 from .compiled import compile_functions
 from .system import HybridSystem
@@ -55,23 +56,24 @@ class NumericSystem:
         nq = self.mech.nq
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
-            w = np.linalg.solve(A, b)
-            F = np.concatenate((x[nq:], w[:nq]))
             if not jacobian:
-                return F
+                return np.concatenate((x[nq:], np.linalg.solve(A, b)[:nq]))
+            lu = scipy.linalg.lu_factor(A, check_finite=False)
+            w = scipy.linalg.lu_solve(lu, b, check_finite=False)
             J = np.zeros((self.n, self.n))
             J[:nq, nq:] = np.eye(nq)
-            J[nq:] = np.linalg.solve(A, self._fn["hs_vc_x"](x, w)[0])[:nq]
-            return F, J
+            dw = scipy.linalg.lu_solve(lu, self._fn["hs_vc_x"](x, w)[0], check_finite=False)
+            J[nq:] = dw[:nq]
+            return np.concatenate((x[nq:], w[:nq])), J
         M, h, Bu = self._fn["hs_flow"](x)
-        qdd = np.linalg.solve(M, Bu - h)
-        F = np.concatenate((x[nq:], qdd))
         if not jacobian:
-            return F
+            return np.concatenate((x[nq:], np.linalg.solve(M, Bu - h)))
+        lu = scipy.linalg.lu_factor(M, check_finite=False)
+        qdd = scipy.linalg.lu_solve(lu, Bu - h, check_finite=False)
         J = np.zeros((self.n, self.n))
         J[:nq, nq:] = np.eye(nq)
-        J[nq:] = -np.linalg.solve(M, self._fn["hs_flow_x"](x, qdd)[0])
-        return F, J
+        J[nq:] = -scipy.linalg.lu_solve(lu, self._fn["hs_flow_x"](x, qdd)[0], check_finite=False)
+        return np.concatenate((x[nq:], qdd)), J
 
     def control(self, x: np.ndarray) -> np.ndarray:
         """The input u the closed loop applies at x (empty for a passive system)."""

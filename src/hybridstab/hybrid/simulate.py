@@ -22,7 +22,7 @@ from scipy.optimize import brentq
 
 from .errors import FallError, IntegrationError, NoImpactError
 from .numeric import NumericSystem, numeric
-from .system import HybridSystem
+from .system import Breaks, HybridSystem
 
 METHODS = {"DOP853": DOP853, "RK45": RK45, "LSODA": LSODA, "Radau": Radau}
 
@@ -91,22 +91,39 @@ def flow_to_guard(
             raise IntegrationError("non-finite vector field", step=step, t=t, x=y[:n])
         return dy
 
-    solver = solver_cls(
-        checked,
-        t0,
-        np.asarray(y0, dtype=float),
-        t0 + t_max,
-        rtol=rtol,
-        atol=atol,
-        max_step=t_max / 10,
-    )
+    breaks = num.system.breaks
+    t_end = t0 + t_max
+
+    def start(t: float, y: np.ndarray, first_step: float | None = None):
+        """A solver from (t, y) whose last step ends on the next predicted break crossing."""
+        bound = t_end
+        if breaks is not None:
+            bound = min(bound, _next_break_time(breaks, num, t, y[:n]))
+        return solver_cls(
+            checked,
+            t,
+            y,
+            bound,
+            rtol=rtol,
+            atol=atol,
+            max_step=t_max / 10,
+            first_step=None if first_step is None else min(first_step, bound - t),
+        )
+
+    solver = start(t0, np.asarray(y0, dtype=float))
+    h_next = None  # the step size the solver proposed before a segment end clipped it
     ts, ys = [t0], [solver.y.copy()]
     s_old = num.s(solver.y[:n])
     while True:
         if solver.status == "finished":
-            raise NoImpactError(
-                f"no impact within max_step_time = {t_max:g}", step=step, t=solver.t, x=solver.y[:n]
-            )
+            if solver.t >= t_end:
+                raise NoImpactError(
+                    f"no impact within max_step_time = {t_max:g}",
+                    step=step,
+                    t=solver.t,
+                    x=solver.y[:n],
+                )
+            solver = start(solver.t, solver.y.copy(), h_next)
         message = solver.step()
         if solver.status == "failed" or not np.all(np.isfinite(solver.y)):
             raise IntegrationError(
@@ -115,6 +132,8 @@ def flow_to_guard(
                 t=solver.t,
                 x=solver.y[:n],
             )
+        if solver.status != "finished":
+            h_next = getattr(solver, "h_abs", None)
         s_new = num.s(solver.y[:n])
         if s_old > 0.0 >= s_new:
             dense = solver.dense_output()
@@ -133,6 +152,43 @@ def flow_to_guard(
         ts.append(solver.t)
         ys.append(solver.y.copy())
         s_old = s_new
+
+
+def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray) -> float:
+    """When w·x next reaches a break value, predicted to second order along the flow; inf
+    if it does not move towards one.
+
+    A segment aims short of the break (by a tenth of the gap, at least 1e-4 of the break
+    spacing) and the next, shorter, ones predict again, the error shrinking like the cube of
+    the gap, until one lands on it: the step that straddles the kink then straddles it by a
+    vanishing amount.
+    """
+    w, values = breaks.weights, breaks.values
+    dx = num.F(x)
+    eps = 1e-7 * (1 + np.linalg.norm(x)) / max(np.linalg.norm(dx), 1e-300)
+    b, rate = w @ x, w @ dx
+    accel = w @ (num.F(x + eps * dx) - dx) / eps
+    spacing = np.diff(values).min() if len(values) > 1 else 1.0
+    if rate > 0:
+        ahead = values[values > b + 1e-9 * spacing]
+        if not len(ahead):
+            return np.inf
+        gap = ahead[0] - b
+    elif rate < 0:
+        behind = values[values < b - 1e-9 * spacing]
+        if not len(behind):
+            return np.inf
+        gap = behind[-1] - b
+    else:
+        return np.inf
+    margin = 1e-4 * spacing
+    if abs(gap) > 2 * margin:
+        gap -= np.sign(gap) * max(margin, 0.1 * abs(gap))
+    # Smallest τ > 0 with b + rate τ + accel τ²/2 = b + gap (rate and gap share a sign).
+    disc = rate**2 + 2 * accel * gap
+    if disc < 0:
+        return np.inf  # turns back before reaching it
+    return t + 2 * gap / (rate + np.sign(rate) * np.sqrt(disc))
 
 
 def simulate(

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
+import numpy as np
 
 from .errors import HybridSystemError
 from .mechanics import Mechanics
@@ -51,6 +52,29 @@ def _check_function(name: str, fn: object, n: int, shape: tuple[int, int]) -> No
 
 
 @dataclass(frozen=True, eq=False)
+class Breaks:
+    """Where the flow is not smooth: f is smooth except where the linear phase w·x crosses
+    one of ``values`` (e.g. the knots of a piecewise-polynomial virtual constraint in θ).
+
+    The simulator ends its solver steps on these crossings instead of stepping across them:
+    high-order steps straddling a kink need tiny step sizes to meet tight tolerances.
+    """
+
+    weights: np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        w = np.asarray(self.weights, dtype=float)
+        v = np.asarray(self.values, dtype=float)
+        if w.ndim != 1 or not np.all(np.isfinite(w)):
+            raise HybridSystemError(f"breaks: weights: expected a finite vector, got {w.shape}")
+        if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(np.diff(v) <= 0):
+            raise HybridSystemError("breaks: values: expected strictly increasing finite values")
+        object.__setattr__(self, "weights", w)
+        object.__setattr__(self, "values", v)
+
+
+@dataclass(frozen=True, eq=False)
 class HybridSystem:
     """Σ of seed eq. (1); every field a ``casadi.Function`` of x (n×1).
 
@@ -71,6 +95,7 @@ class HybridSystem:
     gives the Lagrangian structure behind f, g and Δ (see :mod:`.mechanics`); the numeric
     layer then evaluates them and their Jacobians by linear solves instead of compiling
     the symbolic ones. Both describe the same system; the tests check that they agree.
+    ``breaks`` optionally says where f is not smooth (see :class:`Breaks`).
     """
 
     f: ca.Function
@@ -84,6 +109,7 @@ class HybridSystem:
     name: str = "hybrid system"
     max_step_time: float = 10.0
     mechanics: Mechanics | None = None
+    breaks: Breaks | None = None
 
     def __post_init__(self) -> None:
         for label in ("f", "g", "h"):
@@ -112,6 +138,11 @@ class HybridSystem:
         if self.mechanics is not None and 2 * self.mechanics.nq != n:
             raise HybridSystemError(
                 f"mechanics: expected {n // 2} coordinates for {n} states, got {self.mechanics.nq}"
+            )
+        if self.breaks is not None and self.breaks.weights.shape != (n,):
+            raise HybridSystemError(
+                f"breaks: weights: expected {n} entries (one per state), "
+                f"got {self.breaks.weights.shape[0]}"
             )
         if self.state_names and len(self.state_names) != n:
             raise HybridSystemError(
