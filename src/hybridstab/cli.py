@@ -109,23 +109,43 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
 @click.argument("model_name", metavar="MODEL")
 @click.option("--speed", type=float, default=0.6, show_default=True, help="Walking speed (m/s).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True)
-@click.option("--intervals", type=int, default=20, show_default=True, help="Collocation mesh.")
+@click.option(
+    "--intervals", type=int, default=16, show_default=True, help="First collocation mesh."
+)
+@click.option(
+    "--refine/--no-refine",
+    default=True,
+    show_default=True,
+    help="Refine the mesh 1.5× at a time until the CMT estimate changes by < --cmt-tol.",
+)
+@click.option("--cmt-tol", type=float, default=0.01, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="Initial-guess seed.")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 def gait(
-    model_name: str, speed: float, out: Path, intervals: int, seed: int, as_json: bool
+    model_name: str,
+    speed: float,
+    out: Path,
+    intervals: int,
+    refine: bool,
+    cmt_tol: float,
+    seed: int,
+    as_json: bool,
 ) -> None:
     """Design a periodic gait for MODEL and write OUT/gait.json and OUT/gait.npz.
 
-    Trajectory optimization (IPOPT), then the exact orbit of a virtual-constraint
-    controller by Newton shooting; every reported figure is computed on that orbit.
+    Trajectory optimization (IPOPT) with mesh refinement, then the exact orbit of a
+    virtual-constraint controller by Newton shooting; every reported figure is computed on
+    that orbit.
     """
-    from .gait import GaitSpec, design_step, exact_orbit, orbit_figures
+    from .gait import GaitSpec, design_refined, design_step, exact_orbit, orbit_figures
+    from .gait.collocation import MeshLevel
     from .gait.files import save_gait
 
     robot = _load_model(model_name)
     if not isinstance(robot, models.Robot):
         raise InputError(f"gait: {model_name} is a passive walker; use `hybridstab orbit`")
+    if not 0 < cmt_tol < 1:
+        raise InputError(f"gait: --cmt-tol: expected a fraction in (0, 1), got {cmt_tol}")
     try:
         spec = GaitSpec(speed=speed, intervals=intervals)
     except ValueError as exc:
@@ -133,22 +153,30 @@ def gait(
     click.echo(
         f"[1/3] optimizing one step of {robot.desc.name} at {speed} m/s (IPOPT) ...", err=True
     )
+
+    def report(level: MeshLevel) -> None:
+        click.echo(
+            f"      {level.intervals} intervals: {level.iterations} iterations, "
+            f"{level.seconds:.1f} s; estimated CMT {level.cmt_estimate:.4f}",
+            err=True,
+        )
+
     try:
-        step = design_step(robot, spec, seed=seed)
+        if refine:
+            step, mesh = design_refined(robot, spec, seed=seed, cmt_tol=cmt_tol, progress=report)
+        else:
+            step = design_step(robot, spec, seed=seed)
+            mesh = [MeshLevel.of(step)]
+            report(mesh[0])
     except RuntimeError as exc:
         raise click.ClickException(str(exc)) from None
-    click.echo(
-        f"      {step.stats['status']} in {step.stats['iterations']} iterations, "
-        f"{step.stats['seconds']:.1f} s; estimated CMT {step.estimates['cmt']:.4f}",
-        err=True,
-    )
     click.echo(
         "[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...", err=True
     )
     exact = exact_orbit(robot, step)
     click.echo("[3/3] figures on the exact orbit ...", err=True)
     figures = orbit_figures(robot, exact)
-    save_gait(out, robot, step, exact, figures, seed=seed)
+    save_gait(out, robot, step, exact, figures, seed=seed, mesh=mesh)
     if as_json:
         click.echo(json.dumps(figures))
     else:

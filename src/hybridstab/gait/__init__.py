@@ -1,6 +1,13 @@
 """Periodic gait design: direct collocation with IPOPT, then the exact closed-loop orbit."""
 
-from .collocation import CollocationResult, GaitSpec, design_step, initial_guess
+from .collocation import (
+    CollocationResult,
+    GaitSpec,
+    MeshLevel,
+    design_refined,
+    design_step,
+    initial_guess,
+)
 from .orbit import (
     ExactOrbit,
     GaitController,
@@ -17,7 +24,9 @@ __all__ = [
     "ExactOrbit",
     "GaitController",
     "GaitSpec",
+    "MeshLevel",
     "PiecewisePolynomial",
+    "design_refined",
     "design_step",
     "exact_orbit",
     "gait_controller",

@@ -22,14 +22,24 @@ Constraints:
   while the counted work was −0.05 J); with this constraint it cannot.
 
 Cost (``cost="cmt"``, default): the cost of mechanical transport
-CMT = ∫ Σ_j |u_j q̇_j| dt / (m g d), d the step length, plus ``regularization`` (default 10)
-× the mean squared torque relative to m g l (l the leg length), so gaits are smooth rather
-than bang-bang. With weight 1 RABBIT's optimum had torque spikes the mesh could not
-resolve: its exact closed-loop orbit had a period 16% longer than the optimizer's; with
-10 the two agree to 0.1% (speed 0.6005 against 0.6 m/s). The absolute values are split
-into slack pairs p = p⁺ − p⁻, p± ≥ 0, and the integrals use the same Simpson weights as
-the dynamics.
-``cost="torque"`` minimizes the mean squared torque alone.
+CMT = ∫ Σ_j |u_j q̇_j| dt / (m g d), d the step length, plus two documented regularizers
+so gaits are smooth rather than bang-bang:
+
+* ``regularization`` (default 10) × the mean squared torque relative to m g l (l the leg
+  length). With weight 1 RABBIT's optimum had torque spikes the mesh could not resolve;
+* ``smoothing`` (default 0.3) × the mean squared torque rate, made dimensionless by the
+  step duration T and m g l: T² mean(u̇²)/(m g l)², differences between neighbouring mesh
+  points. Without it the humanoid's CMT optimum switched torques off at most mesh points
+  and spiked them at single points; between the points the motion (and the exact orbit's
+  torque) oscillated, and the exact CMT was 0.062 against the optimizer's 0.046. With 0.3
+  the two agree to 1.3% at N = 16.
+
+The absolute values are split into slack pairs p = p⁺ − p⁻, p± ≥ 0, and the integrals use
+the same Simpson weights as the dynamics. ``cost="torque"`` minimizes the mean squared
+torque alone.
+
+Mesh refinement (:func:`design_refined`): solve, then re-solve on a 1.5× finer mesh
+warm-started from the last solution, until the CMT estimate changes by less than 1%.
 
 The optimizer's numbers are estimates: every figure reported for a gait is recomputed on
 the exact periodic orbit of the closed loop (see :mod:`hybridstab.gait.orbit`).
@@ -37,12 +47,14 @@ the exact periodic orbit of the closed loop (see :mod:`hybridstab.gait.orbit`).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Literal
 
 import casadi as ca
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 from ..models.robot import Robot
 
@@ -54,14 +66,14 @@ class GaitSpec:
     """What gait to design; defaults for a human-sized robot at a slow walk."""
 
     speed: float = 0.6
-    intervals: int = 20
+    intervals: int = 16
     step_length_guess: float | None = None  # default: 0.45 × leg length
     mu: float = 0.6
     clearance: float = 0.03
     torque_limit: float = 200.0
     cost: Literal["cmt", "torque"] = "cmt"
     regularization: float = 10.0
-    smoothing: float = 0.0
+    smoothing: float = 0.3
     max_iter: int = 1000
     tol: float = 1e-8
 
@@ -146,8 +158,7 @@ def initial_guess(robot: Robot, spec: GaitSpec, seed: int = 0) -> dict[str, np.n
 
 def joint_bounds(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     """Angle bounds (rad). Torso yaw is held within ±0.15: with ±0.6 the humanoid's optimum
-    swung it to ±0.35 rad and the closed loop's exact orbit was a different gait (speed
-    0.77 against 0.6 m/s); with ±0.15 it came within 4%."""
+    swung it to ±0.35 rad, a twisting rather than a human-like walk."""
     lower, upper = [], []
     for name in robot.coordinates:
         if name.endswith("knee"):
@@ -273,6 +284,11 @@ def design_step(
     opti.set_initial(DQ, g["dq"].T)
     opti.set_initial(DDQ, g["ddq"].T)
     opti.set_initial(U, g["u"].T)
+    p0 = g["u"] * g["dq"][:, actuated]
+    opti.set_initial(Pp, np.maximum(p0, 0).T)
+    opti.set_initial(Pm, np.maximum(-p0, 0).T)
+    if "z" in g:
+        opti.set_initial(Z, g["z"])
     opti.solver(
         "ipopt",
         {"print_time": False, "expand": True},
@@ -323,3 +339,85 @@ def design_step(
             "seconds": elapsed,
         },
     )
+
+
+def resample(step: CollocationResult, intervals: int) -> dict[str, np.ndarray | float]:
+    """An initial guess on a uniform mesh of ``intervals`` from a solved step: q and q̇ by
+    their cubic Hermite interpolants in time, q̈ and u piecewise linearly."""
+    t = np.linspace(0.0, step.T, 2 * intervals + 1)
+    q = CubicHermiteSpline(step.t, step.q, step.dq, axis=0)(t)
+    dq = CubicHermiteSpline(step.t, step.dq, step.ddq, axis=0)(t)
+
+    def linear(values: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(t, step.t, v) for v in values.T])
+
+    return {
+        "T": step.T,
+        "q": q,
+        "dq": dq,
+        "ddq": linear(step.ddq),
+        "u": linear(step.u),
+        "z": step.z,
+    }
+
+
+@dataclass(frozen=True)
+class MeshLevel:
+    """One solve of the refinement sequence."""
+
+    intervals: int
+    cmt_estimate: float
+    iterations: int
+    seconds: float
+
+    @classmethod
+    def of(cls, step: CollocationResult) -> MeshLevel:
+        return cls(
+            step.spec.intervals,
+            step.estimates["cmt"],
+            step.stats["iterations"],
+            step.stats["seconds"],
+        )
+
+
+def design_refined(
+    robot: Robot,
+    spec: GaitSpec = GaitSpec(),
+    *,
+    seed: int = 0,
+    cmt_tol: float = 0.01,
+    max_intervals: int = 64,
+    progress=None,
+) -> tuple[CollocationResult, list[MeshLevel]]:
+    """Solve on ``spec.intervals``, then on meshes 1.5× finer, each warm-started from the
+    last, until the CMT estimate changes by less than ``cmt_tol`` (relative).
+
+    The warm start keeps IPOPT on the same local optimum, so the change measures the
+    discretization alone. Raises ``RuntimeError`` if IPOPT fails, or if ``max_intervals``
+    is reached before the CMT settles. ``progress(level)`` is called after each solve.
+    """
+    step = design_step(robot, spec, seed=seed)
+    levels = [
+        MeshLevel(
+            spec.intervals, step.estimates["cmt"], step.stats["iterations"], step.stats["seconds"]
+        )
+    ]
+    if progress:
+        progress(levels[-1])
+    while True:
+        finer = int(np.ceil(1.5 * levels[-1].intervals))
+        if finer > max_intervals:
+            raise RuntimeError(
+                f"mesh refinement: the CMT estimate still changed by more than {cmt_tol:.1%} "
+                f"at {levels[-1].intervals} intervals; raise max_intervals or cmt_tol"
+            )
+        fine_spec = dataclasses.replace(spec, intervals=finer)
+        step = design_step(robot, fine_spec, guess=resample(step, finer), seed=seed)
+        level = MeshLevel.of(step)
+        levels.append(level)
+        if progress:
+            progress(level)
+        if abs(level.cmt_estimate - levels[-2].cmt_estimate) <= cmt_tol * abs(
+            levels[-2].cmt_estimate
+        ):
+            return step, levels

@@ -9,7 +9,9 @@
   ``max_friction_ratio``, ``impact_normal_impulse``, ``impact_friction_ratio``,
   ``liftoff_velocity``, ``min_theta_rate``;
 * ``optimizer``: IPOPT ``status``, ``iterations``, ``seconds`` and its own ``estimates``
-  (``cmt``, ``step_length``, ``torque_sq``) beside the exact figures;
+  (``cmt``, ``step_length``, ``torque_sq``, ``torque_rate_sq``) of the final mesh beside the
+  exact figures, and ``mesh``: per refinement level ``intervals``, ``cmt_estimate``,
+  ``iterations``, ``seconds``;
 * ``theta``: the phasing variable θ = Σ c_i q_i as ``{coordinate: c_i}``;
 * ``controller``: ``kind`` (``"io-linearization, C2 piecewise quintic in theta"``), gains ``k0``,
   ``k1``, ``outputs`` (the actuated coordinates);
@@ -33,7 +35,7 @@ import numpy as np
 
 from ..models import load as load_model
 from ..models.robot import Robot
-from .collocation import CollocationResult
+from .collocation import CollocationResult, MeshLevel
 from .orbit import ExactOrbit, GaitController, PiecewisePolynomial, build_controller
 
 FORMAT = "hybridstab-gait/1"
@@ -61,6 +63,7 @@ def save_gait(
     exact: ExactOrbit,
     figures: dict[str, float],
     seed: int = 0,
+    mesh: list[MeshLevel] | None = None,
 ) -> None:
     """Write ``gait.json`` and ``gait.npz`` into ``folder`` (created if needed), atomically."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -70,7 +73,11 @@ def save_gait(
         "model": robot.desc.name,
         "target_speed": step.spec.speed,
         **{k: float(v) for k, v in figures.items()},
-        "optimizer": {**step.stats, "estimates": step.estimates},
+        "optimizer": {
+            **step.stats,
+            "estimates": step.estimates,
+            "mesh": [dataclasses.asdict(level) for level in mesh or [MeshLevel.of(step)]],
+        },
         "theta": {n: float(c) for n, c in zip(robot.coordinates, ctrl.c, strict=True) if c},
         "controller": {
             "kind": "io-linearization, C2 piecewise quintic in theta",

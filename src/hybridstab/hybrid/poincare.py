@@ -170,19 +170,25 @@ def find_periodic_orbit(
 ) -> PeriodicOrbit:
     """Newton shooting for P(x) = x with unknown period, from a pre-impact guess.
 
-    Solves (∂P/∂x − I) dx = −(P(x) − x), using the variational Jacobian, with a
-    backtracking line search on ‖P(x) − x‖. ``∂P/∂x − I`` is invertible unless the orbit
-    has a Floquet multiplier at 1 (its range lies in T S, so the extra direction maps to
-    −1). Stops when the residual ‖P(x) − x‖ ≤ ``tol`` or stagnates at integration accuracy.
+    Solves (∂P/∂x − I) dx = −(P(x) − x) with a backtracking line search on ‖P(x) − x‖.
+    The variational Jacobian is computed at the guess and then kept up to date by Broyden's
+    rank-one updates from the plain map evaluations (each ~8× cheaper on the humanoid); it is
+    recomputed wherever the updated one fails to give a decrease. ``∂P/∂x − I`` is
+    invertible unless the orbit has a Floquet multiplier at 1 (its range lies in T S, so
+    the extra direction maps to −1). Stops when the residual ‖P(x) − x‖ ≤ ``tol`` or
+    stagnates at integration accuracy.
     """
     num = numeric(system)
     x = np.asarray(x_guess, dtype=float).reshape(num.n)
 
-    def evaluate(x: np.ndarray) -> tuple[MapValue, float]:
+    def variational(x: np.ndarray) -> tuple[MapValue, np.ndarray]:
         mv = poincare_map(system, x, variational=True, rtol=rtol, atol=atol)
-        return mv, float(np.linalg.norm(mv.P - x))
+        return mv, mv.jacobian - np.eye(num.n)
 
-    mv, res = evaluate(x)
+    mv, A = variational(x)
+    r = mv.P - x
+    res = float(np.linalg.norm(r))
+    exact = True  # whether A is the variational Jacobian at x (not a Broyden update)
     steps = 0
     while res > tol:
         if steps == max_iter:
@@ -190,24 +196,36 @@ def find_periodic_orbit(
                 f"Newton shooting: ‖P(x) − x‖ = {res:.3e} > {tol:g} after {max_iter} iterations"
             )
         try:
-            dx = np.linalg.solve(mv.jacobian - np.eye(num.n), x - mv.P)
+            dx = np.linalg.solve(A, -r)
         except np.linalg.LinAlgError as exc:
             raise ShootingError(f"Newton shooting: singular ∂P/∂x − I at step {steps}") from exc
         lam = 1.0
         while True:
             try:
-                trial_mv, trial_res = evaluate(x + lam * dx)
+                trial = poincare_map(system, x + lam * dx, rtol=rtol, atol=atol)
+                trial_r = trial.P - (x + lam * dx)
+                trial_res = float(np.linalg.norm(trial_r))
             except RuntimeError:  # the trial state fell or missed the guard
-                trial_mv, trial_res = None, np.inf
+                trial, trial_res = None, np.inf
             if trial_res < res:
                 break
             lam /= 2
-            if lam < 1e-4:
+            if lam < 1e-4 or (not exact and lam < 0.1):
+                if not exact:
+                    break
                 if np.linalg.norm(dx) <= 1e-12 * (1 + np.linalg.norm(x)):
                     return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)  # at noise
                 raise ShootingError(
                     f"Newton shooting: no decrease of ‖P(x) − x‖ = {res:.3e} at step {steps}"
                 )
-        x, mv, res = x + lam * dx, trial_mv, trial_res
+        if trial_res >= res:  # the Broyden Jacobian misled: recompute it here
+            mv, A = variational(x)
+            r = mv.P - x
+            res = float(np.linalg.norm(r))
+            exact = True
+            continue
+        step_x = lam * dx
+        A += np.outer(trial_r - r - A @ step_x, step_x) / (step_x @ step_x)
+        x, mv, r, res, exact = x + step_x, trial, trial_r, trial_res, False
         steps += 1
     return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)
