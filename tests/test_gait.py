@@ -1,5 +1,7 @@
 """Gait design: the collocation NLP converges and cannot create energy."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -56,7 +58,7 @@ def test_piecewise_quintic_is_exact_on_quintics_and_matches_its_symbolic_form():
     coeffs = np.array([[0.3, -1.0, 0.5, 2.0, -3.0, 1.5], [1.0, 0.2, -0.7, 0.0, 4.0, -2.0]])
     poly = [np.polynomial.Polynomial(c) for c in coeffs]
     values = [np.column_stack([p.deriv(k)(x) if k else p(x) for p in poly]) for k in range(3)]
-    pq = PiecewisePolynomial.quintic_hermite(x, *values)
+    pq = PiecewisePolynomial.hermite(x, *values)
     probe = np.linspace(-0.35, 0.45, 41)
     for k in range(3):
         want = np.column_stack([p.deriv(k)(probe) if k else p(probe) for p in poly])
@@ -136,6 +138,41 @@ def test_orbit_reference_is_accurate_between_samples(rabbit_step):
     nq = robot.nq
     c = exact.controller.c
     theta = X[:, :nq] @ c
-    assert np.abs(ref(theta) - X[:, :nq]).max() < 1e-8
-    dq_dtheta = X[:, nq:] / (X[:, nq:] @ c)[:, None]
-    assert np.abs(ref.derivative(1)(theta) - dq_dtheta).max() < 1e-6
+    ddq = np.array([num.F(x)[nq:] for x in X])
+    rate, accel = X[:, nq:] @ c, ddq @ c
+    d1 = X[:, nq:] / rate[:, None]
+    d2 = (ddq - accel[:, None] * d1) / rate[:, None] ** 2
+    assert np.abs(ref(theta) - X[:, :nq]).max() < 1e-11
+    assert np.abs(ref.derivative(1)(theta) - d1).max() < 1e-9
+    assert np.abs(ref.derivative(2)(theta) - d2).max() < 1e-6
+
+
+def test_mesh_refinement_stops_when_the_cmt_settles():
+    from hybridstab.gait import design_refined
+
+    robot = models.load("rabbit")
+    seen = []
+    step, levels = design_refined(
+        robot, GaitSpec(speed=0.6, intervals=8), cmt_tol=0.01, progress=seen.append
+    )
+    assert seen == levels and [lv.intervals for lv in levels][:2] == [8, 12]
+    assert step.spec.intervals == levels[-1].intervals
+    change = [abs(b.cmt_estimate / a.cmt_estimate - 1) for a, b in itertools.pairwise(levels)]
+    assert change[-1] < 0.01 and all(c >= 0.01 for c in change[:-1])
+    with pytest.raises(RuntimeError, match="mesh refinement: .* raise max_intervals"):
+        design_refined(robot, GaitSpec(speed=0.6, intervals=8), cmt_tol=1e-9, max_intervals=12)
+
+
+@pytest.mark.slow
+def test_humanoid_gait_from_scratch(tmp_path):
+    """The full `hybridstab gait humanoid3d --speed 0.6` run meets the acceptance figures."""
+    import json
+
+    from hybridstab.cli import main
+
+    assert main(["gait", "humanoid3d", "--speed", "0.6", "--out", str(tmp_path)]) == 0
+    fig = json.loads((tmp_path / "gait.json").read_text())
+    assert fig["speed"] == pytest.approx(0.6, rel=0.01) and fig["cmt"] <= 0.07
+    assert fig["fixed_point_residual"] <= 1e-10 and fig["energy_balance_error"] <= 0.01
+    assert fig["min_normal_force_per_weight"] > 0 and fig["peak_normal_force_per_weight"] <= 2
+    assert fig["max_friction_ratio"] < 0.6 and fig["min_theta_rate"] > 0

@@ -173,9 +173,17 @@ def gait(
     click.echo(
         "[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...", err=True
     )
+    start = time.perf_counter()
     exact = exact_orbit(robot, step)
+    click.echo(
+        f"      residual {exact.orbit.residual:.1e} after {exact.orbit.iterations} Newton "
+        f"steps, {time.perf_counter() - start:.1f} s",
+        err=True,
+    )
     click.echo("[3/3] figures on the exact orbit ...", err=True)
+    start = time.perf_counter()
     figures = orbit_figures(robot, exact)
+    click.echo(f"      {time.perf_counter() - start:.1f} s", err=True)
     save_gait(out, robot, step, exact, figures, seed=seed, mesh=mesh)
     if as_json:
         click.echo(json.dumps(figures))

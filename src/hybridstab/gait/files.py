@@ -40,6 +40,9 @@ from .orbit import ExactOrbit, GaitController, PiecewisePolynomial, build_contro
 
 FORMAT = "hybridstab-gait/1"
 
+#: Shipped reference gaits, one folder per robot (regenerate: ``tools/reference_gaits.py``).
+REFERENCE_DIR = Path(__file__).parent / "data"
+
 
 class GaitFileError(ValueError):
     """A gait folder is missing, incomplete or malformed; the message names file and field."""
@@ -50,6 +53,9 @@ def _atomic_write(path: Path, write) -> None:
         name = tmp.name
     try:
         write(name)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(name, 0o666 & ~umask)  # as a plain open() would, not mkstemp's 0600
         os.replace(name, path)
     finally:
         if os.path.exists(name):
@@ -163,3 +169,17 @@ def load_gait(folder: Path) -> Gait:
     ctrl_meta = meta["controller"]
     controller = build_controller(robot, c, desired, float(ctrl_meta["k0"]), float(ctrl_meta["k1"]))
     return Gait(folder, meta, robot, controller, arrays)
+
+
+def reference_models() -> list[str]:
+    """Robots with a shipped reference gait."""
+    return sorted(p.name for p in REFERENCE_DIR.iterdir() if (p / "gait.json").is_file())
+
+
+def reference_gait(model: str) -> Gait:
+    """The shipped reference gait of ``model`` (0.6 m/s, default design settings)."""
+    if model not in reference_models():
+        raise GaitFileError(
+            f"reference gait: {model!r}: none shipped; expected one of {reference_models()}"
+        )
+    return load_gait(REFERENCE_DIR / model)

@@ -21,11 +21,14 @@ orbit so far that Newton shooting from the optimum diverged.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from dataclasses import dataclass
+from math import factorial
 
 import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
 
 from ..hybrid import Breaks, HybridSystem, PeriodicOrbit, find_periodic_orbit, numeric, simulate
 from ..models.robot import Robot
@@ -44,6 +47,11 @@ def phase_coefficients(robot: Robot) -> np.ndarray:
     return c
 
 
+def falling(k: int, j: int) -> int:
+    """k!/(k − j)!: the factor of the j-th derivative of s^k (0 for j > k)."""
+    return factorial(k) // factorial(k - j) if j <= k else 0
+
+
 @dataclass(frozen=True)
 class PiecewisePolynomial:
     """q(θ) on knots θ_0 < … < θ_K; coefficients (K, d + 1, n) in powers of (θ − θ_k).
@@ -55,20 +63,42 @@ class PiecewisePolynomial:
     coefficients: np.ndarray
 
     @classmethod
-    def quintic_hermite(
-        cls, theta: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray
+    def hermite(cls, theta: np.ndarray, *derivatives: np.ndarray) -> PiecewisePolynomial:
+        """The piecewise polynomial of degree 2r + 1 that matches the values and the first r
+        derivatives (``derivatives`` = (q, q', …, q⁽ʳ⁾), each (K + 1, n)) at every knot:
+        C^r, e.g. the C² quintic for r = 2."""
+        return cls.hermite_pieces(
+            theta, [d[:-1] for d in derivatives], [d[1:] for d in derivatives]
+        )
+
+    @classmethod
+    def hermite_pieces(
+        cls, theta: np.ndarray, start: list[np.ndarray], end: list[np.ndarray]
     ) -> PiecewisePolynomial:
-        """The C² quintic through values, first and second derivatives at the knots."""
+        """Like :meth:`hermite` with each piece's own end data (each (K, n)): ``start[j]``
+        the j-th derivative at its left knot, ``end[j]`` at its right one — for data with
+        one-sided derivatives at some knots.
+
+        Each piece is solved in the scaled variable s = (θ − θ_k)/h ∈ [0, 1], so the small
+        linear system is the same well-conditioned one for every piece.
+        """
+        theta = np.asarray(theta, dtype=float)
+        r = len(start) - 1
         h = np.diff(theta)[:, None]
-        q0, q1, d0, d1, a0, a1 = q[:-1], q[1:], dq[:-1], dq[1:], ddq[:-1], ddq[1:]
-        # Solve for c3, c4, c5 of q0 + d0 t + a0/2 t² + c3 t³ + c4 t⁴ + c5 t⁵ on [0, h].
-        r0 = q1 - q0 - d0 * h - a0 / 2 * h**2
-        r1 = d1 - d0 - a0 * h
-        r2 = a1 - a0
-        c3 = (10 * r0 - 4 * r1 * h + r2 * h**2 / 2) / h**3
-        c4 = (-15 * r0 + 7 * r1 * h - r2 * h**2) / h**4
-        c5 = (6 * r0 - 3 * r1 * h + r2 * h**2 / 2) / h**5
-        return cls(np.asarray(theta, float), np.stack((q0, d0, a0 / 2, c3, c4, c5), axis=1))
+        # Scaled data (d/ds = h d/dθ); a_j = q⁽ʲ⁾(0) hʲ/j! for j ≤ r.
+        low = [start[j] * h**j / factorial(j) for j in range(r + 1)]
+        right = [end[j] * h**j for j in range(r + 1)]
+        # Conditions at s = 1: Σ_k a_k k!/(k − j)! = right_j, unknowns a_{r+1..2r+1}.
+        ks = np.arange(r + 1, 2 * r + 2)
+        M = np.array([[falling(k, j) for k in ks] for j in range(r + 1)], dtype=float)
+        rhs = np.stack(
+            [right[j] - sum(low[k] * falling(k, j) for k in range(j, r + 1)) for j in range(r + 1)]
+        )  # (r + 1, K, n)
+        high = np.linalg.solve(M, rhs.reshape(r + 1, -1)).reshape(rhs.shape)
+        a = np.concatenate((np.stack(low), high))  # (2r + 2, K, n) in powers of s
+        powers = np.arange(2 * r + 2)[:, None, None]
+        coefficients = a / h[None] ** powers  # back to powers of (θ − θ_k)
+        return cls(theta, np.transpose(coefficients, (1, 0, 2)))
 
     def select(self, columns: list[int]) -> PiecewisePolynomial:
         """The polynomial of some of the output columns."""
@@ -125,16 +155,30 @@ def gait_controller(
 
 
 def phase_polynomial(
-    c: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, what: str
+    c: np.ndarray,
+    q: np.ndarray,
+    dq: np.ndarray,
+    ddq: np.ndarray,
+    what: str,
+    jerk: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PiecewisePolynomial:
-    """The C² quintic q(θ) through samples of (q, q̇, q̈) along a motion, θ = c·q, using
-    dq/dθ = q̇/θ̇ and d²q/dθ² = (q̈ − θ̈ dq/dθ)/θ̇²."""
+    """q(θ) through samples of (q, q̇, q̈) along a motion, θ = c·q: the C² quintic; or, with
+    the jerk q⃛ from below and from above each sample (it may jump there), the septic.
+
+    By the chain rule, with p = dq/dθ: q̇ = p θ̇, q̈ = p′ θ̇² + p θ̈ and
+    q⃛ = p″ θ̇³ + 3 p′ θ̇ θ̈ + p θ⃛."""
     theta, rate, accel = q @ c, dq @ c, ddq @ c
     if not (np.all(np.diff(theta) > 0) and np.all(rate > 0)):
         raise ValueError(f"gait: θ = c·q is not strictly increasing over {what}")
-    d1 = dq / rate[:, None]
-    d2 = (ddq - accel[:, None] * d1) / rate[:, None] ** 2
-    return PiecewisePolynomial.quintic_hermite(theta, q, d1, d2)
+    rate_, accel_ = rate[:, None], accel[:, None]
+    d1 = dq / rate_
+    d2 = (ddq - accel_ * d1) / rate_**2
+    if jerk is None:
+        return PiecewisePolynomial.hermite(theta, q, d1, d2)
+    below, above = ((j - 3 * d2 * rate_ * accel_ - d1 * (j @ c)[:, None]) / rate_**3 for j in jerk)
+    return PiecewisePolynomial.hermite_pieces(
+        theta, [q[:-1], d1[:-1], d2[:-1], above[:-1]], [q[1:], d1[1:], d2[1:], below[1:]]
+    )
 
 
 def build_controller(
@@ -172,19 +216,69 @@ def exact_orbit(robot: Robot, step: CollocationResult, tol: float = 1e-11) -> Ex
     return ExactOrbit(ctrl, found, phase.t, phase.x, u)
 
 
-def orbit_reference(exact: ExactOrbit) -> PiecewisePolynomial:
+def dense_orbit(exact: ExactOrbit):
+    """One step of the exact orbit re-integrated with dense output (DOP853, 1e-13)."""
+    num = numeric(exact.controller.system)
+    return solve_ivp(
+        lambda _t, x: num.F(x),
+        (0.0, exact.orbit.period),
+        exact.orbit.x0,
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-13,
+        dense_output=True,
+    )
+
+
+def orbit_reference(exact: ExactOrbit, per_interval: int = 2) -> PiecewisePolynomial:
     """q_d(θ) for all coordinates along the exact orbit (seed eq. 2 with θ for time).
 
-    A C² quintic Hermite through the simulator's accepted steps, using dq/dθ = q̇/θ̇ and
-    d²q/dθ² = (q̈ − θ̈ dq/dθ)/θ̇², so its first and second θ-derivatives are available
-    (``.derivative(1)``, ``.derivative(2)``) for controllers built on the orbit.
+    A C² septic Hermite in θ through q and its first three θ-derivatives (from q̇, q̈ and
+    the one-sided jerks ∂F/∂x F, see :func:`phase_polynomial`), so its first and second
+    θ-derivatives are available (``.derivative(1)``, ``.derivative(2)``)
+    for controllers built on the orbit. Its knots are the controller's knots (where the
+    orbit's third θ-derivative jumps), each interval split into ``per_interval`` equal
+    pieces, with the orbit located at each by root finding on its dense output. Knots as
+    close as the simulator's steps would not do: on pieces of 1e-7 rad, rounding in the
+    quintic's coefficients alone gave 4e-4 errors in d²q/dθ².
     """
     num = numeric(exact.controller.system)
     c = exact.controller.c
     nq = len(c)
-    X = exact.x
+    sol = dense_orbit(exact)
+    theta_t = sol.y[:nq].T @ c
+    lo, hi = theta_t[0], theta_t[-1]
+    knots = exact.controller.desired.knots
+    # Controller knots next to the orbit's ends would make slivers of pieces, where rounding
+    # in the coefficients dominates; a kink that close to an end costs nothing.
+    gap = 1e-3 * (hi - lo) / len(knots)
+    inner = knots[(knots > lo + gap) & (knots < hi - gap)]
+    edges = np.concatenate(([lo], inner, [hi]))
+    targets = np.concatenate(
+        [np.linspace(a, b, per_interval, endpoint=False) for a, b in itertools.pairwise(edges)]
+        + [[hi]]
+    )
+    times = np.empty(len(targets))
+    times[0], times[-1] = sol.t[0], sol.t[-1]
+    for i, target in enumerate(targets[1:-1], start=1):
+        k = int(np.searchsorted(theta_t, target))
+        times[i] = brentq(
+            lambda t, target=target: sol.sol(t)[:nq] @ c - target,
+            sol.t[k - 1],
+            sol.t[k],
+            xtol=1e-15,
+            rtol=1e-15,
+        )
+    X = sol.sol(times).T
     F = np.array([num.F(x) for x in X])
-    return phase_polynomial(c, X[:, :nq], X[:, nq:], F[:, nq:], "the exact orbit")
+    # d/dt q̈ = (∂F/∂x F)_q̈, with ∂F/∂x taken just before and just after each sample: on
+    # the controller's knots it jumps.
+    dt = 1e-9 * exact.orbit.period
+    below, above = (
+        np.array([(num.FJ(x + sign * dt * f)[1] @ f)[nq:] for x, f in zip(X, F, strict=True)])
+        for sign in (-1, 1)
+    )
+    return phase_polynomial(c, X[:, :nq], X[:, nq:], F[:, nq:], "the exact orbit", (below, above))
 
 
 def simpson(values: np.ndarray, T: float) -> float:
