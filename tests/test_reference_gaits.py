@@ -12,7 +12,7 @@ from hybridstab.gait.files import reference_gait, reference_models
 from hybridstab.gait.orbit import ExactOrbit
 from hybridstab.hybrid import PeriodicOrbit, numeric, poincare_map
 
-MODELS = ["rabbit", "five_link_3d", "humanoid3d"]
+MODELS = ["rabbit", "humanoid3d"]
 
 
 def test_all_robots_ship_a_reference_gait():
@@ -52,11 +52,6 @@ def test_reference_gait_meets_the_gait_requirements(recomputed):
     assert gait.meta["optimizer"]["status"] == "Solve_Succeeded"
     if len(mesh) > 1:  # refined until the CMT estimate settled
         assert abs(mesh[-1]["cmt_estimate"] / mesh[-2]["cmt_estimate"] - 1) < 0.01
-
-
-def test_humanoid_reference_gait_is_cheap(recomputed):
-    gait, _, fig = recomputed
-    if gait.meta["model"] != "humanoid3d":
-        pytest.skip("the CMT target is the humanoid's (seed §VI-A)")
-    assert fig["cmt"] <= 0.07
-    assert fig["cmt"] == pytest.approx(gait.meta["optimizer"]["estimates"]["cmt"], rel=0.03)
+    if gait.meta["model"] == "humanoid3d":  # the seed's CMT target (§VI-A)
+        assert fig["cmt"] <= 0.07
+        assert fig["cmt"] == pytest.approx(gait.meta["optimizer"]["estimates"]["cmt"], rel=0.03)

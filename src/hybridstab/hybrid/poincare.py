@@ -225,7 +225,14 @@ def find_periodic_orbit(
             exact = True
             continue
         step_x = lam * dx
-        A += np.outer(trial_r - r - A @ step_x, step_x) / (step_x @ step_x)
-        x, mv, r, res, exact = x + step_x, trial, trial_r, trial_res, False
+        weak = not exact and trial_res > 0.5 * res
+        x = x + step_x
+        if weak:  # the updated Jacobian has drifted: recompute it at the new point
+            mv, A = variational(x)
+            r = mv.P - x
+            res, exact = float(np.linalg.norm(r)), True
+        else:
+            A += np.outer(trial_r - r - A @ step_x, step_x) / (step_x @ step_x)
+            mv, r, res, exact = trial, trial_r, trial_res, False
         steps += 1
     return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)

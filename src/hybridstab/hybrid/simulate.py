@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import DOP853, LSODA, RK45, Radau
 from scipy.optimize import brentq
+from threadpoolctl import threadpool_limits
 
 from .errors import FallError, IntegrationError, NoImpactError
 from .numeric import NumericSystem, numeric
@@ -69,14 +70,21 @@ def flow_to_guard(
     step: int = 0,
     t0: float = 0.0,
     method: str = "DOP853",
-    rtol: float = RTOL,
-    atol: float = ATOL,
+    rtol: float | np.ndarray = RTOL,
+    atol: float | np.ndarray = ATOL,
 ) -> GuardHit:
     """Integrate ``rhs`` from ``y0`` until the state part ``y[:n]`` reaches the guard S.
 
     ``y`` may carry more than the state (e.g. the variational matrix); only ``y[:n]`` is
     used for the guard and the fall check. Raises the named ``SimulationError``s.
     """
+    # Every right-hand side solves tiny (≤ 40×40) systems: BLAS threads only add overhead,
+    # and on a busy 2-core machine they made a 9-DOF Jacobian 2.8× slower.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol)
+
+
+def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
     n = num.n
     t_max = num.system.max_step_time
     try:
