@@ -119,6 +119,13 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
     help="Refine the mesh 1.5× at a time until the CMT estimate changes by < --cmt-tol.",
 )
 @click.option("--cmt-tol", type=float, default=0.01, show_default=True)
+@click.option(
+    "--cost",
+    type=click.Choice(["cmt", "torque"]),
+    default="cmt",
+    show_default=True,
+    help="CMT with torque and torque-rate regularization, or mean squared torque alone.",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Initial-guess seed.")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 def gait(
@@ -128,6 +135,7 @@ def gait(
     intervals: int,
     refine: bool,
     cmt_tol: float,
+    cost: str,
     seed: int,
     as_json: bool,
 ) -> None:
@@ -147,7 +155,7 @@ def gait(
     if not 0 < cmt_tol < 1:
         raise InputError(f"gait: --cmt-tol: expected a fraction in (0, 1), got {cmt_tol}")
     try:
-        spec = GaitSpec(speed=speed, intervals=intervals)
+        spec = GaitSpec(speed=speed, intervals=intervals, cost=cost)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     click.echo(
