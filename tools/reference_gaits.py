@@ -12,15 +12,12 @@ from pathlib import Path
 
 from hybridstab.cli import main
 
-MODELS = ("rabbit", "five_link_3d", "humanoid3d")
-# The five-link biped's CMT estimate does not settle under refinement (0.105, 0.109, 0.119,
-# 0.129 at 16, 24, 36, 54 intervals): its reference is the 16-interval optimum.
-EXTRA = {"five_link_3d": ["--no-refine"]}
+# Not five_link_3d yet: Newton shooting of its closed loop fails from its optimum (README).
+MODELS = ("rabbit", "humanoid3d")
 DATA = Path(__file__).resolve().parents[1] / "src" / "hybridstab" / "gait" / "data"
 
 if __name__ == "__main__":
     for model in sys.argv[1:] or MODELS:
-        args = ["gait", model, "--speed", "0.6", "--out", str(DATA / model)]
-        code = main(args + EXTRA.get(model, []))
+        code = main(["gait", model, "--speed", "0.6", "--out", str(DATA / model)])
         if code:
             sys.exit(code)

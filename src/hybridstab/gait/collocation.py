@@ -183,8 +183,11 @@ def design_step(
     guess: dict | None = None,
     seed: int = 0,
     verbose: bool = False,
+    ipopt: dict | None = None,
 ) -> CollocationResult:
-    """Solve the step NLP for ``robot``; raises ``RuntimeError`` when IPOPT fails."""
+    """Solve the step NLP for ``robot``; raises ``RuntimeError`` when IPOPT fails.
+
+    ``ipopt`` adds or overrides IPOPT options (e.g. ``{"mu_init": 1e-3}``)."""
     fns = robot.trajectory_functions
     N, nq, m = spec.intervals, robot.nq, robot.m
     n_pts = 2 * N + 1
@@ -298,6 +301,7 @@ def design_step(
             "print_level": 5 if verbose else 0,
             "sb": "yes",
             "mu_strategy": "adaptive",
+            **(ipopt or {}),
         },
     )
     start = time.perf_counter()
@@ -361,6 +365,17 @@ def resample(step: CollocationResult, intervals: int) -> dict[str, np.ndarray | 
     }
 
 
+#: IPOPT options for a solve that starts from a neighbouring mesh's solution: start the
+#: barrier small and stay close to the guess. Humanoid, 16 → 24 intervals: 74 iterations
+#: (20 s) against 146 (28 s), the same optimum (CMT estimate 0.05477 against 0.05472).
+WARM_START = {
+    "mu_init": 1e-5,
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+}
+
+
 @dataclass(frozen=True)
 class MeshLevel:
     """One solve of the refinement sequence."""
@@ -412,7 +427,9 @@ def design_refined(
                 f"at {levels[-1].intervals} intervals; raise max_intervals or cmt_tol"
             )
         fine_spec = dataclasses.replace(spec, intervals=finer)
-        step = design_step(robot, fine_spec, guess=resample(step, finer), seed=seed)
+        step = design_step(
+            robot, fine_spec, guess=resample(step, finer), seed=seed, ipopt=WARM_START
+        )
         level = MeshLevel.of(step)
         levels.append(level)
         if progress:
