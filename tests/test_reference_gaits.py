@@ -1,7 +1,8 @@
 """The shipped reference gaits meet the gait requirements, re-checked on their exact orbits.
 
-Every figure is recomputed here from the saved controller and fixed point (a fresh
-Poincaré map and a dense re-integration), not read back from gait.json alone.
+The figures are recomputed here from the saved controller and fixed point (a fresh
+Poincaré map and a dense re-integration) and compared with gait.json; the optimizer's
+status and mesh history are read from it.
 """
 
 import numpy as np

@@ -113,7 +113,8 @@ def test_breaks_are_stepped_onto_not_across():
     form below) and saves most of the steps the solver spends shrinking onto each kink."""
     import dataclasses
 
-    from hybridstab.hybrid import Breaks, HybridSystemError
+    from hybridstab.hybrid import Breaks, HybridSystemError, numeric
+    from hybridstab.hybrid.simulate import flow_to_guard
 
     x = ca.SX.sym("x", 2)  # x0 runs at unit speed; x1 integrates a piecewise-linear ramp
     knots = np.linspace(0.1, 1.9, 13)
@@ -128,6 +129,11 @@ def test_breaks_are_stepped_onto_not_across():
         assert run.x_minus[1] == pytest.approx(exact, rel=rel)
         assert run.duration == pytest.approx(2.0, abs=1e-12)
     assert len(stepped.t) < 0.5 * len(plain.t)
+    # Far from t = 0 the predicted break times fall below the resolution of t; the segment
+    # logic must still make progress (it used to fail there or restart forever).
+    num = numeric(broken)
+    late = flow_to_guard(num, np.zeros(2), lambda _t, y: num.F(y), t0=1e9)
+    assert late.y_minus[1] == pytest.approx(exact, rel=1e-6)
     with pytest.raises(HybridSystemError, match="breaks: weights: expected 2 entries"):
         dataclasses.replace(smooth, breaks=Breaks(np.ones(3), knots))
     with pytest.raises(HybridSystemError, match="strictly increasing"):

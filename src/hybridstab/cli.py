@@ -182,7 +182,13 @@ def gait(
         "[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...", err=True
     )
     start = time.perf_counter()
-    exact = exact_orbit(robot, step)
+    try:
+        exact = exact_orbit(robot, step)
+    except (ShootingError, SimulationError) as exc:
+        raise click.ClickException(
+            f"the optimized gait is not close to a periodic orbit of its controller ({exc}); "
+            "try more --intervals or another --seed"
+        ) from None
     click.echo(
         f"      residual {exact.orbit.residual:.1e} after {exact.orbit.iterations} Newton "
         f"steps, {time.perf_counter() - start:.1f} s",

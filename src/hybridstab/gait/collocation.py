@@ -365,8 +365,9 @@ def resample(step: CollocationResult, intervals: int) -> dict[str, np.ndarray | 
     }
 
 
-#: IPOPT options for a solve that starts from a neighbouring mesh's solution: start the
-#: barrier small and stay close to the guess. Humanoid, 16 → 24 intervals: 74 iterations
+#: IPOPT options for a solve that starts from a neighbouring mesh's primal solution (no
+#: multipliers are carried over): start the barrier small and push the guess off the bounds
+#: only slightly. Humanoid, 16 → 24 intervals: 74 iterations
 #: (20 s) against 146 (28 s), the same optimum (CMT estimate 0.05477 against 0.05472).
 WARM_START = {
     "mu_init": 1e-5,
@@ -412,11 +413,7 @@ def design_refined(
     is reached before the CMT settles. ``progress(level)`` is called after each solve.
     """
     step = design_step(robot, spec, seed=seed)
-    levels = [
-        MeshLevel(
-            spec.intervals, step.estimates["cmt"], step.stats["iterations"], step.stats["seconds"]
-        )
-    ]
+    levels = [MeshLevel.of(step)]
     if progress:
         progress(levels[-1])
     while True:

@@ -28,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -49,13 +49,11 @@ class GaitFileError(ValueError):
 
 
 def _atomic_write(path: Path, write) -> None:
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as tmp:
-        name = tmp.name
+    name = str(path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    # Mode 0o666 under the umask, as a plain open() would (mkstemp's would be 0600).
+    os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     try:
         write(name)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(name, 0o666 & ~umask)  # as a plain open() would, not mkstemp's 0600
         os.replace(name, path)
     finally:
         if os.path.exists(name):

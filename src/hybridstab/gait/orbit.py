@@ -190,8 +190,9 @@ def build_controller(
     y = q[act] - desired.symbolic(ca.dot(ca.DM(c), q))
     outputs = ca.Function("y", [q], [y], ["q"], ["y"])
     loop = robot.hybrid_system().io_linearized(outputs, k0, k1, name=f"{robot.desc.name}-gait")
-    # The closed loop is smooth between the knots of q_{a,d}(θ), θ = c·q.
-    breaks = Breaks(np.concatenate((c, np.zeros_like(c))), desired.knots)
+    # The closed loop is smooth between the inner knots of q_{a,d}(θ), θ = c·q (the end
+    # pieces extrapolate smoothly).
+    breaks = Breaks(np.concatenate((c, np.zeros_like(c))), desired.knots[1:-1])
     return GaitController(c, desired, k0, k1, dataclasses.replace(loop, breaks=breaks))
 
 
@@ -242,11 +243,15 @@ def orbit_reference(exact: ExactOrbit, per_interval: int = 2) -> PiecewisePolyno
     close as the simulator's steps would not do: on pieces of 1e-7 rad, rounding in the
     quintic's coefficients alone gave 4e-4 errors in d²q/dθ².
     """
+    if per_interval < 1:
+        raise ValueError(f"orbit_reference: per_interval: expected ≥ 1, got {per_interval}")
     num = numeric(exact.controller.system)
     c = exact.controller.c
     nq = len(c)
     sol = dense_orbit(exact)
     theta_t = sol.y[:nq].T @ c
+    if not np.all(np.diff(theta_t) > 0):
+        raise ValueError("gait: θ = c·q is not strictly increasing over the exact orbit")
     lo, hi = theta_t[0], theta_t[-1]
     knots = exact.controller.desired.knots
     # Controller knots next to the orbit's ends would make slivers of pieces, where rounding

@@ -64,9 +64,9 @@ def poincare_map(
         return np.concatenate((F, (J @ y[n:].reshape(n, n)).reshape(-1)))
 
     y0 = np.concatenate((x_plus, np.eye(n).reshape(-1)))
-    # The state keeps the tight tolerances (P and the impact time are unchanged); Φ needs
-    # less and costs the most steps: at 1e-9 the humanoid's ∂P/∂x changes by 4e-9 relative
-    # against Φ at 1e-12, in 0.6× the time.
+    # The state keeps the tight tolerances (P and the impact time agree with the plain map to
+    # integration accuracy, 7e-13 on RABBIT); Φ needs less and costs the most steps: at 1e-9
+    # the humanoid's ∂P/∂x changes by 4e-9 relative against Φ at 1e-12, in 0.6× the time.
     tol_phi = max(variational_tol, rtol)
     hit = flow_to_guard(
         num,
@@ -173,7 +173,8 @@ def find_periodic_orbit(
     Solves (∂P/∂x − I) dx = −(P(x) − x) with a backtracking line search on ‖P(x) − x‖.
     The variational Jacobian is computed at the guess and then kept up to date by Broyden's
     rank-one updates from the plain map evaluations (each ~8× cheaper on the humanoid); it is
-    recomputed wherever the updated one fails to give a decrease. ``∂P/∂x − I`` is
+    recomputed wherever the updated one fails to give a decrease, or gives a weak one (the
+    residual falls by less than half). ``∂P/∂x − I`` is
     invertible unless the orbit has a Floquet multiplier at 1 (its range lies in T S, so
     the extra direction maps to −1). Stops when the residual ‖P(x) − x‖ ≤ ``tol`` or
     stagnates at integration accuracy.

@@ -106,7 +106,12 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
         """A solver from (t, y) whose last step ends on the next predicted break crossing."""
         bound = t_end
         if breaks is not None:
-            bound = min(bound, _next_break_time(breaks, num, t, y[:n]))
+            # No prediction (no break ahead, turning back) or one below the resolution of t:
+            # predict again after a maximal step, so later breaks are still stepped onto.
+            t_break = _next_break_time(breaks, num, t, y[:n])
+            if not t_break > t + 64 * np.spacing(abs(t) + 1.0):
+                t_break = t + t_max / 10
+            bound = min(bound, t_break)
         return solver_cls(
             checked,
             t,
@@ -164,7 +169,7 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
 
 def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray) -> float:
     """When w·x next reaches a break value, predicted to second order along the flow; inf
-    if it does not move towards one.
+    if it does not move towards one (the caller then predicts again later).
 
     A segment aims short of the break (by a tenth of the gap, at least 1e-4 of the break
     spacing) and the next, shorter, ones predict again, the error shrinking like the cube of
