@@ -217,16 +217,16 @@ def exact_orbit(robot: Robot, step: CollocationResult, tol: float = 1e-11) -> Ex
     return ExactOrbit(ctrl, found, phase.t, phase.x, u)
 
 
-def dense_orbit(exact: ExactOrbit):
-    """One step of the exact orbit re-integrated with dense output (DOP853, 1e-13)."""
+def dense_orbit(exact: ExactOrbit, tol: float = 1e-13):
+    """One step of the exact orbit re-integrated with dense output (DOP853, rtol = atol = tol)."""
     num = numeric(exact.controller.system)
     return solve_ivp(
         lambda _t, x: num.F(x),
         (0.0, exact.orbit.period),
         exact.orbit.x0,
         method="DOP853",
-        rtol=1e-13,
-        atol=1e-13,
+        rtol=tol,
+        atol=tol,
         dense_output=True,
     )
 
@@ -301,15 +301,7 @@ def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[
     num = numeric(exact.controller.system)
     orbit = exact.orbit
     T, nq = orbit.period, robot.nq
-    sol = solve_ivp(
-        lambda _t, x: num.F(x),
-        (0.0, T),
-        orbit.x0,
-        method="DOP853",
-        rtol=1e-12,
-        atol=1e-12,
-        dense_output=True,
-    )
+    sol = dense_orbit(exact, tol=1e-12)
     t = np.linspace(0.0, T, samples)
     X = sol.sol(t).T
     U = np.array([num.control(x) for x in X])
