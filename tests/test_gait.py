@@ -129,8 +129,8 @@ def test_orbit_reference_is_accurate_between_samples(rabbit_step):
         (0, exact.orbit.period),
         exact.orbit.x0,
         method="DOP853",
-        rtol=1e-12,
-        atol=1e-12,
+        rtol=1e-13,  # at 1e-12, without stepping onto the kinks, this is the less accurate one
+        atol=1e-13,
         dense_output=True,
     )
     t = np.linspace(0.01, exact.orbit.period - 0.01, 301)

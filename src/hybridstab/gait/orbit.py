@@ -20,9 +20,11 @@ orbit so far that Newton shooting from the optimum diverged.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import itertools
 from dataclasses import dataclass
+from functools import cached_property
 from math import factorial
 
 import casadi as ca
@@ -30,7 +32,15 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from ..hybrid import Breaks, HybridSystem, PeriodicOrbit, find_periodic_orbit, numeric, simulate
+from ..hybrid import (
+    Breaks,
+    HybridSystem,
+    PeriodicOrbit,
+    PhaseConstraints,
+    find_periodic_orbit,
+    numeric,
+    simulate,
+)
 from ..models.robot import Robot
 from .collocation import CollocationResult
 
@@ -99,6 +109,26 @@ class PiecewisePolynomial:
         powers = np.arange(2 * r + 2)[:, None, None]
         coefficients = a / h[None] ** powers  # back to powers of (θ − θ_k)
         return cls(theta, np.transpose(coefficients, (1, 0, 2)))
+
+    def jet(self, theta: float, order: int = 3) -> np.ndarray:
+        """(q, q′, …, q⁽ᵒʳᵈᵉʳ⁾) at one θ, shape (order + 1, n)."""
+        k = min(max(bisect.bisect_right(self._knot_list, theta) - 1, 0), len(self.knots) - 2)
+        factors, powers = self._jet_tables(order)
+        return (factors * (theta - self._knot_list[k]) ** powers) @ self.coefficients[k]
+
+    @cached_property
+    def _knot_list(self) -> list[float]:
+        return [float(v) for v in self.knots]
+
+    def _jet_tables(self, order: int) -> tuple[np.ndarray, np.ndarray]:
+        """i!/(i − j)! and max(i − j, 0) for derivative j of the power i."""
+        tables = self.__dict__.setdefault("_jet_cache", {})
+        if order not in tables:
+            i = np.arange(self.coefficients.shape[1])[None, :]
+            j = np.arange(order + 1)[:, None]
+            factors = np.array([[falling(a, b) for a in i[0]] for b in j[:, 0]], dtype=float)
+            tables[order] = (factors, np.maximum(i - j, 0))
+        return tables[order]
 
     def select(self, columns: list[int]) -> PiecewisePolynomial:
         """The polynomial of some of the output columns."""
@@ -184,12 +214,16 @@ def phase_polynomial(
 def build_controller(
     robot: Robot, c: np.ndarray, desired: PiecewisePolynomial, k0: float, k1: float
 ) -> GaitController:
-    """y = q_a − desired(c·q) under input–output linearization with gains (k0, k1)."""
+    """y = q_a − desired(c·q) under input–output linearization with gains (k0, k1): the
+    phase constraints z = H (q − q_d(θ)) with H the actuated-coordinate selector and q_d
+    the desired motion (zero in the unactuated rows, which H ignores)."""
     act = [robot.coordinates.index(a) for a in robot.desc.actuated]
-    q = ca.SX.sym("q", robot.nq)
-    y = q[act] - desired.symbolic(ca.dot(ca.DM(c), q))
-    outputs = ca.Function("y", [q], [y], ["q"], ["y"])
-    loop = robot.hybrid_system().io_linearized(outputs, k0, k1, name=f"{robot.desc.name}-gait")
+    H = np.zeros((len(act), robot.nq))
+    H[np.arange(len(act)), act] = 1.0
+    full = np.zeros(desired.coefficients.shape[:2] + (robot.nq,))
+    full[:, :, act] = desired.coefficients
+    constraints = PhaseConstraints(c, H, PiecewisePolynomial(desired.knots, full), k0, k1)
+    loop = robot.hybrid_system().phase_constrained(constraints, name=f"{robot.desc.name}-vc")
     # The closed loop is smooth between the inner knots of q_{a,d}(θ), θ = c·q (the end
     # pieces extrapolate smoothly).
     breaks = Breaks(np.concatenate((c, np.zeros_like(c))), desired.knots[1:-1])

@@ -8,6 +8,7 @@ from .errors import (
     ShootingError,
     SimulationError,
 )
+from .mechanics import PhaseConstraints
 from .numeric import NumericSystem, numeric
 from .poincare import (
     MapValue,
@@ -30,6 +31,7 @@ __all__ = [
     "NoImpactError",
     "NumericSystem",
     "PeriodicOrbit",
+    "PhaseConstraints",
     "PoincareJacobian",
     "ShootingError",
     "SimulationError",

@@ -12,17 +12,93 @@ with LAPACK and gets the exact Jacobians by implicit differentiation:
   ∂z/∂x = K⁻¹ (∂r/∂x − ∂(K z)/∂x) at fixed z;
 * input–output linearization of outputs y(q) (relative degree 2, seed eq. 6): q̈ and u
   solve one linear system, [D, −B; ∂y/∂q, 0] (q̈, u) = (−H, −(∂(ẏ)/∂q) q̇ − k1 ẏ − k0 y),
-  so ÿ + k1 ẏ + k0 y = 0, and the same implicit differentiation gives ∂(q̈, u)/∂x.
+  so ÿ + k1 ẏ + k0 y = 0, and the same implicit differentiation gives ∂(q̈, u)/∂x;
+* phase constraints z = H (q − q_d(θ)), θ = c·q (seed eq. 31, :class:`PhaseConstraints`):
+  the same linear system, assembled numerically from the robot's compiled D, H_bias, B and
+  the reference's jet (q_d, q_d′, q_d″, q_d‴)(θ), so the compiled code depends on the robot
+  only: one library serves every gait, every H and every observer.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
 
 from .errors import HybridSystemError
+
+
+class PhaseReference(Protocol):
+    """q_d(θ) for all coordinates (e.g. ``gait.PiecewisePolynomial``)."""
+
+    def jet(self, theta: float, order: int = 3) -> np.ndarray:
+        """(q_d, q_d′, …, q_d⁽ᵒʳᵈᵉʳ⁾) at θ, shape (order + 1, nq)."""
+        ...
+
+    def symbolic(self, theta: ca.SX) -> ca.SX:
+        """q_d(θ) as an expression (for the symbolic f)."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseConstraints:
+    """Virtual constraints z = H (q − q_d(θ)) with θ = c·q (seed eq. 31), enforced by
+    input–output linearization z̈ + k1 ż + k0 z = 0 (seed eq. 6, relative degree 2).
+
+    With ν(x, q̈) = (q̈ − q_d′ θ̈ − q_d″ θ̇²) + k1 (q̇ − q_d′ θ̇) + k0 (q − q_d) (the
+    full-coordinate error dynamics), the feedback solves H ν = 0 together with the
+    dynamics: ν is affine in q̈ with ∂ν/∂q̈ = N = I − q_d′ cᵀ, and the decoupling matrix
+    is H N D⁻¹ B. ν = 0 along the reference, whatever H.
+    """
+
+    c: np.ndarray
+    H: np.ndarray
+    reference: PhaseReference
+    k0: float
+    k1: float
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.c, dtype=float)
+        H = np.atleast_2d(np.asarray(self.H, dtype=float))
+        if c.ndim != 1 or H.shape[1] != c.size:
+            raise HybridSystemError(
+                f"phase constraints: expected c of shape (nq,) and H of shape (m, nq), "
+                f"got {c.shape} and {H.shape}"
+            )
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(H))):
+            raise HybridSystemError("phase constraints: c and H must be finite")
+        object.__setattr__(self, "c", c)
+        object.__setattr__(self, "H", H)
+
+    @property
+    def gains(self) -> np.ndarray:
+        return np.array([self.k0, self.k1])
+
+    def outputs(self, q: ca.SX) -> ca.SX:
+        """z(q) = H (q − q_d(c·q)) as an expression."""
+        return ca.mtimes(ca.DM(self.H), q - self.reference.symbolic(ca.dot(ca.DM(self.c), q)))
+
+
+def phase_error(q, dq, qdd, jet, c, gains):
+    """ν(x, q̈) of :class:`PhaseConstraints` with the jet (4×nq: q_d … q_d‴ at θ = c·q) as
+    data, and its total ∂ν/∂x at fixed q̈ (the jet moves with θ: ∂q_d⁽ʲ⁾/∂q = q_d⁽ʲ⁺¹⁾ cᵀ)."""
+    rate, accel = ca.dot(c, dq), ca.dot(c, qdd)
+    psi = [jet[j, :].T for j in range(4)]
+    nu = (
+        qdd
+        - psi[1] * accel
+        - psi[2] * rate**2
+        + gains[1] * (dq - psi[1] * rate)
+        + gains[0] * (q - psi[0])
+    )
+    x = ca.vertcat(q, dq)
+    dtheta = ca.vertcat(c, ca.SX.zeros(c.size1())).T
+    nu_x = ca.jacobian(nu, x)
+    for j in range(3):
+        nu_x += ca.mtimes(ca.jacobian(nu, psi[j]), ca.mtimes(psi[j + 1], dtheta))
+    return nu, nu_x
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +114,7 @@ class Mechanics:
     feedback: ca.Function | None = None
     outputs: ca.Function | None = None
     gains: tuple[float, float] = (0.0, 0.0)
+    constraints: PhaseConstraints | None = None
 
     def __post_init__(self) -> None:
         nq = self.tau.size_in(0)[0]
@@ -56,8 +133,12 @@ class Mechanics:
             checks.append(("feedback", [tuple(self.feedback.size_out(0))], [(m, 1)]))
         if self.outputs is not None:
             checks.append(("outputs", [tuple(self.outputs.size_out(0))], [(m, 1)]))
-            if self.feedback is not None:
-                raise HybridSystemError("mechanics: give either feedback or outputs, not both")
+        if sum(v is not None for v in (self.feedback, self.outputs, self.constraints)) > 1:
+            raise HybridSystemError(
+                "mechanics: give at most one of feedback, outputs and constraints"
+            )
+        if self.constraints is not None:
+            checks.append(("constraints.H", [self.constraints.H.shape], [(m, nq)]))
         for name, got, expected in checks:
             if got != expected:
                 raise HybridSystemError(f"mechanics.{name}: expected shapes {expected}, got {got}")
@@ -74,6 +155,17 @@ class Mechanics:
         return Mechanics(
             self.tau, self.B, self.K, self.r, self.Eq, self.Ez, outputs=outputs, gains=(k0, k1)
         )
+
+    def with_constraints(self, constraints: PhaseConstraints) -> Mechanics:
+        """Input–output linearization of phase constraints (numeric, see the module doc)."""
+        return Mechanics(
+            self.tau, self.B, self.K, self.r, self.Eq, self.Ez, constraints=constraints
+        )
+
+    @property
+    def open_loop(self) -> Mechanics:
+        """The same mechanics without any feedback."""
+        return Mechanics(self.tau, self.B, self.K, self.r, self.Eq, self.Ez)
 
     def io_linearization(self, q, dq, qdd, u):
         """(A, b, residual b − A (q̈, u)) of the input–output linearizing loop."""
@@ -100,6 +192,11 @@ class Mechanics:
         ``hs_flow(x)`` → (D, H, B u) with u = Γ(x) (zero without feedback);
         ``hs_flow_x(x, q̈)`` → ∂(τ − B u)/∂x at fixed q̈, so ∂q̈/∂x = −D⁻¹ hs_flow_x;
         with outputs instead: ``hs_vc(x)`` → (A, b), ``hs_vc_x(x, w)`` → ∂(b − A w)/∂x;
+        with constraints: ``hs_pc(x, jet, H, c, k)`` → (A, b) of [D, −B; H N, 0] (q̈, u) =
+        (−H_bias, −H ν(x, 0)), ``hs_pc_x(x, w, jet, H, c, k)`` → (∂(τ − B u)/∂x at fixed
+        (q̈, u), total ∂ν/∂x at fixed q̈) — the constraints' numbers are inputs;
+        always (for observers and open-loop inputs): ``hs_dyn(x)`` → (D, H, B) and
+        ``hs_dyn_x(x, q̈, u)`` → ∂(τ − B u)/∂x at fixed (q̈, u);
         ``hs_K(q, q̇)`` → (K, r); ``hs_K_x(q, q̇, z)`` → ∂(r − K z)/∂x at fixed z.
         """
         nq = self.nq
@@ -118,13 +215,38 @@ class Mechanics:
                 ca.Function("hs_vc", [x], [A, b]),
                 ca.Function("hs_vc_x", [x, ca.vertcat(qdd, u)], [ca.jacobian(residual, x)]),
             ]
-        else:
+        elif self.constraints is None:
             flow = [
                 ca.Function("hs_flow", [x], [ca.jacobian(tau, qdd), bias, Bu]),
                 ca.Function("hs_flow_x", [x, qdd], [ca.jacobian(tau - Bu, x)]),
             ]
+        else:
+            m = self.B.size_out(0)[1]
+            u = ca.SX.sym("u", m)
+            jet, H, c, k = (
+                ca.SX.sym("jet", 4, nq),
+                ca.SX.sym("H", m, nq),
+                ca.SX.sym("c", nq),
+                ca.SX.sym("k", 2),
+            )
+            nu, nu_x = phase_error(q, dq, qdd, jet, c, k)
+            N = ca.jacobian(nu, qdd)
+            nu0 = ca.substitute(nu, qdd, ca.SX.zeros(nq))
+            A = ca.blockcat(
+                [[ca.jacobian(tau, qdd), -self.B(q)], [ca.mtimes(H, N), ca.SX.zeros(m, m)]]
+            )
+            b = ca.vertcat(-bias, -ca.mtimes(H, nu0))
+            dyn_x = ca.jacobian(tau - ca.mtimes(self.B(q), u), x)
+            flow = [
+                ca.Function("hs_pc", [x, jet, H, c, k], [A, b]),
+                ca.Function("hs_pc_x", [x, ca.vertcat(qdd, u), jet, H, c, k], [dyn_x, nu_x]),
+            ]
+        u = ca.SX.sym("u", self.B.size_out(0)[1])
+        Bq = self.B(q)
         return [
             *flow,
+            ca.Function("hs_dyn", [x], [ca.jacobian(tau, qdd), bias, Bq]),
+            ca.Function("hs_dyn_x", [x, qdd, u], [ca.jacobian(tau - ca.mtimes(Bq, u), x)]),
             ca.Function("hs_K", [q, dq], [self.K(q), r]),
             ca.Function("hs_K_x", [q, dq, z], [ca.jacobian(r - ca.mtimes(self.K(q), z), x)]),
         ]

@@ -18,6 +18,37 @@ import scipy.linalg
 from .compiled import compile_functions
 from .system import HybridSystem
 
+#: Compiled functions by the identity of the symbolic pieces they came from.
+_COMPILED: dict[tuple[int, ...], tuple[tuple, dict]] = {}
+
+
+def _functions(system: HybridSystem) -> list[ca.Function]:
+    """The CasADi functions a :class:`NumericSystem` compiles."""
+    mech = system.mechanics
+    x = ca.SX.sym("x", system.n)
+    s = system.s(x)
+    fns = [
+        ca.Function("hs_s", [x], [s, system.sigma(x)]),
+        ca.Function("hs_ds", [x], [ca.jacobian(s, x)]),
+    ]
+    if system.fall is not None:
+        fns.append(ca.Function("hs_fall", [x], [system.fall(x)]))
+    if system.nu:
+        y = system.h(x)
+        fns.append(ca.Function("hs_h", [x], [y, ca.jacobian(y, x)]))
+    if mech is None:
+        F = system.f(x)
+        Delta = system.Delta(x)
+        fns += [
+            ca.Function("hs_F", [x], [F]),
+            ca.Function("hs_FJ", [x], [F, ca.jacobian(F, x)]),
+            ca.Function("hs_Delta", [x], [Delta]),
+            ca.Function("hs_D", [x], [ca.jacobian(Delta, x)]),
+        ]
+    else:
+        fns += mech.functions()
+    return fns
+
 
 class NumericSystem:
     """Fast numeric access to an autonomous hybrid system (see :func:`numeric`)."""
@@ -27,33 +58,61 @@ class NumericSystem:
         self.system = system
         self.n = system.n
         self.mech = system.mechanics
-        x = ca.SX.sym("x", self.n)
-        s = system.s(x)
-        fns = [
-            ca.Function("hs_s", [x], [s, system.sigma(x)]),
-            ca.Function("hs_ds", [x], [ca.jacobian(s, x)]),
-        ]
-        if system.fall is not None:
-            fns.append(ca.Function("hs_fall", [x], [system.fall(x)]))
-        if self.mech is None:
-            F = system.f(x)
-            Delta = system.Delta(x)
-            fns += [
-                ca.Function("hs_F", [x], [F]),
-                ca.Function("hs_FJ", [x], [F, ca.jacobian(F, x)]),
-                ca.Function("hs_Delta", [x], [Delta]),
-                ca.Function("hs_D", [x], [ca.jacobian(Delta, x)]),
-            ]
+        # Systems that differ only in numeric data (phase constraints) share the compiled
+        # functions; the key holds the CasADi functions themselves, so ids stay unique.
+        sources = (system.s, system.sigma, system.fall, system.h)
+        if self.mech is not None:
+            sources += (self.mech.tau, self.mech.B, self.mech.K, self.mech.r)
+            sources += (self.mech.feedback, self.mech.outputs, self.mech.constraints is None)
         else:
-            fns += self.mech.functions()
-        label = re.sub(r"[^A-Za-z0-9_]+", "_", system.name).strip("_") or "system"
-        self._fn = compile_functions(fns, label)
+            sources += (system.f, system.Delta)
+        key = tuple(id(v) for v in sources)
+        cached = _COMPILED.get(key)
+        if cached is None:
+            label = re.sub(r"[^A-Za-z0-9_]+", "_", system.name).strip("_") or "system"
+            cached = _COMPILED[key] = (sources, compile_functions(_functions(system), label))
+        self._fn = cached[1]
         self._s = self._fn["hs_s"]
         self._fall = self._fn.get("hs_fall")
 
+    @property
+    def max_step_time(self) -> float:
+        return self.system.max_step_time
+
+    @property
+    def breaks(self):
+        return self.system.breaks
+
+    def output(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Measurements y = h(x) and C = ∂h/∂x (ν×n)."""
+        return self._fn["hs_h"](x)
+
     # -- flow ---------------------------------------------------------------------------------
+    def _constrained_flow(self, x: np.ndarray, jacobian: bool):
+        """w = (q̈, u) under phase constraints and, with ``jacobian``, ∂w/∂x."""
+        vc = self.mech.constraints
+        nq = self.mech.nq
+        jet = vc.reference.jet(float(vc.c @ x[:nq]))
+        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
+        if not jacobian:
+            return np.linalg.solve(A, b)
+        lu = scipy.linalg.lu_factor(A, check_finite=False)
+        w = scipy.linalg.lu_solve(lu, b, check_finite=False)
+        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
+        # ∂(b − A w)/∂x at fixed w: −∂(τ − B u)/∂x on top, −H ∂ν/∂x below.
+        R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
+        return w, scipy.linalg.lu_solve(lu, R_x, check_finite=False)
+
     def _mechanical_flow(self, x: np.ndarray, jacobian: bool):
         nq = self.mech.nq
+        if self.mech.constraints is not None:
+            if not jacobian:
+                return np.concatenate((x[nq:], self._constrained_flow(x, False)[:nq]))
+            w, w_x = self._constrained_flow(x, True)
+            J = np.zeros((self.n, self.n))
+            J[:nq, nq:] = np.eye(nq)
+            J[nq:] = w_x[:nq]
+            return np.concatenate((x[nq:], w[:nq])), J
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
             if not jacobian:
@@ -75,10 +134,64 @@ class NumericSystem:
         J[nq:] = -scipy.linalg.lu_solve(lu, self._fn["hs_flow_x"](x, qdd)[0], check_finite=False)
         return np.concatenate((x[nq:], qdd)), J
 
+    def feedback_jacobian(self, x: np.ndarray):
+        """(F, ∂F/∂x, u, ∂u/∂x) of a phase-constrained loop: the vector field, the input
+        u = Γ(x) and their Jacobians, from one linear solve."""
+        if self.mech is None or self.mech.constraints is None:
+            raise ValueError(f"feedback_jacobian: {self.system.name} has no phase constraints")
+        nq = self.mech.nq
+        w, w_x = self._constrained_flow(x, True)
+        J = np.zeros((self.n, self.n))
+        J[:nq, nq:] = np.eye(nq)
+        J[nq:] = w_x[:nq]
+        return np.concatenate((x[nq:], w[:nq])), J, w[nq:], w_x[nq:]
+
+    def dyn(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D(q), H(q, q̇), B(q)) of D q̈ + H = B u."""
+        return self._fn["hs_dyn"](x)
+
+    def constraint_sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, ∂ν/∂x along the loop) for ∂J/∂H of a phase-constrained loop.
+
+        With R(x, w, H) = b − A w = 0 defining w = (q̈, u), and on the orbit (ν = 0, so
+        ∂w/∂H = 0): ∂(∂q̈/∂x)/∂H_ij = −G[:, i] ρ[j, :], where G = (A⁻¹)[:nq, nq:] (nq×m) and
+        ρ = ∂ν/∂x + N ∂q̈/∂x (nq×n) is the total derivative of ν(x, q̈(x)).
+        """
+        vc = self.mech.constraints
+        nq, m = self.mech.nq, vc.H.shape[0]
+        jet = vc.reference.jet(float(vc.c @ x[:nq]))
+        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
+        lu = scipy.linalg.lu_factor(A, check_finite=False)
+        w = scipy.linalg.lu_solve(lu, b, check_finite=False)
+        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
+        R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
+        qdd_x = scipy.linalg.lu_solve(lu, R_x, check_finite=False)[:nq]
+        G = scipy.linalg.lu_solve(lu, np.eye(nq + m)[:, nq:], check_finite=False)[:nq]
+        N = np.eye(nq) - np.outer(jet[1], vc.c)
+        return G, nu_x + N @ qdd_x
+
+    def plant(self, x: np.ndarray, u: np.ndarray, jacobian: bool = False):
+        """The open-loop flow f(x) + g(x) u at a given input; with ``jacobian`` also
+        ∂/∂x at fixed u (n×n) and g(x) = ∂/∂u (n×m)."""
+        nq = self.mech.nq
+        M, bias, B = self._fn["hs_dyn"](x)
+        if not jacobian:
+            return np.concatenate((x[nq:], np.linalg.solve(M, B @ u - bias)))
+        lu = scipy.linalg.lu_factor(M, check_finite=False)
+        qdd = scipy.linalg.lu_solve(lu, B @ u - bias, check_finite=False)
+        J = np.zeros((self.n, self.n))
+        J[:nq, nq:] = np.eye(nq)
+        J[nq:] = -scipy.linalg.lu_solve(lu, self._fn["hs_dyn_x"](x, qdd, u)[0], check_finite=False)
+        g = np.zeros((self.n, B.shape[1]))
+        g[nq:] = scipy.linalg.lu_solve(lu, B, check_finite=False)
+        return np.concatenate((x[nq:], qdd)), J, g
+
     def control(self, x: np.ndarray) -> np.ndarray:
         """The input u the closed loop applies at x (empty for a passive system)."""
         if self.mech is None:
             return np.zeros(0)
+        if self.mech.constraints is not None:
+            return self._constrained_flow(x, False)[self.mech.nq :]
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
             return np.linalg.solve(A, b)[self.mech.nq :]
@@ -146,8 +259,11 @@ class NumericSystem:
         return np.eye(self.n) - np.outer(F, ds) / rate
 
 
-def numeric(system: HybridSystem) -> NumericSystem:
-    """The (cached) :class:`NumericSystem` of an autonomous ``system``."""
+def numeric(system: HybridSystem | NumericSystem) -> NumericSystem:
+    """The (cached) :class:`NumericSystem` of an autonomous ``system`` (a numeric system,
+    e.g. an observer-augmented loop, is returned as it is)."""
+    if isinstance(system, NumericSystem):
+        return system
     cached = system.__dict__.get("_numeric")
     if cached is None:
         cached = NumericSystem(system)

@@ -42,7 +42,7 @@ class MapValue:
 
 
 def poincare_map(
-    system: HybridSystem,
+    system: HybridSystem | NumericSystem,
     x: np.ndarray,
     *,
     variational: bool = False,
@@ -111,7 +111,7 @@ def tangent_lift(num: NumericSystem, x: np.ndarray) -> np.ndarray:
 
 
 def poincare_jacobian(
-    system: HybridSystem,
+    system: HybridSystem | NumericSystem,
     x_star: np.ndarray,
     *,
     method: Literal["variational", "finite-difference"] = "variational",
@@ -160,7 +160,7 @@ class PeriodicOrbit:
 
 
 def find_periodic_orbit(
-    system: HybridSystem,
+    system: HybridSystem | NumericSystem,
     x_guess: np.ndarray,
     *,
     tol: float = 1e-12,

@@ -86,7 +86,7 @@ def flow_to_guard(
 
 def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
     n = num.n
-    t_max = num.system.max_step_time
+    t_max = num.max_step_time
     try:
         solver_cls = METHODS[method]
     except KeyError:
@@ -99,7 +99,7 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
             raise IntegrationError("non-finite vector field", step=step, t=t, x=y[:n])
         return dy
 
-    breaks = num.system.breaks
+    breaks = num.breaks
     t_end = t0 + t_max
 
     def start(t: float, y: np.ndarray, first_step: float | None = None):
@@ -205,7 +205,7 @@ def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray
 
 
 def simulate(
-    system: HybridSystem,
+    system: HybridSystem | NumericSystem,
     x0: np.ndarray,
     steps: int,
     *,

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import HybridSystemError
-from .mechanics import Mechanics
+from .mechanics import Mechanics, PhaseConstraints
 
 
 def _shape(fn: ca.Function, i: int) -> tuple[int, int]:
@@ -247,6 +247,34 @@ class HybridSystem:
         return self._autonomous(
             ca.Function("f", [x], [ca.vertcat(x[nq:], w[:nq])], ["x"], ["f"]),
             name or f"{self.name} (io-linearized)",
+            mech,
+        )
+
+    def phase_constrained(
+        self, constraints: PhaseConstraints, name: str | None = None
+    ) -> HybridSystem:
+        """The closed loop under input–output linearization of z = H (q − q_d(c·q)) (seed
+        eqs. 6 and 31). The numeric layer assembles the feedback from the robot's compiled
+        dynamics and the constraints' numbers, so changing H, the gains or q_d compiles
+        nothing; f is the same loop built symbolically (exact, for checks and AD)."""
+        if self.mechanics is None:
+            raise HybridSystemError("phase_constrained: the system has no mechanics structure")
+        base = self.mechanics.open_loop
+        mech = base.with_constraints(constraints)
+        nq = mech.nq
+        q = ca.SX.sym("q", nq)
+        outputs = ca.Function("z", [q], [constraints.outputs(q)])
+        symbolic = base.with_outputs(outputs, constraints.k0, constraints.k1)
+        xs = ca.SX.sym("x", self.n)
+        A, b, _ = symbolic.io_linearization(
+            xs[:nq], xs[nq:], ca.SX.sym("qdd", nq), ca.SX.sym("u", self.m)
+        )
+        x = ca.MX.sym("x", self.n)
+        A_mx, b_mx = ca.Function("Ab", [xs], [A, b])(x)
+        w = ca.solve(A_mx, b_mx)
+        return self._autonomous(
+            ca.Function("f", [x], [ca.vertcat(x[nq:], w[:nq])], ["x"], ["f"]),
+            name or f"{self.name} (phase constraints)",
             mech,
         )
 

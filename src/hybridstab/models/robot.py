@@ -71,6 +71,7 @@ class Robot:
         self.u = ca.SX.sym("u", self.m)
         self.x = ca.vertcat(self.q, self.dq)
         self._outputs: dict[str | None, ca.Function] = {}
+        self._systems: dict[str | None, HybridSystem] = {}
 
     # -- extended coordinates ----------------------------------------------------------------
     def _world_axes(self) -> list[int]:
@@ -284,12 +285,20 @@ class Robot:
     def hybrid_system(self, sensors: str | None = None) -> HybridSystem:
         """Σ of seed eq. (1) for this robot: stance flow, impact reset, swing-foot guard.
 
+        Built once per sensor set (the same object each call, so closed loops built on it
+        share its compiled code).
+
         f and g solve D q̈ = B u − H symbolically (exact, for AD by later layers); the
         attached :class:`~hybridstab.hybrid.mechanics.Mechanics` lets the simulator and the
         Poincaré code evaluate the same flow and reset, and their Jacobians, by compiled
         inverse dynamics and LAPACK solves (compiling the symbolic f with its Jacobian took
         230 s for a 9-DOF biped; the mechanical pieces compile in seconds).
         """
+        if sensors not in self._systems:
+            self._systems[sensors] = self._hybrid_system(sensors)
+        return self._systems[sensors]
+
+    def _hybrid_system(self, sensors: str | None) -> HybridSystem:
         st = self._stance
         D, H, B = st["D"], st["H"], st["B"]
         f = ca.vertcat(self.dq, ca.solve(D, -H))

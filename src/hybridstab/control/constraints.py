@@ -1,0 +1,153 @@
+"""The family of state feedbacks u = Γ(x, ξ) of seed §VI-B, on a gait's exact orbit.
+
+Virtual constraints z(x, ξ) = H(ξ)(q − q_d(θ)) (seed eq. 31), θ = c·q, enforced by the
+input–output linearizing feedback of seed eq. (6) with z̈ + k1 ż + k0 z = 0. Here q_d(θ) is
+the exact orbit itself, for all nq coordinates (``gait.orbit_reference``), so the orbit is
+invariant under every H (Assumption 3): on it q = q_d(θ), z = ż = 0 and the feedback
+applies the nominal u*(t) whatever H.
+
+Parameters: ξ = vec(H), stacking the columns of the m×nq matrix H (54 for the humanoid);
+ξ0 is the actuated-coordinate selector, for which z = q_a − q_{a,d}(θ) is the gait's own
+controller.
+
+Limit: the invariance holds to the accuracy of q_d(θ) (its second θ-derivative, ~3e-7 on
+the humanoid); :meth:`NominalOrbit.invariance_error` measures what is left.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ..gait.files import Gait
+from ..gait.orbit import ExactOrbit, PiecewisePolynomial, dense_orbit, orbit_reference
+from ..hybrid import (
+    Breaks,
+    HybridSystem,
+    PeriodicOrbit,
+    PhaseConstraints,
+    find_periodic_orbit,
+    numeric,
+    poincare_map,
+)
+from ..models.robot import Robot
+
+
+class ControlError(ValueError):
+    """A controller that cannot be built or used as asked (one line, says why)."""
+
+
+def selector(robot: Robot) -> np.ndarray:
+    """H0: the m×nq matrix with H0 q = the actuated coordinates (seed §VI-B's ξ0)."""
+    act = [robot.coordinates.index(a) for a in robot.desc.actuated]
+    H = np.zeros((len(act), robot.nq))
+    H[np.arange(len(act)), act] = 1.0
+    return H
+
+
+def vec(H: np.ndarray) -> np.ndarray:
+    """ξ = vec(H): the columns of H stacked (ξ[i + m j] = H[i, j])."""
+    return np.asarray(H, dtype=float).reshape(-1, order="F")
+
+
+def unvec(xi: np.ndarray, m: int) -> np.ndarray:
+    """H from ξ = vec(H) with m rows."""
+    xi = np.asarray(xi, dtype=float)
+    if xi.ndim != 1 or xi.size % m:
+        raise ControlError(f"ξ: expected a vector of m·nq entries (m = {m}), got {xi.shape}")
+    return xi.reshape(m, -1, order="F")
+
+
+@dataclass(frozen=True, eq=False)
+class NominalOrbit:
+    """A gait's exact orbit 𝒪 and q_d(θ) along it: what every controller of the family, and
+    the observer, share. ``x_star`` is the pre-impact fixed point on S, ``x0 = Δ(x*)``."""
+
+    robot: Robot
+    gait: Gait
+    orbit: PeriodicOrbit
+    reference: PiecewisePolynomial
+    c: np.ndarray
+    k0: float
+    k1: float
+    sensors: str | None = None
+
+    @classmethod
+    def from_gait(cls, gait: Gait, sensors: str | None = None) -> NominalOrbit:
+        """The exact orbit of a saved gait (re-converged by Newton shooting from its x*)."""
+        ctrl = gait.controller
+        orbit = find_periodic_orbit(ctrl.system, gait.x_star, tol=1e-10)
+        reference = orbit_reference(ExactOrbit(ctrl, orbit, None, None, None))
+        return cls(gait.robot, gait, orbit, reference, ctrl.c, ctrl.k0, ctrl.k1, sensors)
+
+    @property
+    def x_star(self) -> np.ndarray:
+        return self.orbit.x_star
+
+    @property
+    def period(self) -> float:
+        return self.orbit.period
+
+    @property
+    def m(self) -> int:
+        return self.robot.m
+
+    def closed_loop(self, H: np.ndarray) -> HybridSystem:
+        """Σ_ξ^cl of seed eq. (4) with z = H (q − q_d(θ)); the plant keeps its sensors."""
+        H = np.asarray(H, dtype=float)
+        if H.shape != (self.m, self.robot.nq):
+            raise ControlError(
+                f"H: expected shape ({self.m}, {self.robot.nq}) (m × nq), got {H.shape}"
+            )
+        plant = self.robot.hybrid_system(self.sensors)
+        constraints = PhaseConstraints(self.c, H, self.reference, self.k0, self.k1)
+        loop = plant.phase_constrained(constraints, name=f"{self.robot.desc.name}-vc")
+        breaks = Breaks(np.concatenate((self.c, np.zeros_like(self.c))), self.kinks)
+        return dataclasses.replace(loop, breaks=breaks)
+
+    @property
+    def kinks(self) -> np.ndarray:
+        """θ where the loop's Jacobian jumps: the inner knots of the gait's controller (q_d
+        is C³ at its other knots)."""
+        return self.gait.controller.desired.knots[1:-1]
+
+    @cached_property
+    def dense(self):
+        """One step of the orbit with dense output (DOP853 at 1e-13), t from x0 = Δ(x*)."""
+        return dense_orbit(ExactOrbit(self.gait.controller, self.orbit, None, None, None))
+
+    def samples(self, count: int = 201) -> tuple[np.ndarray, np.ndarray]:
+        """(t, x) at ``count`` equally spaced times along one step of the orbit."""
+        t = np.linspace(0.0, self.period, count)
+        return t, self.dense.sol(t).T
+
+    def check_decoupling(self, H: np.ndarray, count: int = 201, limit: float = 1e8) -> float:
+        """The largest condition number of the decoupling matrix L_g L_f z = H N D⁻¹ B along
+        the orbit; raises :class:`ControlError` (with where) when it is singular or above
+        ``limit``."""
+        num = numeric(self.closed_loop(H))
+        nq = self.robot.nq
+        t, X = self.samples(count)
+        worst = 0.0
+        for ti, x in zip(t, X, strict=True):
+            M, _, B = num.dyn(x)
+            jet = self.reference.jet(float(self.c @ x[:nq]))
+            N = np.eye(nq) - np.outer(jet[1], self.c)
+            decoupling = H @ N @ np.linalg.solve(M, B)
+            cond = float(np.linalg.cond(decoupling))
+            if not np.isfinite(cond) or cond > limit:
+                raise ControlError(
+                    f"H: the decoupling matrix L_g L_f z is singular on the orbit "
+                    f"(condition number {cond:.3g} at t = {ti:.4f} s of {self.period:.4f} s, "
+                    f"θ = {self.c @ x[:nq]:.4f})"
+                )
+            worst = max(worst, cond)
+        return worst
+
+    def invariance_error(self, H: np.ndarray) -> float:
+        """‖P_H(x*) − x*‖: how far the closed loop with H moves the fixed point (0 exactly
+        for an exact q_d; what is left comes from q_d's accuracy)."""
+        return float(np.linalg.norm(poincare_map(self.closed_loop(H), self.x_star).P - self.x_star))

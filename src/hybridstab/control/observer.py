@@ -1,0 +1,175 @@
+"""The full-order observer of seed eq. (3) and the plant-plus-observer closed loop.
+
+    x̂̇ = f(x̂) + g(x̂) u + L(η)(y − ŷ),   u = Γ(x̂, ξ),   x̂⁺ = Δ(x̂⁻) at the plant's impacts,
+
+with y = h(x) the plant's measurements (for the humanoid the 15 IMU angles: yaw, roll and
+pitch of torso, femurs and tibias; no joint angle and no velocity) and the gain
+L(η) = L0/ε. Parameters: η = (vec L0, ε), vec stacking columns (η[k + n l] = L0[k, l]),
+n·ν + 1 = 271 for the humanoid.
+
+:class:`AugmentedLoop` is the 2n-state hybrid system of plant and observer, integrated in
+(x, x̂) coordinates (the observer runs on x̂); seed eqs. (7)–(11) use (x, e) with
+e = x − x̂, and :func:`to_error` maps between the two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..hybrid import Breaks, NumericSystem, numeric
+from .constraints import ControlError, NominalOrbit, selector
+
+
+@dataclass(frozen=True)
+class ObserverGain:
+    """L = L0/ε (n×ν), ε > 0."""
+
+    L0: np.ndarray
+    eps: float
+
+    def __post_init__(self) -> None:
+        L0 = np.asarray(self.L0, dtype=float)
+        if L0.ndim != 2 or not np.all(np.isfinite(L0)):
+            raise ControlError(f"observer gain: L0: expected a finite n×ν matrix, got {L0.shape}")
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise ControlError(f"observer gain: ε: expected a positive number, got {self.eps}")
+        object.__setattr__(self, "L0", L0)
+        object.__setattr__(self, "eps", float(self.eps))
+
+    @property
+    def L(self) -> np.ndarray:
+        return self.L0 / self.eps
+
+    @property
+    def eta(self) -> np.ndarray:
+        """η = (vec L0, ε)."""
+        return np.append(self.L0.reshape(-1, order="F"), self.eps)
+
+    @classmethod
+    def from_eta(cls, eta: np.ndarray, n: int) -> ObserverGain:
+        eta = np.asarray(eta, dtype=float)
+        if eta.ndim != 1 or (eta.size - 1) % n:
+            raise ControlError(f"η: expected n·ν + 1 entries (n = {n}), got {eta.shape}")
+        return cls(eta[:-1].reshape(n, -1, order="F"), float(eta[-1]))
+
+
+def default_gain(
+    nominal: NominalOrbit, omega: float = 4.0, zeta: float = 1.0, eps: float = 1.0
+) -> ObserverGain:
+    """η0: a Luenberger-style gain that treats the configuration as a double integrator seen
+    through the linearized sensors at x*: with C_q = ∂h/∂q(x*) and its pseudo-inverse C⁺,
+    L = [2ζω C⁺; ω² C⁺] would give ë + 2ζω ė + ω² e = 0 for the configuration error if the
+    dynamics were q̈ = v. They are not (gravity, coupling, the impacts), which is what the
+    design of the next stage is for; at the default low ω the gait's unstable zero
+    dynamics are not overcome. L0 = ε L."""
+    num = numeric(nominal.closed_loop(selector(nominal.robot)))
+    nq = nominal.robot.nq
+    _, C = num.output(nominal.x_star)
+    pinv = np.linalg.pinv(C[:, :nq])
+    L = np.vstack((2 * zeta * omega * pinv, omega**2 * pinv))
+    return ObserverGain(eps * L, eps)
+
+
+def to_error(n: int) -> np.ndarray:
+    """T with T (x, x̂) = (x, e), e = x − x̂, for n plant states; T is its own inverse, so a
+    Jacobian A in (x, x̂) is T A T in (x, e)."""
+    eye = np.eye(n)
+    return np.block([[eye, np.zeros((n, n))], [eye, -eye]])
+
+
+class AugmentedLoop(NumericSystem):
+    """Plant and observer (seed eqs. 1 and 3) as one autonomous hybrid system in (x, x̂).
+
+    ===========  =====  ==========================================================
+    state        size   meaning
+    ===========  =====  ==========================================================
+    ``x``        n      the plant's state (q, q̇)
+    ``x̂``       n      the observer's estimate
+    ===========  =====  ==========================================================
+
+    Flow: ẋ = f(x) + g(x) Γ(x̂), x̂̇ = f(x̂) + g(x̂) Γ(x̂) + L (h(x) − h(x̂)). Guard, fall
+    check and impact detection are the plant's (the observer is told of impacts, seed
+    §III); the reset applies Δ to both. Solver steps end where θ(x̂) crosses a knot of
+    q_d (the feedback's kinks).
+    """
+
+    def __init__(self, loop: NumericSystem, gain: ObserverGain) -> None:
+        if loop.mech is None or loop.mech.constraints is None:
+            raise ControlError("observer: the closed loop must use phase constraints")
+        n = loop.n
+        if gain.L0.shape != (n, loop.system.nu):
+            raise ControlError(
+                f"observer gain: L0: expected shape ({n}, {loop.system.nu}) (n × ν), "
+                f"got {gain.L0.shape}"
+            )
+        self.loop = loop
+        self.gain = gain
+        self.L = gain.L
+        self.system = loop.system
+        self.mech = None
+        self.n = 2 * n
+        self.nx = n
+        b = loop.breaks
+        self._breaks = (
+            None if b is None else Breaks(np.concatenate((0 * b.weights, b.weights)), b.values)
+        )
+
+    @property
+    def max_step_time(self) -> float:
+        return self.loop.max_step_time
+
+    @property
+    def breaks(self):
+        return self._breaks
+
+    def F(self, y: np.ndarray) -> np.ndarray:
+        n, loop = self.nx, self.loop
+        x, xh = y[:n], y[n:]
+        w = loop._constrained_flow(xh, False)
+        nq = n // 2
+        u = w[nq:]
+        innovation = loop.output(x)[0] - loop.output(xh)[0]
+        obs = np.concatenate((xh[nq:], w[:nq])) + self.L @ innovation
+        return np.concatenate((loop.plant(x, u), obs))
+
+    def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, loop = self.nx, self.loop
+        x, xh = y[:n], y[n:]
+        Fh, Jh, u, u_x = loop.feedback_jacobian(xh)
+        Fp, Jp, g = loop.plant(x, u, jacobian=True)
+        yx, Cx = loop.output(x)
+        yh, Ch = loop.output(xh)
+        J = np.empty((self.n, self.n))
+        J[:n, :n] = Jp
+        J[:n, n:] = g @ u_x
+        J[n:, :n] = self.L @ Cx
+        J[n:, n:] = Jh - self.L @ Ch
+        return np.concatenate((Fp, Fh + self.L @ (yx - yh))), J
+
+    def Delta(self, y: np.ndarray) -> np.ndarray:
+        n = self.nx
+        return np.concatenate((self.loop.Delta(y[:n]), self.loop.Delta(y[n:])))
+
+    def D(self, y: np.ndarray) -> np.ndarray:
+        n = self.nx
+        D = np.zeros((self.n, self.n))
+        D[:n, :n] = self.loop.D(y[:n])
+        D[n:, n:] = self.loop.D(y[n:])
+        return D
+
+    def s_sigma(self, y: np.ndarray) -> tuple[float, float]:
+        return self.loop.s_sigma(y[: self.nx])
+
+    def s(self, y: np.ndarray) -> float:
+        return self.loop.s(y[: self.nx])
+
+    def ds(self, y: np.ndarray) -> np.ndarray:
+        return np.concatenate((self.loop.ds(y[: self.nx]), np.zeros(self.nx)))
+
+    def fallen(self, y: np.ndarray) -> bool:
+        return self.loop.fallen(y[: self.nx])
+
+    def control(self, y: np.ndarray) -> np.ndarray:
+        return self.loop.control(y[self.nx :])
