@@ -2,7 +2,9 @@
 
 * ``hybridstab orbit MODEL [--set NAME=VALUE ...] [--json]`` — passive period-one orbits;
 * ``hybridstab model list | show NAME [--json] | export-urdf NAME FILE`` — shipped models;
-* ``hybridstab gait MODEL --out DIR [--speed V] [--intervals N] [--seed S]`` — gait design.
+* ``hybridstab gait MODEL --out DIR [--speed V] [--intervals N] [--seed S]`` — gait design;
+* ``hybridstab analyze DIR [--json] [--no-fd] [--no-sensitivities]`` — A11, A22, the
+  augmented Poincaré Jacobian and the separation check for a gait folder.
 
 Errors are one line on stderr: exit status 2 for bad usage or input (unknown model or
 parameter, malformed value), 1 when a computation fails (no periodic orbit found, fall).
@@ -205,6 +207,89 @@ def gait(
         for key, value in figures.items():
             click.echo(f"{key:30} {value:.6g}")
     click.echo(f"wrote {out / 'gait.json'} and {out / 'gait.npz'}", err=True)
+
+
+@cli.command()
+@click.argument("folder", type=click.Path(path_type=Path))
+@click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
+@click.option(
+    "--fd/--no-fd",
+    default=True,
+    show_default=True,
+    help="Check A by central differences of the nonlinear augmented map.",
+)
+@click.option(
+    "--sensitivities/--no-sensitivities",
+    default=True,
+    show_default=True,
+    help="Compute the exact sensitivities ∂A11/∂ξ and ∂A22/∂η.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print analysis.json to stdout.")
+def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
+            as_json: bool) -> None:  # fmt: skip
+    """Linearize the observer-based loop of the gait in FOLDER (seed §IV) at ξ0 (H = the
+    actuated-coordinate selector) and the default observer η0; write FOLDER/analysis.json
+    and FOLDER/analysis.npz."""
+    from .control import NominalOrbit, default_gain, selector
+    from .design.analysis import analyze as run_analysis
+    from .gait.files import GaitFileError, atomic_write, load_gait
+    from .models.description import DescriptionError
+
+    try:
+        gait_ = load_gait(folder)
+        if sensors is not None and sensors not in gait_.robot.sensor_sets:
+            raise InputError(
+                f"--sensors {sensors!r}: {gait_.robot.desc.name} has "
+                f"{', '.join(gait_.robot.sensor_sets) or 'no sensor sets'}"
+            )
+    except (GaitFileError, DescriptionError) as exc:
+        raise InputError(str(exc)) from None
+    if not gait_.robot.sensor_sets:
+        raise InputError(f"analyze: {gait_.robot.desc.name} has no sensors for an observer")
+    start = time.perf_counter()
+
+    def progress(message: str) -> None:
+        click.echo(f"[{time.perf_counter() - start:6.1f} s] {message} ...", err=True)
+
+    progress("exact orbit (Newton shooting from the saved x*)")
+    nominal = NominalOrbit.from_gait(gait_, sensors)
+    H0 = selector(gait_.robot)
+    summary, arrays = run_analysis(
+        nominal, H0, default_gain(nominal), fd=fd, sensitivities=sensitivities,
+        progress=progress,
+    )  # fmt: skip
+    summary["timings"]["total"] = time.perf_counter() - start
+    summary["gait"] = str(folder)
+
+    def write_npz(name: str) -> None:
+        with open(name, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    atomic_write(folder / "analysis.npz", write_npz)
+    atomic_write(
+        folder / "analysis.json",
+        lambda name: Path(name).write_text(json.dumps(summary, indent=2) + "\n"),
+    )
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        for key in ("A11", "A22", "A"):
+            block = summary[key]
+            ev = ", ".join(_complex(re, im) for re, im in block["dominant_eigenvalues"])
+            click.echo(
+                f"{key:4} {block['shape'][0]}×{block['shape'][1]}  ρ = "
+                f"{block['spectral_radius']:.6g}  dominant: {ev}"
+            )
+        click.echo(f"A21_relative_norm {summary['A21_relative_norm']:.2e}")
+        click.echo(f"eig_union_error   {summary['eig_union_error']:.2e}")
+        if "fd_check" in summary:
+            click.echo(f"fd_check          {summary['fd_check']['relative_error']:.2e}")
+        click.echo(f"total             {summary['timings']['total']:.1f} s")
+    click.echo(f"wrote {folder / 'analysis.json'} and {folder / 'analysis.npz'}", err=True)
+
+
+def _complex(re: float, im: float) -> str:
+    return f"{re:.4f}" if im == 0 else f"{re:.4f}{'+' if im > 0 else '−'}{abs(im):.4f}i"
 
 
 @cli.group()

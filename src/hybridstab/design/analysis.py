@@ -74,9 +74,13 @@ def augmented_jacobian(
     H: np.ndarray,
     gain: ObserverGain,
     method: str = "variational",
-    h: float = 1e-6,
+    h: tuple[float, float] = (1e-6, 1e-7),
 ) -> AugmentedJacobian:
-    """A(ξ, η) on the nonlinear augmented loop (see the module docstring)."""
+    """A(ξ, η) on the nonlinear augmented loop (see the module docstring).
+
+    Finite differences step ``h[0]`` in x and ``h[1]`` in e: the error dynamics are the
+    more nonlinear (on RABBIT with the default observer, the central-difference error of the
+    e-columns fell like h², 5.7e-3 → 5.8e-5 → 5.8e-7 relative for h = 1e-5, 1e-6, 1e-7)."""
     loop = augmented_loop(nominal, H, gain)
     n = loop.nx
     x_star = nominal.x_star
@@ -91,9 +95,119 @@ def augmented_jacobian(
         y_xe = T @ y_star
         A = np.empty((2 * n - 1, 2 * n - 1))
         for i, v in enumerate(lift.T):
-            plus = T @ poincare_map(loop, T @ (y_xe + h * v)).P
-            minus = T @ poincare_map(loop, T @ (y_xe - h * v)).P
-            A[:, i] = lift.T @ (plus - minus) / (2 * h)
+            step = h[0] if i < n - 1 else h[1]
+            plus = T @ poincare_map(loop, T @ (y_xe + step * v)).P
+            minus = T @ poincare_map(loop, T @ (y_xe - step * v)).P
+            A[:, i] = lift.T @ (plus - minus) / (2 * step)
     else:
         raise ValueError(f"method: expected 'variational' or 'finite-difference', got {method!r}")
     return AugmentedJacobian(A, n, method, time.perf_counter() - start)
+
+
+def eig_summary(A: np.ndarray, count: int = 4) -> dict:
+    """shape, spectral radius and the ``count`` largest-modulus eigenvalues as [re, im]."""
+    ev = np.linalg.eigvals(A)
+    ev = ev[np.argsort(-np.abs(ev), kind="stable")]
+    return {
+        "shape": list(A.shape),
+        "spectral_radius": float(np.abs(ev[0])),
+        "dominant_eigenvalues": [[float(v.real), float(v.imag)] for v in ev[:count]],
+    }
+
+
+def numerical_rank(stack: np.ndarray, A: np.ndarray, rtol: float = 1e-8) -> int:
+    """Rank of the sensitivity stack (p matrices, flattened) counting singular values above
+    ``rtol`` · ‖A‖₂: how many independent directions the parameters move A in."""
+    sv = np.linalg.svd(stack.reshape(len(stack), -1), compute_uv=False)
+    return int(np.sum(sv > rtol * np.linalg.norm(A, 2)))
+
+
+def relative_error(A: np.ndarray, reference: np.ndarray) -> float:
+    """‖A − reference‖₂ / ‖reference‖₂."""
+    return float(np.linalg.norm(A - reference, 2) / np.linalg.norm(reference, 2))
+
+
+def analyze(
+    nominal: NominalOrbit,
+    H: np.ndarray,
+    gain: ObserverGain,
+    *,
+    fd: bool = True,
+    sensitivities: bool = True,
+    progress=lambda message: None,
+) -> tuple[dict, dict[str, np.ndarray]]:
+    """Everything ``hybridstab analyze`` reports for one (ξ, η): a JSON-able summary and the
+    arrays (A11, A22, the restricted A and, with ``sensitivities``, dA11 and dA22)."""
+    from .sensitivity import OrbitLinearization
+
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    progress("decoupling matrix along the orbit")
+    decoupling = nominal.check_decoupling(H)
+    invariance = nominal.invariance_error(H)
+    timings["checks"] = time.perf_counter() - start
+
+    lin = OrbitLinearization(nominal)
+    progress("A11 along the orbit" + (" and its sensitivities" if sensitivities else ""))
+    ctrl = lin.controller(H, sensitivities=sensitivities)
+    progress("A22 along the orbit" + (" and its sensitivities" if sensitivities else ""))
+    obs = lin.observer(gain, sensitivities=sensitivities)
+    timings["controller"] = sum(ctrl.timings.values())
+    timings["observer"] = sum(obs.timings.values())
+
+    progress("augmented Poincaré map: variational equation (2n states)")
+    aug = augmented_jacobian(nominal, H, gain)
+    timings["augmented_variational"] = aug.seconds
+    summary = {
+        "format": "hybridstab-analysis/1",
+        "model": nominal.robot.desc.name,
+        "x_star_residual": nominal.orbit.residual,
+        "controller": {
+            "parameters": int(H.size),
+            "xi": H.reshape(-1, order="F").tolist(),
+            "k0": nominal.k0,
+            "k1": nominal.k1,
+            "decoupling_condition_max": decoupling,
+            "invariance_error": invariance,
+        },
+        "observer": {
+            "parameters": int(gain.eta.size),
+            "sensors": nominal.sensors or nominal.robot.sensor_sets[0],
+            "measurements": int(gain.L0.shape[1]),
+            "eps": gain.eps,
+        },
+        "A11": eig_summary(ctrl.A11),
+        "A22": eig_summary(obs.A22),
+        "A": eig_summary(aug.A),
+        "A21_relative_norm": aug.A21_relative_norm,
+        "eig_union_error": aug.eig_union_error,
+        "along_orbit_vs_augmented": {
+            "A11": relative_error(ctrl.A11, aug.A11),
+            "A22": relative_error(obs.A22, aug.A22),
+        },
+    }
+    arrays = {"A11": ctrl.A11, "A22": obs.A22, "A": aug.A}
+    if sensitivities:
+        m = nominal.m
+        summary["sensitivities"] = {
+            "controller": {
+                "count": int(ctrl.dA11.shape[0]),
+                "rank": numerical_rank(ctrl.dA11, ctrl.A11),
+                "seconds": ctrl.timings,
+            },
+            "observer": {"count": int(obs.dA22.shape[0]), "seconds": obs.timings},
+            "note": f"ξ = vec H ({m} rows, columns stacked); η = (vec L0, ε)",
+        }
+        arrays |= {"dA11": ctrl.dA11, "dA22": obs.dA22}
+    if fd:
+        progress("augmented Poincaré map: central differences of the nonlinear map")
+        fdj = augmented_jacobian(nominal, H, gain, method="finite-difference")
+        timings["augmented_finite_difference"] = fdj.seconds
+        summary["fd_check"] = {
+            "relative_error": relative_error(fdj.A, aug.A),
+            "max_entry_error_relative": float(np.abs(fdj.A - aug.A).max() / np.abs(aug.A).max()),
+            "A21_relative_norm_fd": fdj.A21_relative_norm,
+            "steps": {"x": 1e-6, "e": 1e-7},
+        }
+    summary["timings"] = timings
+    return summary, arrays

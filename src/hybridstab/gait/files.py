@@ -48,7 +48,8 @@ class GaitFileError(ValueError):
     """A gait folder is missing, incomplete or malformed; the message names file and field."""
 
 
-def _atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp_name)`` and move the file into ``path`` in one step (no torn files)."""
     name = str(path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
     # Mode 0o666 under the umask, as a plain open() would (mkstemp's would be 0600).
     os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
@@ -110,8 +111,8 @@ def save_gait(
         with open(name, "wb") as fh:
             np.savez(fh, **arrays)
 
-    _atomic_write(folder / "gait.npz", write_npz)
-    _atomic_write(
+    atomic_write(folder / "gait.npz", write_npz)
+    atomic_write(
         folder / "gait.json",
         lambda name: Path(name).write_text(json.dumps(meta, indent=2) + "\n"),
     )

@@ -1,0 +1,125 @@
+"""Virtual constraints H(ξ)(q − q_d(θ)) on a gait's exact orbit, and the observer loop."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hybridstab.control import (
+    AugmentedLoop,
+    ControlError,
+    NominalOrbit,
+    ObserverGain,
+    default_gain,
+    selector,
+    to_error,
+    unvec,
+    vec,
+)
+from hybridstab.gait.files import reference_gait
+from hybridstab.hybrid import numeric
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return NominalOrbit.from_gait(reference_gait("rabbit"))
+
+
+def perturbed_H(nominal, seed=0, size=0.2):
+    rng = np.random.default_rng(seed)
+    H0 = selector(nominal.robot)
+    return H0 + size * rng.normal(size=H0.shape)
+
+
+def test_numeric_feedback_matches_the_symbolic_loop(nominal):
+    loop = nominal.closed_loop(perturbed_H(nominal))
+    num = numeric(loop)
+    rng = np.random.default_rng(1)
+    _, X = nominal.samples(7)
+    for x in X:
+        x = x + 1e-3 * rng.normal(size=x.size)
+        F, J = num.FJ(x)
+        np.testing.assert_allclose(F, np.array(loop.f(x)).ravel(), rtol=1e-10, atol=1e-10)
+        h = 1e-6
+        fd = np.column_stack(
+            [(num.F(x + h * e) - num.F(x - h * e)) / (2 * h) for e in np.eye(x.size)]
+        )
+        assert np.abs(fd - J).max() <= 1e-6 * np.abs(J).max()
+
+
+def test_the_orbit_is_invariant_under_every_H(nominal):
+    """Assumption 3: on the orbit the feedback applies u*(t) whatever H."""
+    H = perturbed_H(nominal, seed=2)
+    assert nominal.invariance_error(H) < 1e-8
+    base, other = numeric(nominal.closed_loop(selector(nominal.robot))), numeric(
+        nominal.closed_loop(H)
+    )
+    _, X = nominal.samples(11)
+    for x in X:
+        np.testing.assert_allclose(other.control(x), base.control(x), atol=1e-7)
+
+
+def test_a_singular_decoupling_matrix_is_reported_with_where(nominal):
+    H = selector(nominal.robot)
+    H[1] = H[0]
+    with pytest.raises(ControlError, match=r"singular on the orbit .* at t = "):
+        nominal.check_decoupling(H, count=5)
+    assert nominal.check_decoupling(selector(nominal.robot), count=5) < 1e3
+
+
+def test_bad_shapes_are_one_line_errors(nominal):
+    with pytest.raises(ControlError, match=r"H: expected shape \(4, 5\)"):
+        nominal.closed_loop(np.eye(3))
+    with pytest.raises(ControlError, match="ε: expected a positive number"):
+        ObserverGain(np.zeros((10, 5)), 0.0)
+    loop = numeric(nominal.closed_loop(selector(nominal.robot)))
+    with pytest.raises(ControlError, match=r"L0: expected shape \(10, 5\)"):
+        AugmentedLoop(loop, ObserverGain(np.zeros((10, 4)), 1.0))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 6), st.integers(0, 2**31))
+def test_parameter_vectors_round_trip(m, nq, seed):
+    rng = np.random.default_rng(seed)
+    H = rng.normal(size=(m, nq))
+    xi = vec(H)
+    assert xi[1 % m + m * (1 % nq)] == H[1 % m, 1 % nq]
+    np.testing.assert_array_equal(unvec(xi, m), H)
+    gain = ObserverGain(rng.normal(size=(2 * nq, m)), float(rng.uniform(0.1, 2)))
+    back = ObserverGain.from_eta(gain.eta, 2 * nq)
+    np.testing.assert_array_equal(back.L0, gain.L0)
+    assert back.eps == gain.eps
+
+
+@pytest.fixture(scope="module")
+def augmented(nominal):
+    loop = numeric(nominal.closed_loop(selector(nominal.robot)))
+    return AugmentedLoop(loop, default_gain(nominal))
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31))
+def test_zero_estimation_error_stays_zero(nominal, augmented, seed):
+    """Lemma 1: v(x, 0) = 0, so with x̂ = x both halves move alike (to rounding: the plant
+    and the observer solve different linear systems); and the Jacobian."""
+    rng = np.random.default_rng(seed)
+    _, X = nominal.samples(9)
+    x = X[rng.integers(len(X))] + 1e-3 * rng.normal(size=X.shape[1])
+    n = x.size
+    F = augmented.F(np.concatenate((x, x)))
+    np.testing.assert_allclose(F[:n], F[n:], rtol=1e-12, atol=1e-11)
+    y = np.concatenate((x, x + 1e-3 * rng.normal(size=n)))
+    F, J = augmented.FJ(y)
+    np.testing.assert_allclose(F, augmented.F(y), rtol=1e-12, atol=1e-12)
+    h = 1e-6
+    fd = np.column_stack(
+        [(augmented.F(y + h * e) - augmented.F(y - h * e)) / (2 * h) for e in np.eye(2 * n)]
+    )
+    assert np.abs(fd - J).max() <= 1e-6 * np.abs(J).max()
+
+
+def test_error_coordinates_are_an_involution():
+    T = to_error(3)
+    np.testing.assert_array_equal(T @ T, np.eye(6))
+    xa = np.arange(6.0)
+    np.testing.assert_array_equal((T @ xa)[3:], xa[:3] - xa[3:])
