@@ -51,8 +51,9 @@ def test_the_orbit_is_invariant_under_every_H(nominal):
     """Assumption 3: on the orbit the feedback applies u*(t) whatever H."""
     H = perturbed_H(nominal, seed=2)
     assert nominal.invariance_error(H) < 1e-8
-    base, other = numeric(nominal.closed_loop(selector(nominal.robot))), numeric(
-        nominal.closed_loop(H)
+    base, other = (
+        numeric(nominal.closed_loop(selector(nominal.robot))),
+        numeric(nominal.closed_loop(H)),
     )
     _, X = nominal.samples(11)
     for x in X:
