@@ -1,0 +1,109 @@
+"""Benchmark: all sensitivities ∂A11/∂ξ and ∂A22/∂η, exact method vs central differences.
+
+Run: ``python bench/sensitivities.py [--model humanoid3d] [--sample 6] [--all]``.
+
+Both methods run on the same orbit, in the same process, at the same integration
+tolerance (1e-10):
+
+* exact: one forward pass (Φ), one adjoint pass (Ψ) and Gauss–Legendre quadrature per
+  block (``OrbitLinearization.controller`` / ``.observer``), all 54 + 271 parameters;
+* central differences of Φ (IJRR'16 Theorem 2): two passes per parameter, relative step
+  1e-4. Timed on ``--sample`` parameters per block spread over ξ and η (the cost per
+  parameter does not depend on which), scaled to all of them; ``--all`` times every one.
+
+Accuracy of each, on the sampled parameters, against an independent reference:
+Richardson-extrapolated central differences (steps 3e-3 and 6e-3) at tolerance 1e-12.
+Prints a table and one JSON line with ``speedup`` (total central-difference time over
+exact time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from hybridstab.control import NominalOrbit, default_gain, selector, vec
+from hybridstab.design import OrbitLinearization
+from hybridstab.gait.files import reference_gait
+
+
+def error(values: np.ndarray, reference: np.ndarray) -> float:
+    """Worst relative error over the sampled parameters (max entry / max reference entry)."""
+    return max(
+        float(np.abs(v - r).max() / np.abs(r).max()) for v, r in zip(values, reference, strict=True)
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="humanoid3d")
+    parser.add_argument("--sample", type=int, default=6)
+    parser.add_argument("--all", action="store_true")
+    args = parser.parse_args()
+
+    nominal = NominalOrbit.from_gait(reference_gait(args.model))
+    lin = OrbitLinearization(nominal, tol=1e-10)
+    H0, gain = selector(nominal.robot), default_gain(nominal)
+    xi, eta = vec(H0), gain.eta
+    lin.controller(H0, sensitivities=False)  # warm up: compile and cache
+
+    t0 = time.perf_counter()
+    ctrl = lin.controller(H0)
+    t_ctrl = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    obs = lin.observer(gain)
+    t_obs = time.perf_counter() - t0
+
+    # ξ entries that move A11 at H0 (unactuated columns; the actuated ones vanish there).
+    act = [nominal.robot.coordinates.index(a) for a in nominal.robot.desc.actuated]
+    live = [r for r in range(xi.size) if r // nominal.m not in act]
+    rows = []
+    fine = OrbitLinearization(nominal, tol=1e-12)
+    for kind, params, stack, t_exact, pool in (
+        ("controller", xi, ctrl.dA11, t_ctrl, live),
+        ("observer", eta, obs.dA22, t_obs, list(range(eta.size))),
+    ):
+        pool = (
+            pool
+            if args.all
+            else list(np.array(pool)[np.linspace(0, len(pool) - 1, args.sample).astype(int)])
+        )
+        t0 = time.perf_counter()
+        cd = lin.central_differences(kind, params, pool, step=1e-4, richardson=False)
+        t_cd = (time.perf_counter() - t0) / len(pool) * params.size
+        ref = fine.central_differences(kind, params, pool)
+        rows.append(
+            {
+                "block": kind,
+                "parameters": int(params.size),
+                "exact_seconds": t_exact,
+                "central_differences_seconds": t_cd,
+                "timed_parameters": len(pool),
+                "exact_error": error(stack[pool], ref),
+                "central_differences_error": error(cd, ref),
+            }
+        )
+    total_exact = sum(r["exact_seconds"] for r in rows)
+    total_cd = sum(r["central_differences_seconds"] for r in rows)
+    head = ("block", "params", "exact", "cent.diff", "ratio", "err exact", "err CD")
+    widths = (-11, 6, 9, 10, 7, 10, 9)
+    print(
+        " ".join(f"{h:<{-w}}" if w < 0 else f"{h:>{w}}" for h, w in zip(head, widths, strict=True))
+    )
+    for r in rows:
+        print(
+            f"{r['block']:11} {r['parameters']:6d} {r['exact_seconds']:8.1f}s "
+            f"{r['central_differences_seconds']:9.1f}s "
+            f"{r['central_differences_seconds'] / r['exact_seconds']:7.1f} "
+            f"{r['exact_error']:10.1e} {r['central_differences_error']:9.1e}"
+        )
+    ratio = total_cd / total_exact
+    print(f"{'all':11} {xi.size + eta.size:6d} {total_exact:8.1f}s {total_cd:9.1f}s {ratio:7.1f}")
+    print(json.dumps({"model": args.model, "speedup": ratio, "blocks": rows}))
+
+
+if __name__ == "__main__":
+    main()
