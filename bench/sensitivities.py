@@ -10,6 +10,8 @@ tolerance (1e-10):
 * central differences of Φ (IJRR'16 Theorem 2): two passes per parameter, relative step
   1e-4. Timed on ``--sample`` parameters per block spread over ξ and η (the cost per
   parameter does not depend on which), scaled to all of them; ``--all`` times every one.
+  (At ξ0 most controller sensitivities vanish identically: H0 ν = 0 and c·ν = 0 leave only
+  the torso yaw and roll columns of H; errors are relative to the block's largest entry.)
 
 Accuracy of each, on the sampled parameters, against an independent reference:
 Richardson-extrapolated central differences (steps 3e-3 and 6e-3) at tolerance 1e-12.
@@ -31,10 +33,9 @@ from hybridstab.gait.files import reference_gait
 
 
 def error(values: np.ndarray, reference: np.ndarray) -> float:
-    """Worst relative error over the sampled parameters (max entry / max reference entry)."""
-    return max(
-        float(np.abs(v - r).max() / np.abs(r).max()) for v, r in zip(values, reference, strict=True)
-    )
+    """Worst entry error over the sampled parameters, relative to the largest reference
+    entry (some sensitivities vanish identically, e.g. ξ in actuated columns at H0)."""
+    return float(np.abs(values - reference).max() / np.abs(reference).max())
 
 
 def main() -> None:
@@ -57,20 +58,16 @@ def main() -> None:
     obs = lin.observer(gain)
     t_obs = time.perf_counter() - t0
 
-    # ξ entries that move A11 at H0 (unactuated columns; the actuated ones vanish there).
-    act = [nominal.robot.coordinates.index(a) for a in nominal.robot.desc.actuated]
-    live = [r for r in range(xi.size) if r // nominal.m not in act]
     rows = []
     fine = OrbitLinearization(nominal, tol=1e-12)
-    for kind, params, stack, t_exact, pool in (
-        ("controller", xi, ctrl.dA11, t_ctrl, live),
-        ("observer", eta, obs.dA22, t_obs, list(range(eta.size))),
+    for kind, params, stack, t_exact in (
+        ("controller", xi, ctrl.dA11, t_ctrl),
+        ("observer", eta, obs.dA22, t_obs),
     ):
-        pool = (
-            pool
-            if args.all
-            else list(np.array(pool)[np.linspace(0, len(pool) - 1, args.sample).astype(int)])
-        )
+        count = params.size if args.all else args.sample
+        # Spread over the parameters, always including the first (a torso-yaw column of H,
+        # which moves A11) and the last (ε for the observer).
+        pool = sorted(set(np.linspace(0, params.size - 1, count).astype(int).tolist()))
         t0 = time.perf_counter()
         cd = lin.central_differences(kind, params, pool, step=1e-4, richardson=False)
         t_cd = (time.perf_counter() - t0) / len(pool) * params.size
