@@ -4,7 +4,9 @@
 * ``hybridstab model list | show NAME [--json] | export-urdf NAME FILE`` — shipped models;
 * ``hybridstab gait MODEL --out DIR [--speed V] [--intervals N] [--seed S]`` — gait design;
 * ``hybridstab analyze DIR [--json] [--no-fd] [--no-sensitivities]`` — A11, A22, the
-  augmented Poincaré Jacobian and the separation check for a gait folder.
+  augmented Poincaré Jacobian and the separation check for a gait folder;
+* ``hybridstab design DIR [--no-controller] [--no-observer] [--resume]`` — the iterative
+  BMI design of the controller ξ and the observer η (seed §V–VI).
 
 Errors are one line on stderr: exit status 2 for bad usage or input (unknown model or
 parameter, malformed value), 1 when a computation fails (no periodic orbit found, fall).
@@ -286,6 +288,57 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
             click.echo(f"fd_check          {summary['fd_check']['relative_error']:.2e}")
         click.echo(f"total             {summary['timings']['total']:.1f} s")
     click.echo(f"wrote {folder / 'analysis.json'} and {folder / 'analysis.npz'}", err=True)
+
+
+@cli.command()
+@click.argument("folder", type=click.Path(path_type=Path))
+@click.option("--controller/--no-controller", default=True, show_default=True)
+@click.option("--observer/--no-observer", default=True, show_default=True)
+@click.option("--method", type=click.Choice(["bmi"]), default="bmi", show_default=True)
+@click.option("--resume", is_flag=True, help="Continue from FOLDER/design.json.")
+@click.option("--max-iter", type=int, default=None, help="Iteration cap per design.")
+@click.option(
+    "--omega",
+    type=float,
+    default=20.0,
+    show_default=True,
+    help="ω of the initial observer gain η0 (see control.default_gain).",
+)
+@click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
+def design(folder: Path, controller: bool, observer: bool, method: str, resume: bool,
+           max_iter: int | None, omega: float, sensors: str | None) -> None:  # fmt: skip
+    """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
+    FOLDER by the iterative BMI algorithm; checkpoint FOLDER/design.json and design.npz
+    after every iteration."""
+    from .design.runs import DesignRun
+
+    run = DesignRun.open(folder, sensors=sensors, resume=resume, omega=omega)
+
+    def show(part: str, it) -> None:
+        flag = "accepted" if it.accepted else "rejected"
+        cert = "" if it.certificate_min_eig is None else f" cert {it.certificate_min_eig:.1e}"
+        click.echo(
+            f"{part:10} {it.index:3d}  ρ {it.rho:<11.6g} trial {it.rho_trial:<11.6g} "
+            f"predicted {it.rho_predicted:<11.6g} |Δc| {it.step_norm:.3f} r {it.radius:.3f} "
+            f"{flag}{cert}  {sum(it.seconds.values()):.1f} s {it.note[:60]}",
+            err=True,
+        )
+
+    parts = [p for p, on in (("controller", controller), ("observer", observer)) if on]
+    if not parts:
+        raise InputError("design: nothing to do (--no-controller and --no-observer)")
+    for part in parts:
+        result = run.design(part, max_iter=max_iter, progress=lambda it, p=part: show(p, it))
+        click.echo(
+            f"{part:10} ρ {result['rho_initial']:.6g} → {result['rho_final']:.6g} in "
+            f"{len(result['iterations'])} iterations ({result['finished']})"
+        )
+    sep = run.separation_check()
+    click.echo(
+        f"separation at the final (ξ, η): ‖A21‖/‖A‖ = {sep['A21_relative_norm']:.1e}, "
+        f"eig error {sep['eig_union_error']:.1e}"
+    )
+    click.echo(f"wrote {folder / 'design.json'} and {folder / 'design.npz'}", err=True)
 
 
 def _complex(re: float, im: float) -> str:

@@ -1,0 +1,289 @@
+"""The iterative BMI algorithm of seed §V, with open-source convex solvers.
+
+At iteration ℓ, with A = A(p^ℓ) and its sensitivities ∂A/∂p_r (``sensitivity``), the
+Taylor model Â(Δp) = A + Σ_r Δp_r ∂A/∂p_r replaces A in the stability NMI (27)
+
+    I(Â, W, γ) = [[W, Â W], [⋆, (1 − γ) W]] ≻ 0,
+
+and the BMI (28)–(30), min −wγ + δ with ‖Δp‖² ≤ δ, is solved locally by fixing W: with
+W = R Rᵀ the congruence diag(R⁻¹, R⁻¹) turns (27) into [[I, R⁻¹ÂR], [⋆, (1 − γ)I]] ≻ 0,
+an LMI in (Δp, γ) that is well scaled whatever cond(W) (the direct form failed with SCS
+and Clarabel in a prototype, cond(A22) ≈ 1e20). W is the Lyapunov matrix of the current
+A for a decay rate β slightly above ρ(A): (A/β) W (A/β)ᵀ − W = −I, so ‖R⁻¹AR‖₂ < β and the
+LMI is feasible at Δp = 0 with 1 − γ close to ρ². Then:
+
+* steps live in a scaled, reduced coordinate Δp = S B Δc: S scales the parameters so that
+  ‖Δc‖ means something (ε enters L as 1/ε and is moved through log ε), and B is an
+  orthonormal basis of the directions the sensitivities actually move A in (for the
+  controller the 54 entries of H move A11 in only 12 directions on the humanoid: S H for
+  any invertible S, and H + a cᵀ, give the same loop); the trust region ‖Δc‖ ≤ r bounds
+  the step;
+* w = w0/ρ(A)², so the trade-off between γ and ‖Δc‖² follows the spectral radius down
+  (a fixed w stalled near ρ ≈ 0.01 in a prototype);
+* every step is checked on the TRUE A(p + Δp) from the nonlinear model: accepted only if
+  the spectral radius falls (and ``admissible(p)`` holds, e.g. the decoupling matrix stays
+  well conditioned), the trust region growing when the Taylor model predicted the fall
+  well and shrinking on rejection;
+* every accepted step is certified: the block matrix of (27) with the Lyapunov W of the
+  new A (at β = 1 once ρ < 1) is positive definite, checked by its smallest eigenvalue.
+
+:func:`bmi_design` checkpoints its full state after every iteration through
+``checkpoint(state)``; passing that state back as ``resume`` continues to the same result.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+
+
+@dataclass
+class Iteration:
+    """One iteration of the algorithm (times in seconds)."""
+
+    index: int
+    rho: float
+    rho_predicted: float
+    rho_trial: float
+    accepted: bool
+    step_norm: float
+    radius: float
+    gamma: float
+    weight: float
+    solver_status: str
+    dominant: list
+    certificate_min_eig: float | None
+    seconds: dict = field(default_factory=dict)
+    note: str = ""
+
+
+@dataclass
+class DesignState:
+    """Everything needed to continue a design (JSON-able but for the arrays)."""
+
+    p: np.ndarray
+    rho: float
+    radius: float
+    iterations: list = field(default_factory=list)
+    finished: str = ""
+    rho_initial: float = float("nan")
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.rho_initial):
+            self.rho_initial = self.rho
+
+    def to_json(self) -> dict:
+        return {
+            "p": self.p.tolist(),
+            "rho": self.rho,
+            "rho_initial": self.rho_initial,
+            "radius": self.radius,
+            "iterations": [asdict(i) if isinstance(i, Iteration) else i for i in self.iterations],
+            "finished": self.finished,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict) -> DesignState:
+        return cls(
+            np.array(data["p"], dtype=float),
+            float(data["rho"]),
+            float(data["radius"]),
+            list(data["iterations"]),
+            data.get("finished", ""),
+            float(data.get("rho_initial", data["rho"])),
+        )
+
+
+#: SDP solves per iteration, alternating W and Δc on the Taylor model.
+INNER_ITERATIONS = 6
+
+
+def spectral_radius(A: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def lyapunov_factor(A: np.ndarray, beta: float) -> np.ndarray:
+    """R with W = R Rᵀ solving (A/β) W (A/β)ᵀ − W = −I (needs ρ(A) < β)."""
+    W = scipy.linalg.solve_discrete_lyapunov(A / beta, np.eye(len(A)))
+    W = (W + W.T) / 2
+    return np.linalg.cholesky(W / np.linalg.norm(W, 2))
+
+
+def certificate(A: np.ndarray) -> float | None:
+    """Lyapunov certificate of ρ(A) < 1: the smallest eigenvalue of I(A, W, γ) (seed eq. 27)
+    in its congruent form [[I, R⁻¹AR], [⋆, (1 − γ)I]], with W = R Rᵀ the Lyapunov matrix
+    of A at β = (1 + ρ)/2 and 1 − γ = β². Positive certifies V = xᵀW⁻¹x decreasing by the
+    factor β² per step; None when ρ(A) ≥ 1."""
+    rho = spectral_radius(A)
+    if rho >= 1:
+        return None
+    beta = (1 + rho) / 2
+    R = lyapunov_factor(A, beta)
+    M = np.linalg.solve(R, A @ R)
+    n = len(A)
+    block = np.block([[np.eye(n), M], [M.T, beta**2 * np.eye(n)]])
+    return float(np.linalg.eigvalsh(block).min())
+
+
+def reduced_basis(dA: np.ndarray, scale: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
+    """Orthonormal B (P×r) spanning the scaled parameter directions that move A."""
+    M = (dA * scale[:, None, None]).reshape(len(dA), -1)
+    _, s, Vt = np.linalg.svd(M.T, full_matrices=False)
+    keep = s > rtol * s[0]
+    return Vt[keep].T
+
+
+def bmi_step(
+    A: np.ndarray,
+    dA: np.ndarray,
+    radius: float,
+    weight: float,
+    metric: np.ndarray | None = None,
+    solver: str = "CLARABEL",
+) -> tuple[np.ndarray, float, str, float]:
+    """One convex subproblem with W fixed to the Lyapunov matrix of ``metric`` (default A)
+    at β = 1.02 ρ(metric): Δc, γ, solver status and the solver's time."""
+    metric = A if metric is None else metric
+    R = lyapunov_factor(metric, 1.02 * spectral_radius(metric))
+    k, r = len(A), len(dA)
+    Rinv = np.linalg.inv(R)
+    M0 = Rinv @ A @ R
+    Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, k * k)
+    dc = cp.Variable(r)
+    gamma = cp.Variable()
+    delta = cp.Variable()
+    M = M0 + cp.reshape(Mk.T @ dc, (k, k), order="C")
+    lmi = cp.bmat([[np.eye(k), M], [M.T, (1 - gamma) * np.eye(k)]])
+    constraints = [
+        (lmi + lmi.T) / 2 >> 0,
+        cp.sum_squares(dc) <= delta,
+        cp.norm(dc) <= radius,
+    ]
+    problem = cp.Problem(cp.Minimize(-weight * gamma + delta), constraints)
+    start = time.perf_counter()
+    try:
+        problem.solve(solver=solver)
+    except cp.SolverError as exc:
+        return np.zeros(r), 0.0, f"solver error: {exc}", time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    if dc.value is None:
+        return np.zeros(r), 0.0, str(problem.status), seconds
+    return np.asarray(dc.value).ravel(), float(gamma.value), str(problem.status), seconds
+
+
+def bmi_design(
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    p0: np.ndarray,
+    scale: Callable[[np.ndarray], np.ndarray],
+    *,
+    target: float,
+    max_iter: int = 20,
+    radius: float = 0.3,
+    weight0: float = 1.0,
+    admissible: Callable[[np.ndarray], str] = lambda p: "",
+    resume: DesignState | None = None,
+    checkpoint: Callable[[DesignState], None] = lambda state: None,
+    progress: Callable[[Iteration], None] = lambda it: None,
+    min_radius: float = 1e-4,
+) -> DesignState:
+    """Run the algorithm (see the module docstring) until ρ ≤ ``target``, ``max_iter``
+    iterations, or a trust region below ``min_radius``.
+
+    ``evaluate(p)`` → the true A(p); ``sensitivity(p)`` → (A(p), ∂A/∂p stack (P, k, k));
+    ``scale(p)`` → per-parameter scales S (P,); ``admissible(p)`` → "" or why p is not.
+    """
+    if resume is not None:
+        state = resume
+    else:
+        state = DesignState(np.asarray(p0, dtype=float), spectral_radius(evaluate(p0)), radius)
+    while not state.finished:
+        index = len(state.iterations)
+        if state.rho <= target:
+            state.finished = f"target ρ ≤ {target:g} reached"
+            break
+        if index >= max_iter:
+            state.finished = f"iteration cap {max_iter} reached"
+            break
+        if state.radius < min_radius:
+            state.finished = f"stalled: trust region below {min_radius:g}"
+            break
+        seconds = {}
+        t0 = time.perf_counter()
+        A, dA = sensitivity(state.p)
+        seconds["sensitivities"] = time.perf_counter() - t0
+        rho = spectral_radius(A)
+        S = scale(state.p)
+        B = reduced_basis(dA, S)
+        dA_red = np.einsum("pr,pab->rab", B * S[:, None], dA)
+        weight = weight0 / rho**2
+        # Alternate: W from the Taylor model's latest prediction, then Δc again (each an
+        # SDP, no new sensitivities), while the predicted ρ improves by more than 1%.
+        dc, gamma, status, seconds["sdp"] = np.zeros(len(dA_red)), 0.0, "not run", 0.0
+        rho_pred, metric = rho, A
+        for _ in range(INNER_ITERATIONS):
+            dc_new, gamma_new, status_new, sdp = bmi_step(
+                A, dA_red, state.radius, weight, metric=metric
+            )
+            seconds["sdp"] += sdp
+            A_new = A + np.einsum("r,rab->ab", dc_new, dA_red)
+            rho_new = spectral_radius(A_new)
+            if status_new not in ("optimal", "optimal_inaccurate") or rho_new > 0.99 * rho_pred:
+                if status == "not run":
+                    status = status_new
+                break
+            dc, gamma, status, rho_pred, metric = dc_new, gamma_new, status_new, rho_new, A_new
+        step = S * (B @ dc)
+        t0 = time.perf_counter()
+        trial = state.p + step
+        why = admissible(trial)
+        rho_trial = np.inf
+        A_trial = None
+        if not why and status in ("optimal", "optimal_inaccurate"):
+            A_trial = evaluate(trial)
+            rho_trial = spectral_radius(A_trial)
+        seconds["true_rho"] = time.perf_counter() - t0
+        accepted = rho_trial < rho
+        cert = None
+        if accepted:
+            predicted, actual = rho - rho_pred, rho - rho_trial
+            full_step = np.linalg.norm(dc) > 0.9 * state.radius
+            if predicted > 0 and actual >= 0.75 * predicted and full_step:
+                new_radius = 2.0 * state.radius
+            elif predicted > 0 and actual < 0.25 * predicted:
+                new_radius = 0.5 * state.radius
+            else:
+                new_radius = state.radius
+            cert = certificate(A_trial)
+            state.p, state.rho = trial, rho_trial
+        else:
+            new_radius = 0.5 * min(state.radius, max(np.linalg.norm(dc), min_radius))
+        ev = np.linalg.eigvals(A_trial if accepted else A)
+        ev = ev[np.argsort(-np.abs(ev), kind="stable")][:4]
+        it = Iteration(
+            index=index,
+            rho=state.rho,
+            rho_predicted=rho_pred,
+            rho_trial=float(rho_trial),
+            accepted=bool(accepted),
+            step_norm=float(np.linalg.norm(dc)),
+            radius=state.radius,
+            gamma=gamma,
+            weight=weight,
+            solver_status=status,
+            dominant=[[float(v.real), float(v.imag)] for v in ev],
+            certificate_min_eig=cert,
+            seconds=seconds,
+            note=why,
+        )
+        state.radius = new_radius
+        state.iterations.append(it)
+        checkpoint(state)
+        progress(it)
+    checkpoint(state)
+    return state

@@ -1,0 +1,168 @@
+"""A design run folder: the gait, design.json and design.npz, checkpointed every iteration.
+
+``design.json`` (format ``hybridstab-design/1``) holds ``model``, ``omega`` (of η0) and one
+object per part, ``controller`` and ``observer``, each with ``method``, ``rho_initial``,
+``rho_final``, ``finished`` (why it stopped; empty while running), ``iterations`` (one
+record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
+``rho_predicted`` (Taylor model), ``accepted``, ``step_norm``, ``radius``, ``gamma``,
+``weight``, ``solver_status``, ``dominant`` eigenvalues as [re, im],
+``certificate_min_eig``, ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
+continues from). After both parts, ``separation`` holds the augmented-Jacobian check at
+the final (ξ, η). ``design.npz`` holds ``xi`` (vec H), ``eta`` ((vec L0, ε)) and, for each
+stable part, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27 with
+β = (1 + ρ)/2). Both files are replaced atomically; nothing is unpickled.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+from ..control.constraints import NominalOrbit, selector, unvec, vec
+from ..control.observer import default_gain
+from ..gait.files import GaitFileError, atomic_write, load_gait
+from .analysis import augmented_jacobian
+from .bmi import DesignState, certificate, spectral_radius
+from .sensitivity import OrbitLinearization
+from .stabilize import design_controller, design_observer, observer_gain
+
+FORMAT = "hybridstab-design/1"
+
+
+class DesignFileError(ValueError):
+    """design.json is missing, malformed or from another run (one line, names the field)."""
+
+
+class DesignRun:
+    """The design of one gait folder (see the module docstring)."""
+
+    def __init__(self, folder: Path, nominal: NominalOrbit, record: dict) -> None:
+        self.folder = folder
+        self.nominal = nominal
+        self.record = record
+        self.lin = OrbitLinearization(nominal)
+        self._W: dict[str, np.ndarray] = {}
+
+    @classmethod
+    def open(
+        cls, folder: Path, *, sensors: str | None = None, resume: bool = False, omega: float = 20.0
+    ) -> DesignRun:
+        folder = Path(folder)
+        gait = load_gait(folder)
+        if sensors is not None and sensors not in gait.robot.sensor_sets:
+            raise GaitFileError(f"sensors: {gait.robot.desc.name} has no sensor set {sensors!r}")
+        record = {"format": FORMAT, "model": gait.robot.desc.name, "omega": omega}
+        path = folder / "design.json"
+        if resume:
+            if not path.is_file():
+                raise DesignFileError(f"{path}: no such file to resume from")
+            try:
+                saved = json.loads(path.read_text())
+            except json.JSONDecodeError as exc:
+                raise DesignFileError(f"{path}: not valid JSON ({exc})") from None
+            if not isinstance(saved, dict) or saved.get("format") != FORMAT:
+                raise DesignFileError(f"{path}: format: expected {FORMAT!r}")
+            if saved.get("model") != record["model"]:
+                raise DesignFileError(
+                    f"{path}: model: {saved.get('model')!r} is not the gait's {record['model']!r}"
+                )
+            if saved.get("omega") != omega:
+                raise DesignFileError(f"{path}: omega: saved {saved.get('omega')}, asked {omega}")
+            record = saved
+        return cls(folder, NominalOrbit.from_gait(gait, sensors), record)
+
+    # -- parameters -------------------------------------------------------------------------
+    def H(self) -> np.ndarray:
+        part = self.record.get("controller")
+        if part is None:
+            return selector(self.nominal.robot)
+        return unvec(np.array(part["state"]["p"]), self.nominal.m)
+
+    def gain(self):
+        part = self.record.get("observer")
+        if part is None:
+            return default_gain(self.nominal, omega=self.record["omega"])
+        return observer_gain(np.array(part["state"]["p"]), self.nominal.robot.n)
+
+    # -- running ----------------------------------------------------------------------------
+    def design(self, part: str, max_iter: int | None = None, progress=lambda it: None) -> dict:
+        """Run (or continue) one part; returns its record."""
+        if part not in ("controller", "observer"):
+            raise ValueError(f"part: expected 'controller' or 'observer', got {part!r}")
+        saved = self.record.get(part)
+        if saved is not None and saved["finished"]:
+            return saved
+        resume = None if saved is None else DesignState.from_json(saved["state"])
+        options = {} if max_iter is None else {"max_iter": max_iter}
+
+        def checkpoint(state: DesignState) -> None:
+            data = state.to_json()
+            self.record[part] = {
+                "method": "bmi",
+                "rho_initial": state.rho_initial,
+                "rho_final": state.rho,
+                "finished": state.finished,
+                "iterations": data["iterations"],
+                "state": data,
+            }
+            self.save()
+
+        if part == "controller":
+            state = design_controller(
+                self.lin, selector(self.nominal.robot), resume=resume, checkpoint=checkpoint,
+                progress=progress, **options,
+            )  # fmt: skip
+        else:
+            state = design_observer(
+                self.lin, default_gain(self.nominal, omega=self.record["omega"]),
+                resume=resume, checkpoint=checkpoint, progress=progress, **options,
+            )  # fmt: skip
+        A = self._final_jacobian(part)
+        W = lyapunov_matrix(A)
+        if W is not None:
+            self._W[part] = W
+        self.record[part]["certificate_min_eig_final"] = certificate(A)
+        checkpoint(state)
+        return self.record[part]
+
+    def _final_jacobian(self, part: str) -> np.ndarray:
+        if part == "controller":
+            return self.lin.controller(self.H(), sensitivities=False).A11
+        return self.lin.observer(self.gain(), sensitivities=False).A22
+
+    def separation_check(self) -> dict:
+        aug = augmented_jacobian(self.nominal, self.H(), self.gain())
+        self.record["separation"] = {
+            "A21_relative_norm": aug.A21_relative_norm,
+            "eig_union_error": aug.eig_union_error,
+            "rho_A": spectral_radius(aug.A),
+            "seconds": aug.seconds,
+        }
+        self.save()
+        return self.record["separation"]
+
+    def save(self) -> None:
+        arrays = {"xi": vec(self.H()), "eta": self.gain().eta}
+        arrays |= {f"W_{part}": W for part, W in self._W.items()}
+
+        def write_npz(name: str) -> None:
+            with open(name, "wb") as fh:
+                np.savez(fh, **arrays)
+
+        atomic_write(self.folder / "design.npz", write_npz)
+        atomic_write(
+            self.folder / "design.json",
+            lambda name: Path(name).write_text(json.dumps(self.record, indent=2) + "\n"),
+        )
+
+
+def lyapunov_matrix(A: np.ndarray) -> np.ndarray | None:
+    """W of seed eq. (27) for a stable A at β = (1 + ρ)/2 (None if ρ ≥ 1)."""
+    rho = spectral_radius(A)
+    if rho >= 1:
+        return None
+    beta = (1 + rho) / 2
+    return scipy.linalg.solve_discrete_lyapunov(A / beta, np.eye(len(A)))
