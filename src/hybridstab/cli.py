@@ -294,7 +294,13 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
 @click.argument("folder", type=click.Path(path_type=Path))
 @click.option("--controller/--no-controller", default=True, show_default=True)
 @click.option("--observer/--no-observer", default=True, show_default=True)
-@click.option("--method", type=click.Choice(["bmi"]), default="bmi", show_default=True)
+@click.option(
+    "--method",
+    type=click.Choice(["bmi", "spectral"]),
+    default="bmi",
+    show_default=True,
+    help="BMI steps (seed §V) or direct spectral-radius steps.",
+)
 @click.option("--resume", is_flag=True, help="Continue from FOLDER/design.json.")
 @click.option("--max-iter", type=int, default=None, help="Iteration cap per design.")
 @click.option(
@@ -310,9 +316,14 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
     FOLDER by the iterative BMI algorithm; checkpoint FOLDER/design.json and design.npz
     after every iteration."""
-    from .design.runs import DesignRun
+    from .design.runs import DesignFileError, DesignRun
+    from .gait.files import GaitFileError
+    from .models.description import DescriptionError
 
-    run = DesignRun.open(folder, sensors=sensors, resume=resume, omega=omega)
+    try:
+        run = DesignRun.open(folder, sensors=sensors, resume=resume, omega=omega, method=method)
+    except (GaitFileError, DescriptionError, DesignFileError) as exc:
+        raise InputError(str(exc)) from None
 
     def show(part: str, it) -> None:
         flag = "accepted" if it.accepted else "rejected"

@@ -34,12 +34,14 @@ LMI is feasible at Δp = 0 with 1 − γ close to ρ². Then:
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import cvxpy as cp
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 
 @dataclass
@@ -114,20 +116,20 @@ def lyapunov_factor(A: np.ndarray, beta: float) -> np.ndarray:
     return np.linalg.cholesky(W / np.linalg.norm(W, 2))
 
 
-def certificate(A: np.ndarray) -> float | None:
-    """Lyapunov certificate of ρ(A) < 1: the smallest eigenvalue of I(A, W, γ) (seed eq. 27)
-    in its congruent form [[I, R⁻¹AR], [⋆, (1 − γ)I]], with W = R Rᵀ the Lyapunov matrix
-    of A at β = (1 + ρ)/2 and 1 − γ = β². Positive certifies V = xᵀW⁻¹x decreasing by the
-    factor β² per step; None when ρ(A) ≥ 1."""
+def certificate(A: np.ndarray) -> tuple[np.ndarray | None, float | None]:
+    """Lyapunov certificate of ρ(A) < 1: (W, smallest eigenvalue of I(A, W, γ)) (seed eq.
+    27, in its congruent form [[I, R⁻¹AR], [⋆, (1 − γ)I]] with W = R Rᵀ), for W the
+    Lyapunov matrix of A at (ρ + β)/2, β = (1 + ρ)/2, and 1 − γ = β². Positive certifies
+    V = xᵀW⁻¹x decreasing by the factor β² per step; (None, None) when ρ(A) ≥ 1."""
     rho = spectral_radius(A)
     if rho >= 1:
-        return None
+        return None, None
     beta = (1 + rho) / 2
-    R = lyapunov_factor(A, beta)
+    R = lyapunov_factor(A, (rho + beta) / 2)  # ‖R⁻¹AR‖ < (ρ + β)/2 < β: a margin
     M = np.linalg.solve(R, A @ R)
     n = len(A)
     block = np.block([[np.eye(n), M], [M.T, beta**2 * np.eye(n)]])
-    return float(np.linalg.eigvalsh(block).min())
+    return R @ R.T, float(np.linalg.eigvalsh(block).min())
 
 
 def reduced_basis(dA: np.ndarray, scale: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
@@ -166,14 +168,65 @@ def bmi_step(
     ]
     problem = cp.Problem(cp.Minimize(-weight * gamma + delta), constraints)
     start = time.perf_counter()
-    try:
-        problem.solve(solver=solver)
-    except cp.SolverError as exc:
-        return np.zeros(r), 0.0, f"solver error: {exc}", time.perf_counter() - start
+    status = ""
+    for name in (solver, "SCS"):  # SCS as the fallback when the interior point fails
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # the status says it
+                problem.solve(solver=name)
+            status = str(problem.status)
+            break
+        except cp.SolverError as exc:
+            status = f"solver error ({name}): {str(exc)[:60]}"
     seconds = time.perf_counter() - start
+    if status.startswith("solver error"):
+        return np.zeros(r), 0.0, status, seconds
     if dc.value is None:
-        return np.zeros(r), 0.0, str(problem.status), seconds
-    return np.asarray(dc.value).ravel(), float(gamma.value), str(problem.status), seconds
+        return np.zeros(r), 0.0, status, seconds
+    return np.asarray(dc.value).ravel(), float(gamma.value), status, seconds
+
+
+def spectral_step(A: np.ndarray, dA: np.ndarray, radius: float) -> tuple[np.ndarray, str, float]:
+    """The comparison method: minimize a smooth maximum of the eigenvalue moduli of the
+    Taylor model A + Σ Δc_j ∂A_j over ‖Δc‖ ≤ radius (SLSQP), with the eigenvalue gradient
+    d|λ| = Re(λ̄/|λ| · yᴴ dA x / yᴴx) from left and right eigenvectors. The smooth maximum
+    (1/s) log Σ exp(s |λ_i|), s = 30/ρ, sidesteps the nonsmoothness where eigenvalues
+    coalesce (it broke an L-BFGS line search in a prototype)."""
+    rho0 = spectral_radius(A)
+    sharp = 30.0 / max(rho0, 1e-12)
+    flat = dA.reshape(len(dA), -1)
+
+    def value_and_gradient(dc: np.ndarray) -> tuple[float, np.ndarray]:
+        M = A + (dc @ flat).reshape(A.shape)
+        lam, yl, xr = scipy.linalg.eig(M, left=True, right=True)
+        mod = np.abs(lam)
+        w = np.exp(sharp * (mod - mod.max()))
+        value = mod.max() + np.log(w.sum()) / sharp
+        w /= w.sum()
+        # yᴴ dA_j x / yᴴx for every j and eigenvalue, weighted.
+        num = np.einsum("ai,jab,bi->ji", yl.conj(), dA, xr)
+        den = np.einsum("ai,ai->i", yl.conj(), xr)
+        phase = np.where(mod > 0, lam.conj() / np.where(mod > 0, mod, 1.0), 0.0)
+        grad = np.real(num / den * phase) @ w
+        return float(value), grad
+
+    start = time.perf_counter()
+    result = scipy.optimize.minimize(
+        value_and_gradient,
+        np.zeros(len(dA)),
+        jac=True,
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": lambda c: radius**2 - c @ c, "jac": lambda c: -2 * c}],
+        options={"maxiter": 200, "ftol": 1e-10},
+    )
+    dc = result.x
+    if dc @ dc > radius**2:
+        dc *= radius / np.linalg.norm(dc)
+    return (
+        dc,
+        "optimal" if result.success else f"slsqp: {result.message}",
+        time.perf_counter() - start,
+    )
 
 
 def bmi_design(
@@ -191,6 +244,7 @@ def bmi_design(
     checkpoint: Callable[[DesignState], None] = lambda state: None,
     progress: Callable[[Iteration], None] = lambda it: None,
     min_radius: float = 1e-4,
+    method: str = "bmi",
 ) -> DesignState:
     """Run the algorithm (see the module docstring) until ρ ≤ ``target``, ``max_iter``
     iterations, or a trust region below ``min_radius``.
@@ -222,29 +276,39 @@ def bmi_design(
         B = reduced_basis(dA, S)
         dA_red = np.einsum("pr,pab->rab", B * S[:, None], dA)
         weight = weight0 / rho**2
+        if method not in ("bmi", "spectral"):
+            raise ValueError(f"method: expected 'bmi' or 'spectral', got {method!r}")
         # Alternate: W from the Taylor model's latest prediction, then Δc again (each an
-        # SDP, no new sensitivities), while the predicted ρ improves by more than 1%.
+        # SDP, no new sensitivities); keep the iterate with the smallest predicted ρ.
         dc, gamma, status, seconds["sdp"] = np.zeros(len(dA_red)), 0.0, "not run", 0.0
-        rho_pred, metric = rho, A
-        for _ in range(INNER_ITERATIONS):
+        rho_pred, metric, previous = np.inf, A, None
+        if method == "spectral":
+            dc, status, seconds["sdp"] = spectral_step(A, dA_red, state.radius)
+            rho_pred = spectral_radius(A + np.einsum("r,rab->ab", dc, dA_red))
+        for _ in range(INNER_ITERATIONS if method == "bmi" else 0):
             dc_new, gamma_new, status_new, sdp = bmi_step(
                 A, dA_red, state.radius, weight, metric=metric
             )
             seconds["sdp"] += sdp
-            A_new = A + np.einsum("r,rab->ab", dc_new, dA_red)
-            rho_new = spectral_radius(A_new)
-            if status_new not in ("optimal", "optimal_inaccurate") or rho_new > 0.99 * rho_pred:
-                if status == "not run":
-                    status = status_new
+            if status_new not in ("optimal", "optimal_inaccurate"):
+                status = status if previous is not None else status_new
                 break
-            dc, gamma, status, rho_pred, metric = dc_new, gamma_new, status_new, rho_new, A_new
+            metric = A + np.einsum("r,rab->ab", dc_new, dA_red)
+            rho_new = spectral_radius(metric)
+            if rho_new < rho_pred:
+                dc, gamma, status, rho_pred = dc_new, gamma_new, status_new, rho_new
+            if previous is not None and np.linalg.norm(dc_new - previous) < 1e-6:
+                break
+            previous = dc_new
+        if not np.isfinite(rho_pred):
+            rho_pred = rho
         step = S * (B @ dc)
         t0 = time.perf_counter()
         trial = state.p + step
         why = admissible(trial)
         rho_trial = np.inf
         A_trial = None
-        if not why and status in ("optimal", "optimal_inaccurate"):
+        if not why and np.linalg.norm(dc) > 0:
             A_trial = evaluate(trial)
             rho_trial = spectral_radius(A_trial)
         seconds["true_rho"] = time.perf_counter() - t0
@@ -259,10 +323,11 @@ def bmi_design(
                 new_radius = 0.5 * state.radius
             else:
                 new_radius = state.radius
-            cert = certificate(A_trial)
+            cert = certificate(A_trial)[1]
             state.p, state.rho = trial, rho_trial
         else:
-            new_radius = 0.5 * min(state.radius, max(np.linalg.norm(dc), min_radius))
+            size = np.linalg.norm(dc)
+            new_radius = 0.5 * (min(state.radius, size) if size > 0 else state.radius)
         ev = np.linalg.eigvals(A_trial if accepted else A)
         ev = ev[np.argsort(-np.abs(ev), kind="stable")][:4]
         it = Iteration(

@@ -9,8 +9,8 @@ record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
 ``certificate_min_eig``, ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
 continues from). After both parts, ``separation`` holds the augmented-Jacobian check at
 the final (ξ, η). ``design.npz`` holds ``xi`` (vec H), ``eta`` ((vec L0, ε)) and, for each
-stable part, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27 with
-β = (1 + ρ)/2). Both files are replaced atomically; nothing is unpickled.
+stable part, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
+``bmi.certificate``). Both files are replaced atomically; nothing is unpickled.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 from ..control.constraints import NominalOrbit, selector, unvec, vec
 from ..control.observer import default_gain
@@ -48,13 +47,19 @@ class DesignRun:
 
     @classmethod
     def open(
-        cls, folder: Path, *, sensors: str | None = None, resume: bool = False, omega: float = 20.0
+        cls,
+        folder: Path,
+        *,
+        sensors: str | None = None,
+        resume: bool = False,
+        omega: float = 20.0,
+        method: str = "bmi",
     ) -> DesignRun:
         folder = Path(folder)
         gait = load_gait(folder)
         if sensors is not None and sensors not in gait.robot.sensor_sets:
             raise GaitFileError(f"sensors: {gait.robot.desc.name} has no sensor set {sensors!r}")
-        record = {"format": FORMAT, "model": gait.robot.desc.name, "omega": omega}
+        record = {"format": FORMAT, "model": gait.robot.desc.name, "omega": omega, "method": method}
         path = folder / "design.json"
         if resume:
             if not path.is_file():
@@ -69,8 +74,11 @@ class DesignRun:
                 raise DesignFileError(
                     f"{path}: model: {saved.get('model')!r} is not the gait's {record['model']!r}"
                 )
-            if saved.get("omega") != omega:
-                raise DesignFileError(f"{path}: omega: saved {saved.get('omega')}, asked {omega}")
+            for key in ("omega", "method"):
+                if saved.get(key) != record[key]:
+                    raise DesignFileError(
+                        f"{path}: {key}: saved {saved.get(key)!r}, asked {record[key]!r}"
+                    )
             record = saved
         return cls(folder, NominalOrbit.from_gait(gait, sensors), record)
 
@@ -96,12 +104,14 @@ class DesignRun:
         if saved is not None and saved["finished"]:
             return saved
         resume = None if saved is None else DesignState.from_json(saved["state"])
-        options = {} if max_iter is None else {"max_iter": max_iter}
+        options = {"method": self.record["method"]}
+        if max_iter is not None:
+            options["max_iter"] = max_iter
 
         def checkpoint(state: DesignState) -> None:
             data = state.to_json()
             self.record[part] = {
-                "method": "bmi",
+                "method": self.record["method"],
                 "rho_initial": state.rho_initial,
                 "rho_final": state.rho,
                 "finished": state.finished,
@@ -120,12 +130,12 @@ class DesignRun:
                 self.lin, default_gain(self.nominal, omega=self.record["omega"]),
                 resume=resume, checkpoint=checkpoint, progress=progress, **options,
             )  # fmt: skip
-        A = self._final_jacobian(part)
-        W = lyapunov_matrix(A)
+        checkpoint(state)
+        W, margin = certificate(self._final_jacobian(part))
         if W is not None:
             self._W[part] = W
-        self.record[part]["certificate_min_eig_final"] = certificate(A)
-        checkpoint(state)
+        self.record[part]["certificate_min_eig_final"] = margin
+        self.save()
         return self.record[part]
 
     def _final_jacobian(self, part: str) -> np.ndarray:
@@ -157,12 +167,3 @@ class DesignRun:
             self.folder / "design.json",
             lambda name: Path(name).write_text(json.dumps(self.record, indent=2) + "\n"),
         )
-
-
-def lyapunov_matrix(A: np.ndarray) -> np.ndarray | None:
-    """W of seed eq. (27) for a stable A at β = (1 + ρ)/2 (None if ρ ≥ 1)."""
-    rho = spectral_radius(A)
-    if rho >= 1:
-        return None
-    beta = (1 + rho) / 2
-    return scipy.linalg.solve_discrete_lyapunov(A / beta, np.eye(len(A)))

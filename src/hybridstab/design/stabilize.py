@@ -27,7 +27,7 @@ def design_controller(
     target: float = 0.76,
     max_iter: int = 10,
     decoupling_limit: float = 2e3,
-    weight0: float = 20.0,
+    weight0: float = 500.0,
     **options,
 ) -> DesignState:
     """Stabilize A11 from H0; the state's ``p`` is ξ = vec H."""

@@ -1,0 +1,138 @@
+"""The iterative BMI algorithm: pieces on synthetic problems, and a killed design resumed."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hybridstab.design.bmi import (
+    bmi_design,
+    certificate,
+    lyapunov_factor,
+    reduced_basis,
+    spectral_radius,
+)
+from hybridstab.gait.files import REFERENCE_DIR
+
+
+def test_certificate_is_positive_exactly_for_stable_matrices():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(6, 6))
+    A *= 0.9 / spectral_radius(A)
+    W, margin = certificate(A)
+    assert margin > 0
+    # The original form of seed eq. (27) with that W and 1 − γ = β² is positive definite.
+    beta = (1 + 0.9) / 2
+    block = np.block([[W, A @ W], [W @ A.T, beta**2 * W]])
+    assert np.linalg.eigvalsh((block + block.T) / 2).min() > 0
+    assert certificate(A * 1.2 / 0.9) == (None, None)
+
+
+def test_lyapunov_factor_bounds_the_scaled_norm():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(8, 8)) * 3
+    rho = spectral_radius(A)
+    R = lyapunov_factor(A, 1.02 * rho)
+    assert np.linalg.norm(np.linalg.solve(R, A @ R), 2) < 1.02 * rho
+
+
+def test_reduced_basis_drops_directions_that_do_not_move_A():
+    rng = np.random.default_rng(2)
+    base = rng.normal(size=(3, 4, 4))
+    mix = rng.normal(size=(7, 3))  # 7 parameters moving A in 3 directions
+    B = reduced_basis(np.einsum("pk,kab->pab", mix, base), np.ones(7))
+    assert B.shape == (7, 3)
+    np.testing.assert_allclose(B.T @ B, np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["bmi", "spectral"])
+def test_design_stabilizes_an_affine_family(method):
+    """A(p) = A0 + Σ p_k A_k: the Taylor model is exact, so every step is as predicted.
+
+    The direct spectral steps reach the target; the BMI steps, with W alternated rather than
+    optimized jointly, stall above it on this problem (at 1.53 from 3.0), which is what this
+    records."""
+    rng = np.random.default_rng(3)
+    A0 = rng.normal(size=(5, 5))
+    A0 *= 3.0 / spectral_radius(A0)
+    Ak = rng.normal(size=(10, 5, 5))
+
+    def evaluate(p):
+        return A0 + np.einsum("k,kab->ab", p, Ak)
+
+    checkpoints = []
+    state = bmi_design(
+        evaluate,
+        lambda p: (evaluate(p), Ak),
+        np.zeros(10),
+        lambda p: np.ones_like(p),
+        target=0.5,
+        max_iter=25,
+        weight0=100.0,
+        method=method,
+        checkpoint=lambda s: checkpoints.append(s.rho),
+    )
+    if method == "spectral":
+        assert state.finished.startswith("target"), state.finished
+        assert state.rho <= 0.5
+    else:
+        assert state.rho <= 0.6 * 3.0
+    assert spectral_radius(evaluate(state.p)) == pytest.approx(state.rho)
+    # Equal up to rounding, amplified where minimizing ρ makes eigenvalues coalesce (a
+    # defective eigenvalue moves like the cube root of a perturbation).
+    for it in state.iterations:
+        assert it.rho_trial == pytest.approx(it.rho_predicted, rel=1e-3)
+    rhos = [it.rho for it in state.iterations]
+    assert all(b <= a for a, b in zip(rhos, rhos[1:], strict=False))
+    assert len(checkpoints) >= len(state.iterations)
+    accepted = [it for it in state.iterations if it.accepted and it.rho < 1]
+    assert all(it.certificate_min_eig > 0 for it in accepted)
+
+
+def _run(args, **kwargs):
+    return subprocess.Popen(
+        [sys.executable, "-m", "hybridstab.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        **kwargs,
+    )
+
+
+def test_a_killed_design_resumes_to_the_same_result(tmp_path):
+    args = ["--no-controller", "--omega", "8", "--max-iter", "5"]
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    for folder in (straight, killed):
+        shutil.copytree(REFERENCE_DIR / "rabbit", folder)
+    env = dict(os.environ)
+    assert _run(["design", str(straight), *args], env=env).wait(timeout=600) == 0
+
+    proc = _run(["design", str(killed), *args], env=env)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        path = killed / "design.json"
+        if path.is_file():
+            done = json.loads(path.read_text()).get("observer", {}).get("iterations", [])
+            if len(done) >= 2:
+                break
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = json.loads((killed / "design.json").read_text())["observer"]
+    assert not partial["finished"] and 2 <= len(partial["iterations"]) < 5
+    assert _run(["design", str(killed), *args, "--resume"], env=env).wait(timeout=600) == 0
+
+    a = json.loads((straight / "design.json").read_text())["observer"]
+    b = json.loads((killed / "design.json").read_text())["observer"]
+    assert a["finished"] == b["finished"]
+    assert [it["rho"] for it in a["iterations"]] == pytest.approx(
+        [it["rho"] for it in b["iterations"]], rel=1e-9
+    )
+    with np.load(straight / "design.npz") as x, np.load(killed / "design.npz") as y:
+        np.testing.assert_allclose(x["eta"], y["eta"], rtol=1e-9, atol=1e-12)
+    assert b["rho_final"] < b["rho_initial"]
