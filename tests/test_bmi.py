@@ -55,9 +55,8 @@ def test_reduced_basis_drops_directions_that_do_not_move_A():
 def test_design_stabilizes_an_affine_family(method):
     """A(p) = A0 + Σ p_k A_k: the Taylor model is exact, so every step is as predicted.
 
-    The direct spectral steps reach the target; the BMI steps, with W alternated rather than
-    optimized jointly, stall above it on this problem (at 1.53 from 3.0), which is what this
-    records."""
+    (With W only alternated, not moved inside each subproblem, the BMI steps stalled at
+    1.53 from 3.0 on this problem; the joint linearization reaches the target.)"""
     rng = np.random.default_rng(3)
     A0 = rng.normal(size=(5, 5))
     A0 *= 3.0 / spectral_radius(A0)
@@ -78,11 +77,8 @@ def test_design_stabilizes_an_affine_family(method):
         method=method,
         checkpoint=lambda s: checkpoints.append(s.rho),
     )
-    if method == "spectral":
-        assert state.finished.startswith("target"), state.finished
-        assert state.rho <= 0.5
-    else:
-        assert state.rho <= 0.6 * 3.0
+    assert state.finished.startswith("target"), state.finished
+    assert state.rho <= 0.5
     assert spectral_radius(evaluate(state.p)) == pytest.approx(state.rho)
     # Equal up to rounding, amplified where minimizing ρ makes eigenvalues coalesce (a
     # defective eigenvalue moves like the cube root of a perturbation).

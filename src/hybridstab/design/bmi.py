@@ -5,12 +5,17 @@ Taylor model Â(Δp) = A + Σ_r Δp_r ∂A/∂p_r replaces A in the stability NM
 
     I(Â, W, γ) = [[W, Â W], [⋆, (1 − γ) W]] ≻ 0,
 
-and the BMI (28)–(30), min −wγ + δ with ‖Δp‖² ≤ δ, is solved locally by fixing W: with
-W = R Rᵀ the congruence diag(R⁻¹, R⁻¹) turns (27) into [[I, R⁻¹ÂR], [⋆, (1 − γ)I]] ≻ 0,
-an LMI in (Δp, γ) that is well scaled whatever cond(W) (the direct form failed with SCS
-and Clarabel in a prototype, cond(A22) ≈ 1e20). W is the Lyapunov matrix of the current
-A for a decay rate β slightly above ρ(A): (A/β) W (A/β)ᵀ − W = −I, so ‖R⁻¹AR‖₂ < β and the
-LMI is feasible at Δp = 0 with 1 − γ close to ρ². Then:
+and the BMI (28)–(30), min −wγ + δ with ‖Δp‖² ≤ δ, is solved locally by sequential
+convex programming. Around W0 = R Rᵀ, the Lyapunov matrix of a reference A_r at a decay
+rate β slightly above ρ(A_r) ((A_r/β) W0 (A_r/β)ᵀ − W0 = −I), write W = R (I + X) Rᵀ:
+the congruence diag(R⁻¹, R⁻¹) turns (27) into
+[[I + X, (Ã + D̃)(I + X)], [⋆, (1 − γ)(I + X)]] ≻ 0 with Ã = R⁻¹AR, D̃ = R⁻¹ΔA R, which is
+well scaled whatever cond(W) (the direct form failed with SCS and Clarabel in a prototype,
+cond(A22) ≈ 1e20). Dropping the products D̃X and ΔγX leaves an LMI in (Δp, X, γ), solved
+with Clarabel (SCS as fallback); A_r starts at A and is replaced by the Taylor model's
+prediction for a few rounds per iteration, keeping the best predicted ρ. (With X = 0, W
+only alternated, the steps stalled on a test family where the joint form converges.)
+Then:
 
 * steps live in a scaled, reduced coordinate Δp = S B Δc: S scales the parameters so that
   ‖Δc‖ means something (ε enters L as 1/ε and is moved through log ε), and B is an
@@ -147,6 +152,7 @@ def bmi_step(
     weight: float,
     metric: np.ndarray | None = None,
     solver: str = "CLARABEL",
+    joint: bool = True,
 ) -> tuple[np.ndarray, float, str, float]:
     """One convex subproblem with W fixed to the Lyapunov matrix of ``metric`` (default A)
     at β = 1.02 ρ(metric): Δc, γ, solver status and the solver's time."""
@@ -160,8 +166,22 @@ def bmi_step(
     gamma = cp.Variable()
     delta = cp.Variable()
     M = M0 + cp.reshape(Mk.T @ dc, (k, k), order="C")
-    lmi = cp.bmat([[np.eye(k), M], [M.T, (1 - gamma) * np.eye(k)]])
+    if joint:
+        # W = R (I + X) Rᵀ moves too: (Ã + D̃)(I + X) ≈ Ã + ÃX + D̃ and
+        # (1 − γ)(I + X) ≈ (1 − γ) I + t0 X, linearized at X = 0, t0 = ‖Ã‖² (dropping the
+        # products D̃X and ΔγX); ‖X‖ ≤ 1/2 keeps W positive definite.
+        X = cp.Variable((k, k), symmetric=True)
+        t0 = float(np.linalg.norm(M0, 2) ** 2)
+        lmi = cp.bmat(
+            [[np.eye(k) + X, M + M0 @ X], [(M + M0 @ X).T, (1 - gamma) * np.eye(k) + t0 * X]]
+        )
+        # The dropped ΔγX is small only while 1 − γ stays near t0: bound both.
+        extra = [cp.norm(X, 2) <= 0.5, 1 - gamma >= 0.25 * t0, 1 - gamma <= 2 * t0]
+    else:
+        lmi = cp.bmat([[np.eye(k), M], [M.T, (1 - gamma) * np.eye(k)]])
+        extra = []
     constraints = [
+        *extra,
         (lmi + lmi.T) / 2 >> 0,
         cp.sum_squares(dc) <= delta,
         cp.norm(dc) <= radius,
