@@ -75,6 +75,7 @@ def test_design_stabilizes_an_affine_family(method):
         max_iter=25,
         weight0=100.0,
         method=method,
+        joint=True,
         checkpoint=lambda s: checkpoints.append(s.rho),
     )
     assert state.finished.startswith("target"), state.finished

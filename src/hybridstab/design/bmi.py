@@ -13,8 +13,13 @@ the congruence diag(R⁻¹, R⁻¹) turns (27) into
 well scaled whatever cond(W) (the direct form failed with SCS and Clarabel in a prototype,
 cond(A22) ≈ 1e20). Dropping the products D̃X and ΔγX leaves an LMI in (Δp, X, γ), solved
 with Clarabel (SCS as fallback); A_r starts at A and is replaced by the Taylor model's
-prediction for a few rounds per iteration, keeping the best predicted ρ. (With X = 0, W
-only alternated, the steps stalled on a test family where the joint form converges.)
+prediction for a few rounds per iteration, keeping the best predicted ρ. ``joint``
+chooses between moving X inside each LMI and X = 0 (W only alternated between rounds).
+Measured: on a random affine family (tests) X = 0 stalled at ρ = 1.53 from 3.0 where the
+joint form reached 0.5; on the humanoid's observer X = 0 went from 18.6 to 0.0015 in 8
+iterations where the joint form, its moves of W and γ bounded to keep the linearization
+honest, took ~3× smaller steps; on the humanoid's controller both were slow (10.8 → 4.8
+in 10 iterations jointly), and the spectral steps below did better.
 Then:
 
 * steps live in a scaled, reduced coordinate Δp = S B Δc: S scales the parameters so that
@@ -152,7 +157,7 @@ def bmi_step(
     weight: float,
     metric: np.ndarray | None = None,
     solver: str = "CLARABEL",
-    joint: bool = True,
+    joint: bool = False,
 ) -> tuple[np.ndarray, float, str, float]:
     """One convex subproblem with W fixed to the Lyapunov matrix of ``metric`` (default A)
     at β = 1.02 ρ(metric): Δc, γ, solver status and the solver's time."""
@@ -265,6 +270,7 @@ def bmi_design(
     progress: Callable[[Iteration], None] = lambda it: None,
     min_radius: float = 1e-4,
     method: str = "bmi",
+    joint: bool = False,
 ) -> DesignState:
     """Run the algorithm (see the module docstring) until ρ ≤ ``target``, ``max_iter``
     iterations, or a trust region below ``min_radius``.
@@ -307,7 +313,7 @@ def bmi_design(
             rho_pred = spectral_radius(A + np.einsum("r,rab->ab", dc, dA_red))
         for _ in range(INNER_ITERATIONS if method == "bmi" else 0):
             dc_new, gamma_new, status_new, sdp = bmi_step(
-                A, dA_red, state.radius, weight, metric=metric
+                A, dA_red, state.radius, weight, metric=metric, joint=joint
             )
             seconds["sdp"] += sdp
             if status_new not in ("optimal", "optimal_inaccurate"):
