@@ -6,7 +6,9 @@
 * ``hybridstab analyze DIR [--json] [--no-fd] [--no-sensitivities]`` — A11, A22, the
   augmented Poincaré Jacobian and the separation check for a gait folder;
 * ``hybridstab design DIR [--no-controller] [--no-observer] [--resume]`` — the iterative
-  BMI design of the controller ξ and the observer η (seed §V–VI).
+  BMI design of the controller ξ and the observer η (seed §V–VI);
+* ``hybridstab simulate DIR [--steps N] [--velocity-error 0.9] [--json]`` — the
+  observer-based walk with the designed (ξ, η).
 
 Errors are one line on stderr: exit status 2 for bad usage or input (unknown model or
 parameter, malformed value), 1 when a computation fails (no periodic orbit found, fall).
@@ -350,6 +352,96 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
         f"eig error {sep['eig_union_error']:.1e}"
     )
     click.echo(f"wrote {folder / 'design.json'} and {folder / 'design.npz'}", err=True)
+
+
+@cli.command()
+@click.argument("folder", type=click.Path(path_type=Path))
+@click.option("--steps", type=int, default=100, show_default=True)
+@click.option(
+    "--velocity-error",
+    type=float,
+    default=0.9,
+    show_default=True,
+    help="Initial error of the velocity estimates, as a fraction.",
+)
+@click.option(
+    "--initial", is_flag=True, help="Use ξ0 and η0 instead of FOLDER/design.npz (no design needed)."
+)
+@click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
+@click.option("--json", "as_json", is_flag=True, help="Print simulation.json to stdout.")
+def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
+             sensors: str | None, as_json: bool) -> None:  # fmt: skip
+    """Walk STEPS steps with the observer-based controller from the start of a stance phase,
+    the velocity estimates off by VELOCITY-ERROR; write FOLDER/simulation.json and
+    FOLDER/simulation.npz."""
+    from .control import NominalOrbit, ObserverGain, default_gain, selector, unvec
+    from .control.walk import walk
+    from .gait.files import GaitFileError, atomic_write, load_gait
+    from .models.description import DescriptionError
+
+    if steps < 1:
+        raise InputError(f"simulate: --steps: expected a positive number, got {steps}")
+    if not 0 <= velocity_error < 10:
+        raise InputError(
+            f"simulate: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
+        )
+    try:
+        gait_ = load_gait(folder)
+    except (GaitFileError, DescriptionError) as exc:
+        raise InputError(str(exc)) from None
+    robot = gait_.robot
+    start = time.perf_counter()
+    if not initial:
+        path = folder / "design.npz"
+        if not path.is_file():
+            raise InputError(
+                f"{path}: no such file (run `hybridstab design {folder}` or pass --initial)"
+            )
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                xi, eta = data["xi"], data["eta"]
+        except (KeyError, ValueError, OSError) as exc:
+            raise InputError(f"{path}: expected arrays xi and eta ({exc})") from None
+        if xi.size != robot.m * robot.nq:
+            raise InputError(f"{path}: xi: expected {robot.m * robot.nq} entries, got {xi.size}")
+        H, gain = unvec(xi, robot.m), ObserverGain.from_eta(eta, robot.n)
+    nominal = NominalOrbit.from_gait(gait_, sensors)
+    if initial:
+        H, gain = selector(robot), default_gain(nominal)
+    click.echo(f"walking {steps} steps ...", err=True)
+    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error)
+    summary = {
+        "format": "hybridstab-simulation/1",
+        "model": robot.desc.name,
+        "velocity_error": velocity_error,
+        "simulation": result.summary(),
+        "seconds": time.perf_counter() - start,
+    }
+    arrays = {k: v for k, v in (("t", result.t), ("x", result.x), ("x_hat", result.x_hat),
+                                ("u", result.u)) if v is not None}  # fmt: skip
+
+    def write_npz(name: str) -> None:
+        with open(name, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    atomic_write(folder / "simulation.npz", write_npz)
+    atomic_write(
+        folder / "simulation.json",
+        lambda name: Path(name).write_text(json.dumps(summary, indent=2) + "\n"),
+    )
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        sec, est = result.section_error, result.estimation_error
+        click.echo(
+            f"steps            {result.steps}{'  FELL: ' + result.fall if result.fell else ''}"
+        )
+        if sec:
+            click.echo(f"section error    {sec[0]:.3e} (step 1) → {sec[-1]:.3e} (step {len(sec)})")
+            click.echo(f"estimation error {est[0]:.3e} (step 1) → {est[-1]:.3e} (step {len(est)})")
+    click.echo(f"wrote {folder / 'simulation.json'} and {folder / 'simulation.npz'}", err=True)
+    if result.fell:
+        raise click.ClickException(f"the robot fell at {result.fall}")
 
 
 def _complex(re: float, im: float) -> str:

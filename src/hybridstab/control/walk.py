@@ -1,0 +1,139 @@
+"""Closed-loop walking with the observer-based controller (seed §VI-C, Figs. 1–2).
+
+The plant and the observer (:class:`~hybridstab.control.observer.AugmentedLoop`) are
+simulated together, step by step, from the beginning of a stance phase: the plant at
+x0 = Δ(x*) (optionally displaced), the estimate with its velocity components off by a
+given fraction (seed: 90%). Each step records the pre-impact states of plant and observer,
+the impact time, and the checks a fall is made of:
+
+* the model's fall condition (torso too low) or no impact within the model's time limit
+  (raised by the simulator, reported with the step and time);
+* the stance foot's normal force ≤ 0 or its friction ratio above μ, checked at every
+  solver step of the phase.
+
+``section_error[k]`` = ‖x[k] − x*‖ and ``estimation_error[k]`` = ‖x[k] − x̂[k]‖ at the k-th
+pre-impact section crossing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..hybrid import SimulationError, numeric, simulate
+from .constraints import NominalOrbit
+from .observer import AugmentedLoop, ObserverGain
+
+
+@dataclass
+class Walk:
+    """What a closed-loop walk did (per-step lists are as long as the steps completed)."""
+
+    steps: int
+    fell: bool
+    fall: str
+    section_error: list = field(default_factory=list)
+    estimation_error: list = field(default_factory=list)
+    impact_times: list = field(default_factory=list)
+    min_normal_force: list = field(default_factory=list)
+    max_friction_ratio: list = field(default_factory=list)
+    t: np.ndarray | None = None
+    x: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
+    u: np.ndarray | None = None
+
+    def summary(self) -> dict:
+        return {
+            "steps": self.steps,
+            "fell": self.fell,
+            "fall": self.fall,
+            "section_error": self.section_error,
+            "estimation_error": self.estimation_error,
+            "impact_times": self.impact_times,
+            "min_normal_force_per_weight": self.min_normal_force,
+            "max_friction_ratio": self.max_friction_ratio,
+        }
+
+
+def initial_estimate(x0: np.ndarray, velocity_error: float) -> np.ndarray:
+    """x̂0: positions exact, velocities off by the fraction ``velocity_error`` (e = 0.9 q̇
+    for 90%, so x̂ has 0.1 q̇)."""
+    nq = x0.size // 2
+    x_hat = x0.copy()
+    x_hat[nq:] *= 1.0 - velocity_error
+    return x_hat
+
+
+def walk(
+    nominal: NominalOrbit,
+    H: np.ndarray,
+    gain: ObserverGain,
+    steps: int = 100,
+    velocity_error: float = 0.9,
+    offset: np.ndarray | None = None,
+    mu: float = 0.6,
+    keep: int = 5,
+) -> Walk:
+    """Walk ``steps`` steps (see the module docstring); dense records of the first
+    ``keep`` steps (t, x, x̂, u) are kept for figures."""
+    if steps < 1:
+        raise ValueError(f"steps: expected a positive number, got {steps}")
+    if not 0 <= velocity_error < 10:
+        raise ValueError(f"velocity_error: expected a fraction ≥ 0, got {velocity_error}")
+    loop = numeric(nominal.closed_loop(H))
+    aug = AugmentedLoop(loop, gain)
+    robot = nominal.robot
+    n, nq = robot.n, robot.nq
+    x0 = loop.Delta(nominal.x_star) + (0 if offset is None else np.asarray(offset, float))
+    y = np.concatenate((x0, initial_estimate(x0, velocity_error)))
+    weight = robot.desc.total_mass * robot.desc.gravity
+    axes = list(robot.world_axes)
+    iz = axes.index("z")
+    tangential = [k for k in range(len(axes)) if k != iz]
+    inverse = robot.trajectory_functions["inverse_dynamics"]
+    result = Walk(0, False, "")
+    dense_t, dense_x, dense_xh, dense_u = [], [], [], []
+    t0 = 0.0
+    for k in range(steps):
+        try:
+            record = simulate(aug, y, 1)[0]
+        except SimulationError as exc:
+            result.fell, result.fall = True, f"step {k + 1}: {exc}"
+            break
+        X = record.x
+        normal, friction = [], []
+        for yk in X:
+            qdd = aug.F(yk)[nq:n]
+            grf = np.array(inverse(yk[:nq], yk[nq:n], qdd)[1]).ravel()
+            normal.append(grf[iz] / weight)
+            friction.append(np.linalg.norm(grf[tangential]) / max(grf[iz], 1e-12))
+        result.min_normal_force.append(float(min(normal)))
+        result.max_friction_ratio.append(float(max(friction)))
+        x_minus = record.x_minus
+        result.section_error.append(float(np.linalg.norm(x_minus[:n] - nominal.x_star)))
+        result.estimation_error.append(float(np.linalg.norm(x_minus[:n] - x_minus[n:])))
+        result.impact_times.append(float(t0 + record.t[-1]))
+        if k < keep:
+            dense_t.append(t0 + record.t)
+            dense_x.append(X[:, :n])
+            dense_xh.append(X[:, n:])
+            dense_u.append(np.array([aug.control(yk) for yk in X]))
+        result.steps = k + 1
+        if min(normal) <= 0:
+            result.fell, result.fall = True, f"step {k + 1}: normal force ≤ 0 (foot lifts)"
+            break
+        if max(friction) > mu:
+            result.fell, result.fall = (
+                True,
+                (f"step {k + 1}: friction ratio {max(friction):.3f} above μ = {mu}"),
+            )
+            break
+        t0 += record.t[-1]
+        y = record.x_plus
+    if dense_t:
+        result.t = np.concatenate(dense_t)
+        result.x = np.vstack(dense_x)
+        result.x_hat = np.vstack(dense_xh)
+        result.u = np.vstack(dense_u)
+    return result
