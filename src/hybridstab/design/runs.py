@@ -38,10 +38,14 @@ class DesignFileError(ValueError):
 class DesignRun:
     """The design of one gait folder (see the module docstring)."""
 
-    def __init__(self, folder: Path, nominal: NominalOrbit, record: dict) -> None:
+    def __init__(
+        self, folder: Path, nominal: NominalOrbit, record: dict, method: str, resume: bool
+    ) -> None:
         self.folder = folder
         self.nominal = nominal
         self.record = record
+        self.method = method
+        self.resume = resume
         self.lin = OrbitLinearization(nominal)
         self._W: dict[str, np.ndarray] = {}
 
@@ -55,15 +59,17 @@ class DesignRun:
         omega: float = 20.0,
         method: str = "bmi",
     ) -> DesignRun:
+        """A run on ``folder``. With ``resume`` the unfinished parts of design.json continue
+        (with the same ω and method); without, the parts designed now start afresh and the
+        other part of an existing design.json (same model and ω) is kept."""
         folder = Path(folder)
         gait = load_gait(folder)
         if sensors is not None and sensors not in gait.robot.sensor_sets:
             raise GaitFileError(f"sensors: {gait.robot.desc.name} has no sensor set {sensors!r}")
-        record = {"format": FORMAT, "model": gait.robot.desc.name, "omega": omega, "method": method}
+        record = {"format": FORMAT, "model": gait.robot.desc.name, "omega": omega}
         path = folder / "design.json"
-        if resume:
-            if not path.is_file():
-                raise DesignFileError(f"{path}: no such file to resume from")
+        saved = None
+        if path.is_file():
             try:
                 saved = json.loads(path.read_text())
             except json.JSONDecodeError as exc:
@@ -74,13 +80,17 @@ class DesignRun:
                 raise DesignFileError(
                     f"{path}: model: {saved.get('model')!r} is not the gait's {record['model']!r}"
                 )
-            for key in ("omega", "method"):
-                if saved.get(key) != record[key]:
+            if saved.get("omega") != omega:
+                if resume:
                     raise DesignFileError(
-                        f"{path}: {key}: saved {saved.get(key)!r}, asked {record[key]!r}"
+                        f"{path}: omega: saved {saved.get('omega')}, asked {omega}"
                     )
+                saved = None  # another η0: nothing to keep
+        elif resume:
+            raise DesignFileError(f"{path}: no such file to resume from")
+        if saved is not None:
             record = saved
-        return cls(folder, NominalOrbit.from_gait(gait, sensors), record)
+        return cls(folder, NominalOrbit.from_gait(gait, sensors), record, method, resume)
 
     # -- parameters -------------------------------------------------------------------------
     def H(self) -> np.ndarray:
@@ -100,18 +110,23 @@ class DesignRun:
         """Run (or continue) one part; returns its record."""
         if part not in ("controller", "observer"):
             raise ValueError(f"part: expected 'controller' or 'observer', got {part!r}")
-        saved = self.record.get(part)
+        saved = self.record.get(part) if self.resume else None
+        if saved is not None and saved.get("method") != self.method:
+            raise DesignFileError(
+                f"{self.folder / 'design.json'}: {part}.method: saved {saved.get('method')!r}, "
+                f"asked {self.method!r}"
+            )
         if saved is not None and saved["finished"]:
             return saved
         resume = None if saved is None else DesignState.from_json(saved["state"])
-        options = {"method": self.record["method"]}
+        options = {"method": self.method}
         if max_iter is not None:
             options["max_iter"] = max_iter
 
         def checkpoint(state: DesignState) -> None:
             data = state.to_json()
             self.record[part] = {
-                "method": self.record["method"],
+                "method": self.method,
                 "rho_initial": state.rho_initial,
                 "rho_final": state.rho,
                 "finished": state.finished,
