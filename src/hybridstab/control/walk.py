@@ -99,7 +99,11 @@ def walk(
         try:
             record = simulate(aug, y, 1)[0]
         except SimulationError as exc:
-            result.fell, result.fall = True, f"step {k + 1}: {exc}"
+            speed = float(np.abs(exc.x[nq:n]).max())
+            result.fell, result.fall = True, (
+                f"step {k + 1}, t = {t0 + exc.t:.4f} s: {exc.reason} "
+                f"(largest joint speed {speed:.3g} rad/s)"
+            )
             break
         X = record.x
         normal, friction = [], []

@@ -16,6 +16,7 @@ class SimulationError(RuntimeError):
         self.step = step
         self.t = float(t)
         self.x = np.asarray(x, dtype=float).copy()
+        self.reason = message
         state = np.array2string(self.x, precision=6, max_line_width=10_000)
         super().__init__(f"step {step}, t = {self.t:.6g}: {message}; x = {state}")
 
