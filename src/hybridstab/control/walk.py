@@ -100,9 +100,12 @@ def walk(
             record = simulate(aug, y, 1)[0]
         except SimulationError as exc:
             speed = float(np.abs(exc.x[nq:n]).max())
-            result.fell, result.fall = True, (
-                f"step {k + 1}, t = {t0 + exc.t:.4f} s: {exc.reason} "
-                f"(largest joint speed {speed:.3g} rad/s)"
+            result.fell, result.fall = (
+                True,
+                (
+                    f"step {k + 1}, t = {t0 + exc.t:.4f} s: {exc.reason} "
+                    f"(largest joint speed {speed:.3g} rad/s)"
+                ),
             )
             break
         X = record.x

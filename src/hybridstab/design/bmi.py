@@ -70,6 +70,7 @@ class Iteration:
     solver_status: str
     dominant: list
     certificate_min_eig: float | None
+    transient_growth: float | None = None
     seconds: dict = field(default_factory=dict)
     note: str = ""
 
@@ -117,6 +118,16 @@ INNER_ITERATIONS = 6
 
 def spectral_radius(A: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def transient_growth(A: np.ndarray, steps: int = 50) -> float:
+    """max over k ≤ ``steps`` of ‖Aᵏ‖₂: how much a stable but non-normal A amplifies a
+    perturbation before it decays (1 for a normal contraction)."""
+    worst, power = 1.0, np.eye(len(A))
+    for _ in range(steps):
+        power = power @ A
+        worst = max(worst, float(np.linalg.norm(power, 2)))
+    return worst
 
 
 def lyapunov_factor(A: np.ndarray, beta: float) -> np.ndarray:
@@ -339,7 +350,7 @@ def bmi_design(
             rho_trial = spectral_radius(A_trial)
         seconds["true_rho"] = time.perf_counter() - t0
         accepted = rho_trial < rho
-        cert = None
+        cert = growth = None
         if accepted:
             predicted, actual = rho - rho_pred, rho - rho_trial
             full_step = np.linalg.norm(dc) > 0.9 * state.radius
@@ -350,6 +361,7 @@ def bmi_design(
             else:
                 new_radius = state.radius
             cert = certificate(A_trial)[1]
+            growth = transient_growth(A_trial) if rho_trial < 1 else None
             state.p, state.rho = trial, rho_trial
         else:
             size = np.linalg.norm(dc)
@@ -369,6 +381,7 @@ def bmi_design(
             solver_status=status,
             dominant=[[float(v.real), float(v.imag)] for v in ev],
             certificate_min_eig=cert,
+            transient_growth=growth,
             seconds=seconds,
             note=why,
         )

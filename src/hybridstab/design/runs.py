@@ -6,7 +6,8 @@ object per part, ``controller`` and ``observer``, each with ``method``, ``rho_in
 record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
 ``rho_predicted`` (Taylor model), ``accepted``, ``step_norm``, ``radius``, ``gamma``,
 ``weight``, ``solver_status``, ``dominant`` eigenvalues as [re, im],
-``certificate_min_eig``, ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
+``certificate_min_eig``, ``transient_growth`` (max ‖Aᵏ‖ over 50 steps, for stable
+steps), ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
 continues from). After both parts, ``separation`` holds the augmented-Jacobian check at
 the final (ξ, η). ``design.npz`` holds ``xi`` (vec H), ``eta`` ((vec L0, ε)) and, for each
 stable part, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
