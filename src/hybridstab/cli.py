@@ -306,6 +306,12 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
 @click.option("--resume", is_flag=True, help="Continue from FOLDER/design.json.")
 @click.option("--max-iter", type=int, default=None, help="Iteration cap per design.")
 @click.option(
+    "--max-growth",
+    type=float,
+    default=None,
+    help="Reject stable steps whose max‖Aᵏ‖ exceeds this (robustness).",
+)
+@click.option(
     "--omega",
     type=float,
     default=20.0,
@@ -314,7 +320,8 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
 )
 @click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
 def design(folder: Path, controller: bool, observer: bool, method: str, resume: bool,
-           max_iter: int | None, omega: float, sensors: str | None) -> None:  # fmt: skip
+           max_iter: int | None, max_growth: float | None, omega: float,
+           sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
     FOLDER by the iterative BMI algorithm; checkpoint FOLDER/design.json and design.npz
     after every iteration."""
@@ -341,7 +348,9 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
     if not parts:
         raise InputError("design: nothing to do (--no-controller and --no-observer)")
     for part in parts:
-        result = run.design(part, max_iter=max_iter, progress=lambda it, p=part: show(p, it))
+        result = run.design(
+            part, max_iter=max_iter, max_growth=max_growth, progress=lambda it, p=part: show(p, it)
+        )
         click.echo(
             f"{part:10} ρ {result['rho_initial']:.6g} → {result['rho_final']:.6g} in "
             f"{len(result['iterations'])} iterations ({result['finished']})"

@@ -282,12 +282,15 @@ def bmi_design(
     min_radius: float = 1e-4,
     method: str = "bmi",
     joint: bool = False,
+    max_growth: float | None = None,
 ) -> DesignState:
     """Run the algorithm (see the module docstring) until ρ ≤ ``target``, ``max_iter``
     iterations, or a trust region below ``min_radius``.
 
     ``evaluate(p)`` → the true A(p); ``sensitivity(p)`` → (A(p), ∂A/∂p stack (P, k, k));
     ``scale(p)`` → per-parameter scales S (P,); ``admissible(p)`` → "" or why p is not.
+    ``max_growth`` rejects stable steps whose A amplifies perturbations more than that
+    (:func:`transient_growth`) before they decay.
     """
     if resume is not None:
         state = resume
@@ -350,6 +353,11 @@ def bmi_design(
             rho_trial = spectral_radius(A_trial)
         seconds["true_rho"] = time.perf_counter() - t0
         accepted = rho_trial < rho
+        if accepted and max_growth is not None and rho_trial < 1:
+            growth = transient_growth(A_trial)
+            if growth > max_growth:
+                accepted = False
+                why = f"transient growth {growth:.3g} > {max_growth:g}"
         cert = growth = None
         if accepted:
             predicted, actual = rho - rho_pred, rho - rho_trial

@@ -107,7 +107,13 @@ class DesignRun:
         return observer_gain(np.array(part["state"]["p"]), self.nominal.robot.n)
 
     # -- running ----------------------------------------------------------------------------
-    def design(self, part: str, max_iter: int | None = None, progress=lambda it: None) -> dict:
+    def design(
+        self,
+        part: str,
+        max_iter: int | None = None,
+        max_growth: float | None = None,
+        progress=lambda it: None,
+    ) -> dict:
         """Run (or continue) one part; returns its record."""
         if part not in ("controller", "observer"):
             raise ValueError(f"part: expected 'controller' or 'observer', got {part!r}")
@@ -120,7 +126,7 @@ class DesignRun:
         if saved is not None and saved["finished"]:
             return saved
         resume = None if saved is None else DesignState.from_json(saved["state"])
-        options = {"method": self.method}
+        options = {"method": self.method, "max_growth": max_growth}
         if max_iter is not None:
             options["max_iter"] = max_iter
 

@@ -292,7 +292,7 @@ class OrbitLinearization:
         p ± h e_r, h = ``step`` · max(1, |p_r|); ``kind`` is "controller" (params = ξ) or
         "observer" (params = η). With ``richardson`` the differences at h and 2h are
         combined, (4 D(h) − D(2h))/3, cancelling the h² error (four passes per parameter).
-        On the humanoid with tol = 1e-12 they agree with the exact sensitivities to ≤ 8e-7
+        On the humanoid with tol = 1e-12 they agree with the exact sensitivities to ≤ 9.1e-7
         (controller) and ≤ 2e-7 (observer) relative at the default step; at step 1e-3 the
         controller's were noisier (3.5e-6).
         """
