@@ -4,9 +4,9 @@ Run: ``python bench/gait.py [MODEL]``. Both runs happen side by side in this pro
 session: first with an empty compiled-model cache (cold: every CasADi function is
 generated and compiled), then again with the cache it left (warm). It prints both wall
 times, their ratio, the goal (warm ≤ 60 s on 2 cores) and the stage times the command
-reported. The gait itself is the same both times (deterministic for a given seed), so the
-warm run also finds the gait controller's closed loop compiled; a new gait (another speed
-or seed) compiles its own closed loop (~40 s of the cold run's Newton stage on 2 cores).
+reported. The gait itself is the same both times (deterministic for a given seed). The
+compiled code depends on the robot only (the controller's numbers are inputs), so a new
+gait (another speed or seed) runs warm too.
 """
 
 from __future__ import annotations
