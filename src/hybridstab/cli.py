@@ -236,7 +236,7 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
     and FOLDER/analysis.npz."""
     from .control import NominalOrbit, default_gain, selector
     from .design.analysis import analyze as run_analysis
-    from .gait.files import GaitFileError, atomic_write, load_gait
+    from .gait.files import GaitFileError, load_gait, write_results
     from .models.description import DescriptionError
 
     try:
@@ -264,16 +264,7 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
     )  # fmt: skip
     summary["timings"]["total"] = time.perf_counter() - start
     summary["gait"] = str(folder)
-
-    def write_npz(name: str) -> None:
-        with open(name, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    atomic_write(folder / "analysis.npz", write_npz)
-    atomic_write(
-        folder / "analysis.json",
-        lambda name: Path(name).write_text(json.dumps(summary, indent=2) + "\n"),
-    )
+    write_results(folder, "analysis", summary, arrays)
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
@@ -385,7 +376,7 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
     FOLDER/simulation.npz."""
     from .control import NominalOrbit, ObserverGain, default_gain, selector, unvec
     from .control.walk import walk
-    from .gait.files import GaitFileError, atomic_write, load_gait
+    from .gait.files import GaitFileError, load_gait, write_results
     from .models.description import DescriptionError
 
     if steps < 1:
@@ -428,16 +419,7 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
     }
     arrays = {k: v for k, v in (("t", result.t), ("x", result.x), ("x_hat", result.x_hat),
                                 ("u", result.u)) if v is not None}  # fmt: skip
-
-    def write_npz(name: str) -> None:
-        with open(name, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    atomic_write(folder / "simulation.npz", write_npz)
-    atomic_write(
-        folder / "simulation.json",
-        lambda name: Path(name).write_text(json.dumps(summary, indent=2) + "\n"),
-    )
+    write_results(folder, "simulation", summary, arrays)
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:

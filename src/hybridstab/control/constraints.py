@@ -23,7 +23,13 @@ from functools import cached_property
 import numpy as np
 
 from ..gait.files import Gait
-from ..gait.orbit import ExactOrbit, PiecewisePolynomial, dense_orbit, orbit_reference
+from ..gait.orbit import (
+    ExactOrbit,
+    PiecewisePolynomial,
+    actuated_selector,
+    dense_orbit,
+    orbit_reference,
+)
 from ..hybrid import (
     Breaks,
     HybridSystem,
@@ -41,11 +47,9 @@ class ControlError(ValueError):
 
 
 def selector(robot: Robot) -> np.ndarray:
-    """H0: the m×nq matrix with H0 q = the actuated coordinates (seed §VI-B's ξ0)."""
-    act = [robot.coordinates.index(a) for a in robot.desc.actuated]
-    H = np.zeros((len(act), robot.nq))
-    H[np.arange(len(act)), act] = 1.0
-    return H
+    """H0: the m×nq matrix with H0 q = the actuated coordinates (seed §VI-B's ξ0), the gait
+    controller's own outputs."""
+    return actuated_selector(robot)
 
 
 def vec(H: np.ndarray) -> np.ndarray:

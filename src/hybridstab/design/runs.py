@@ -23,7 +23,7 @@ import numpy as np
 
 from ..control.constraints import NominalOrbit, selector, unvec, vec
 from ..control.observer import default_gain
-from ..gait.files import GaitFileError, atomic_write, load_gait
+from ..gait.files import GaitFileError, load_gait, write_results
 from .analysis import augmented_jacobian
 from .bmi import DesignState, certificate, spectral_radius
 from .sensitivity import OrbitLinearization
@@ -179,13 +179,4 @@ class DesignRun:
     def save(self) -> None:
         arrays = {"xi": vec(self.H()), "eta": self.gain().eta}
         arrays |= {f"W_{part}": W for part, W in self._W.items()}
-
-        def write_npz(name: str) -> None:
-            with open(name, "wb") as fh:
-                np.savez(fh, **arrays)
-
-        atomic_write(self.folder / "design.npz", write_npz)
-        atomic_write(
-            self.folder / "design.json",
-            lambda name: Path(name).write_text(json.dumps(self.record, indent=2) + "\n"),
-        )
+        write_results(self.folder, "design", self.record, arrays)

@@ -61,6 +61,21 @@ def atomic_write(path: Path, write) -> None:
             os.unlink(name)
 
 
+def write_results(folder: Path, stem: str, meta: dict, arrays: dict[str, np.ndarray]) -> None:
+    """``folder/stem.npz`` (the arrays) and ``folder/stem.json`` (meta), each atomically;
+    the JSON last, so a reader that finds it finds its arrays."""
+
+    def write_npz(name: str) -> None:
+        with open(name, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    atomic_write(folder / f"{stem}.npz", write_npz)
+    atomic_write(
+        folder / f"{stem}.json",
+        lambda name: Path(name).write_text(json.dumps(meta, indent=2) + "\n"),
+    )
+
+
 def save_gait(
     folder: Path,
     robot: Robot,
@@ -106,16 +121,7 @@ def save_gait(
         "colloc_dq": step.dq,
         "colloc_u": step.u,
     }
-
-    def write_npz(name: str) -> None:
-        with open(name, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    atomic_write(folder / "gait.npz", write_npz)
-    atomic_write(
-        folder / "gait.json",
-        lambda name: Path(name).write_text(json.dumps(meta, indent=2) + "\n"),
-    )
+    write_results(folder, "gait", meta, arrays)
 
 
 @dataclasses.dataclass(frozen=True)

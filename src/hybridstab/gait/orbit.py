@@ -211,6 +211,14 @@ def phase_polynomial(
     )
 
 
+def actuated_selector(robot: Robot) -> np.ndarray:
+    """The m×nq matrix H0 with H0 q = the actuated coordinates."""
+    act = [robot.coordinates.index(a) for a in robot.desc.actuated]
+    H = np.zeros((len(act), robot.nq))
+    H[np.arange(len(act)), act] = 1.0
+    return H
+
+
 def build_controller(
     robot: Robot, c: np.ndarray, desired: PiecewisePolynomial, k0: float, k1: float
 ) -> GaitController:
@@ -218,8 +226,7 @@ def build_controller(
     phase constraints z = H (q − q_d(θ)) with H the actuated-coordinate selector and q_d
     the desired motion (zero in the unactuated rows, which H ignores)."""
     act = [robot.coordinates.index(a) for a in robot.desc.actuated]
-    H = np.zeros((len(act), robot.nq))
-    H[np.arange(len(act)), act] = 1.0
+    H = actuated_selector(robot)
     full = np.zeros(desired.coefficients.shape[:2] + (robot.nq,))
     full[:, :, act] = desired.coefficients
     constraints = PhaseConstraints(c, H, PiecewisePolynomial(desired.knots, full), k0, k1)

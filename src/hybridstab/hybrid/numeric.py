@@ -89,7 +89,8 @@ class NumericSystem:
 
     # -- flow ---------------------------------------------------------------------------------
     def _constrained_flow(self, x: np.ndarray, jacobian: bool):
-        """w = (q̈, u) under phase constraints and, with ``jacobian``, ∂w/∂x."""
+        """w = (q̈, u) under phase constraints and, with ``jacobian``, ∂w/∂x (plus the LU
+        of the system matrix, the jet and ∂ν/∂x, for :meth:`constraint_sensitivity`)."""
         vc = self.mech.constraints
         nq = self.mech.nq
         jet = vc.reference.jet(float(vc.c @ x[:nq]))
@@ -101,18 +102,14 @@ class NumericSystem:
         dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
         # ∂(b − A w)/∂x at fixed w: −∂(τ − B u)/∂x on top, −H ∂ν/∂x below.
         R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
-        return w, scipy.linalg.lu_solve(lu, R_x, check_finite=False)
+        return w, scipy.linalg.lu_solve(lu, R_x, check_finite=False), lu, jet, nu_x
 
     def _mechanical_flow(self, x: np.ndarray, jacobian: bool):
         nq = self.mech.nq
         if self.mech.constraints is not None:
             if not jacobian:
                 return np.concatenate((x[nq:], self._constrained_flow(x, False)[:nq]))
-            w, w_x = self._constrained_flow(x, True)
-            J = np.zeros((self.n, self.n))
-            J[:nq, nq:] = np.eye(nq)
-            J[nq:] = w_x[:nq]
-            return np.concatenate((x[nq:], w[:nq])), J
+            return self.feedback_jacobian(x)[:2]
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
             if not jacobian:
@@ -140,7 +137,7 @@ class NumericSystem:
         if self.mech is None or self.mech.constraints is None:
             raise ValueError(f"feedback_jacobian: {self.system.name} has no phase constraints")
         nq = self.mech.nq
-        w, w_x = self._constrained_flow(x, True)
+        w, w_x = self._constrained_flow(x, True)[:2]
         J = np.zeros((self.n, self.n))
         J[:nq, nq:] = np.eye(nq)
         J[nq:] = w_x[:nq]
@@ -159,16 +156,10 @@ class NumericSystem:
         """
         vc = self.mech.constraints
         nq, m = self.mech.nq, vc.H.shape[0]
-        jet = vc.reference.jet(float(vc.c @ x[:nq]))
-        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
-        lu = scipy.linalg.lu_factor(A, check_finite=False)
-        w = scipy.linalg.lu_solve(lu, b, check_finite=False)
-        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
-        R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
-        qdd_x = scipy.linalg.lu_solve(lu, R_x, check_finite=False)[:nq]
+        _, w_x, lu, jet, nu_x = self._constrained_flow(x, True)
         G = scipy.linalg.lu_solve(lu, np.eye(nq + m)[:, nq:], check_finite=False)[:nq]
         N = np.eye(nq) - np.outer(jet[1], vc.c)
-        return G, nu_x + N @ qdd_x
+        return G, nu_x + N @ w_x[:nq]
 
     def plant(self, x: np.ndarray, u: np.ndarray, jacobian: bool = False):
         """The open-loop flow f(x) + g(x) u at a given input; with ``jacobian`` also
