@@ -8,7 +8,9 @@
 * ``hybridstab design DIR [--no-controller] [--no-observer] [--resume]`` — the iterative
   BMI design of the controller ξ and the observer η (seed §V–VI);
 * ``hybridstab simulate DIR [--steps N] [--velocity-error 0.9] [--json]`` — the
-  observer-based walk with the designed (ξ, η).
+  observer-based walk with the designed (ξ, η);
+* ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above on a shipped
+  gait, then figures, an animation, ``summary.json`` and ``report.html``.
 
 Errors are one line on stderr: exit status 2 for bad usage or input (unknown model or
 parameter, malformed value), 1 when a computation fails (no periodic orbit found, fall).
@@ -234,37 +236,20 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
     """Linearize the observer-based loop of the gait in FOLDER (seed §IV) at ξ0 (H = the
     actuated-coordinate selector) and the default observer η0; write FOLDER/analysis.json
     and FOLDER/analysis.npz."""
-    from .control import NominalOrbit, default_gain, selector
-    from .design.analysis import analyze as run_analysis
-    from .gait.files import GaitFileError, load_gait, write_results
-    from .models.description import DescriptionError
+    from .report.stages import StageError
+    from .report.stages import analyze as run_analyze
 
-    try:
-        gait_ = load_gait(folder)
-        if sensors is not None and sensors not in gait_.robot.sensor_sets:
-            raise InputError(
-                f"--sensors {sensors!r}: {gait_.robot.desc.name} has "
-                f"{', '.join(gait_.robot.sensor_sets) or 'no sensor sets'}"
-            )
-    except (GaitFileError, DescriptionError) as exc:
-        raise InputError(str(exc)) from None
-    if not gait_.robot.sensor_sets:
-        raise InputError(f"analyze: {gait_.robot.desc.name} has no sensors for an observer")
     start = time.perf_counter()
 
     def progress(message: str) -> None:
         click.echo(f"[{time.perf_counter() - start:6.1f} s] {message} ...", err=True)
 
-    progress("exact orbit (Newton shooting from the saved x*)")
-    nominal = NominalOrbit.from_gait(gait_, sensors)
-    H0 = selector(gait_.robot)
-    summary, arrays = run_analysis(
-        nominal, H0, default_gain(nominal), fd=fd, sensitivities=sensitivities,
-        progress=progress,
-    )  # fmt: skip
-    summary["timings"]["total"] = time.perf_counter() - start
-    summary["gait"] = str(folder)
-    write_results(folder, "analysis", summary, arrays)
+    try:
+        summary = run_analyze(
+            folder, sensors=sensors, fd=fd, sensitivities=sensitivities, progress=progress
+        )
+    except StageError as exc:
+        raise InputError(f"analyze: {exc}") from None
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
@@ -374,52 +359,16 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
     """Walk STEPS steps with the observer-based controller from the start of a stance phase,
     the velocity estimates off by VELOCITY-ERROR; write FOLDER/simulation.json and
     FOLDER/simulation.npz."""
-    from .control import NominalOrbit, ObserverGain, default_gain, selector, unvec
-    from .control.walk import walk
-    from .gait.files import GaitFileError, load_gait, write_results
-    from .models.description import DescriptionError
+    from .report.stages import StageError
+    from .report.stages import simulate as run_simulate
 
-    if steps < 1:
-        raise InputError(f"simulate: --steps: expected a positive number, got {steps}")
-    if not 0 <= velocity_error < 10:
-        raise InputError(
-            f"simulate: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
-        )
-    try:
-        gait_ = load_gait(folder)
-    except (GaitFileError, DescriptionError) as exc:
-        raise InputError(str(exc)) from None
-    robot = gait_.robot
-    start = time.perf_counter()
-    if not initial:
-        path = folder / "design.npz"
-        if not path.is_file():
-            raise InputError(
-                f"{path}: no such file (run `hybridstab design {folder}` or pass --initial)"
-            )
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                xi, eta = data["xi"], data["eta"]
-        except (KeyError, ValueError, OSError) as exc:
-            raise InputError(f"{path}: expected arrays xi and eta ({exc})") from None
-        if xi.size != robot.m * robot.nq:
-            raise InputError(f"{path}: xi: expected {robot.m * robot.nq} entries, got {xi.size}")
-        H, gain = unvec(xi, robot.m), ObserverGain.from_eta(eta, robot.n)
-    nominal = NominalOrbit.from_gait(gait_, sensors)
-    if initial:
-        H, gain = selector(robot), default_gain(nominal)
     click.echo(f"walking {steps} steps ...", err=True)
-    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error)
-    summary = {
-        "format": "hybridstab-simulation/1",
-        "model": robot.desc.name,
-        "velocity_error": velocity_error,
-        "simulation": result.summary(),
-        "seconds": time.perf_counter() - start,
-    }
-    arrays = {k: v for k, v in (("t", result.t), ("x", result.x), ("x_hat", result.x_hat),
-                                ("u", result.u)) if v is not None}  # fmt: skip
-    write_results(folder, "simulation", summary, arrays)
+    try:
+        summary, result = run_simulate(
+            folder, steps=steps, velocity_error=velocity_error, initial=initial, sensors=sensors
+        )
+    except StageError as exc:
+        raise InputError(f"simulate: {exc}") from None
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
@@ -433,6 +382,71 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
     click.echo(f"wrote {folder / 'simulation.json'} and {folder / 'simulation.npz'}", err=True)
     if result.fell:
         raise click.ClickException(f"the robot fell at {result.fall}")
+
+
+@cli.command()
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Run folder (default: results/MODEL); finished stages in it are reused.",
+)
+@click.option("--model", "model_name", default="humanoid3d", show_default=True,
+              help="A model with a shipped reference gait.")  # fmt: skip
+@click.option("--quick", is_flag=True, help="Reduced path: fewer iterations and steps (CI).")
+@click.option("--method", type=click.Choice(["bmi", "spectral"]), default="spectral",
+              show_default=True, help="Design steps (see `hybridstab design`).")  # fmt: skip
+@click.option("--steps", type=int, default=100, show_default=True)
+@click.option("--velocity-error", type=float, default=0.9, show_default=True)
+def reproduce(out: Path | None, model_name: str, quick: bool, method: str, steps: int,
+              velocity_error: float) -> None:  # fmt: skip
+    """The seed's experiment in one command: gait → analyze → design → simulate → report.
+
+    Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
+    report.html into the run folder; stages whose inputs did not change are reused."""
+    from .report.reproduce import Options, Reproduction
+    from .report.stages import StageError
+
+    folder = out if out is not None else Path("results") / model_name
+    if steps < 1:
+        raise InputError(f"reproduce: --steps: expected a positive number, got {steps}")
+    if not 0 <= velocity_error < 10:
+        raise InputError(
+            f"reproduce: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
+        )
+    options = Options(model=model_name, quick=quick, method=method, steps=steps,
+                      velocity_error=velocity_error)  # fmt: skip
+    start = time.perf_counter()
+
+    def progress(message: str) -> None:
+        click.echo(f"[{time.perf_counter() - start:7.1f} s] {message}", err=True)
+
+    try:
+        summary = Reproduction(folder, options, progress).run()
+    except StageError as exc:
+        raise InputError(f"reproduce: {exc}") from None
+    for part in ("controller", "observer"):
+        p = summary.get(part)
+        if p:
+            seed = p["seed"]
+            click.echo(
+                f"{part:10} ρ {p['rho_initial']:.6g} → {p['rho_final']:.6g} in "
+                f"{p['iterations']} iterations (target {p['target']}: "
+                f"{'met' if p['met'] else 'not met'}; seed {seed['rho_initial']} → "
+                f"{seed['rho_final']} in {seed['iterations']})"
+            )
+    sim = summary.get("simulation")
+    if sim:
+        sec, est = sim["section_error"], sim["estimation_error"]
+        click.echo(
+            f"walk       {sim['steps']} of {sim['requested_steps']} steps; section error "
+            f"{sec[0]:.3e} → {sec[-1]:.3e}; estimation error {est[0]:.3e} → {est[-1]:.3e}"
+            + (f"; FELL at {sim['fall']}" if sim["fell"] else "")
+        )
+    click.echo(f"report     {(folder / 'report.html').resolve()}")
+    click.echo(f"total      {time.perf_counter() - start:.1f} s")
+    if sim and sim["fell"]:
+        raise click.ClickException(f"the report is written, but the robot fell at {sim['fall']}")
 
 
 def _complex(re: float, im: float) -> str:

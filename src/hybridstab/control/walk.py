@@ -12,7 +12,9 @@ the impact time, and the checks a fall is made of:
   solver step of the phase.
 
 ``section_error[k]`` = ‖x[k] − x*‖ and ``estimation_error[k]`` = ‖x[k] − x̂[k]‖ at the k-th
-pre-impact section crossing.
+pre-impact section crossing. The plant's path of every step (``path_t``, ``path_x``, with
+``path_step`` the step of each sample) is kept at the solver's points for phase portraits
+and animation; estimates and inputs only for the first ``keep`` steps.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ class Walk:
     x: np.ndarray | None = None
     x_hat: np.ndarray | None = None
     u: np.ndarray | None = None
+    path_t: np.ndarray | None = None
+    path_x: np.ndarray | None = None
+    path_step: np.ndarray | None = None
 
     def summary(self) -> dict:
         return {
@@ -54,6 +59,11 @@ class Walk:
             "min_normal_force_per_weight": self.min_normal_force,
             "max_friction_ratio": self.max_friction_ratio,
         }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The dense records for ``simulation.npz`` (those the walk has)."""
+        names = ("t", "x", "x_hat", "u", "path_t", "path_x", "path_step")
+        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
 
 def initial_estimate(x0: np.ndarray, velocity_error: float) -> np.ndarray:
@@ -94,6 +104,7 @@ def walk(
     inverse = robot.trajectory_functions["inverse_dynamics"]
     result = Walk(0, False, "")
     dense_t, dense_x, dense_xh, dense_u = [], [], [], []
+    path_t, path_x, path_step = [], [], []
     t0 = 0.0
     for k in range(steps):
         try:
@@ -121,6 +132,9 @@ def walk(
         result.section_error.append(float(np.linalg.norm(x_minus[:n] - nominal.x_star)))
         result.estimation_error.append(float(np.linalg.norm(x_minus[:n] - x_minus[n:])))
         result.impact_times.append(float(t0 + record.t[-1]))
+        path_t.append(t0 + record.t)
+        path_x.append(X[:, :n])
+        path_step.append(np.full(len(X), k, dtype=np.int32))
         if k < keep:
             dense_t.append(t0 + record.t)
             dense_x.append(X[:, :n])
@@ -138,6 +152,10 @@ def walk(
             break
         t0 += record.t[-1]
         y = record.x_plus
+    if path_t:
+        result.path_t = np.concatenate(path_t)
+        result.path_x = np.vstack(path_x)
+        result.path_step = np.concatenate(path_step)
     if dense_t:
         result.t = np.concatenate(dense_t)
         result.x = np.vstack(dense_x)

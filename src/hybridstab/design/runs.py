@@ -9,8 +9,9 @@ record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
 ``certificate_min_eig``, ``transient_growth`` (max ‖Aᵏ‖ over 50 steps, for stable
 steps), ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
 continues from). After both parts, ``separation`` holds the augmented-Jacobian check at
-the final (ξ, η). ``design.npz`` holds ``xi`` (vec H), ``eta`` ((vec L0, ε)) and, for each
-stable part, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
+the final (ξ, η). ``design.npz`` holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each
+finished part the true Jacobian at its final parameters (``A11``, ``A22``) and, if
+stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
 ``bmi.certificate``). Both files are replaced atomically; nothing is unpickled.
 """
 
@@ -48,7 +49,12 @@ class DesignRun:
         self.method = method
         self.resume = resume
         self.lin = OrbitLinearization(nominal)
-        self._W: dict[str, np.ndarray] = {}
+        # Final Jacobians and certificates by array name, kept from an earlier design.npz.
+        self._arrays: dict[str, np.ndarray] = {}
+        npz = folder / "design.npz"
+        if ("controller" in record or "observer" in record) and npz.is_file():
+            with np.load(npz, allow_pickle=False) as data:
+                self._arrays = {k: data[k] for k in data.files if k not in ("xi", "eta")}
 
     @classmethod
     def open(
@@ -126,6 +132,8 @@ class DesignRun:
         if saved is not None and saved["finished"]:
             return saved
         resume = None if saved is None else DesignState.from_json(saved["state"])
+        for stale in ("A11" if part == "controller" else "A22", f"W_{part}"):
+            self._arrays.pop(stale, None)  # until this part finishes again
         options = {"method": self.method, "max_growth": max_growth}
         if max_iter is not None:
             options["max_iter"] = max_iter
@@ -153,9 +161,12 @@ class DesignRun:
                 resume=resume, checkpoint=checkpoint, progress=progress, **options,
             )  # fmt: skip
         checkpoint(state)
-        W, margin = certificate(self._final_jacobian(part))
+        A = self._final_jacobian(part)
+        W, margin = certificate(A)
+        self._arrays["A11" if part == "controller" else "A22"] = A
+        self._arrays.pop(f"W_{part}", None)
         if W is not None:
-            self._W[part] = W
+            self._arrays[f"W_{part}"] = W
         self.record[part]["certificate_min_eig_final"] = margin
         self.save()
         return self.record[part]
@@ -178,5 +189,5 @@ class DesignRun:
 
     def save(self) -> None:
         arrays = {"xi": vec(self.H()), "eta": self.gain().eta}
-        arrays |= {f"W_{part}": W for part, W in self._W.items()}
+        arrays |= self._arrays
         write_results(self.folder, "design", self.record, arrays)

@@ -50,7 +50,8 @@ class GaitFileError(ValueError):
 
 def atomic_write(path: Path, write) -> None:
     """Call ``write(tmp_name)`` and move the file into ``path`` in one step (no torn files)."""
-    name = str(path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    # The temporary keeps the suffix: writers such as Pillow pick the format from it.
+    name = str(path.parent / f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex}.tmp{path.suffix}")
     # Mode 0o666 under the umask, as a plain open() would (mkstemp's would be 0600).
     os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     try:

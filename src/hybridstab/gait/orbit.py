@@ -337,21 +337,28 @@ def simpson(values: np.ndarray, T: float) -> float:
     return float(T / n / 3 * (w @ values))
 
 
-def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[str, float]:
-    """Gait figures computed on the exact orbit (dense re-integration of one step)."""
+@dataclass(frozen=True)
+class OrbitProfile:
+    """One step of the exact orbit sampled at equal times: states, inputs, θ, the stance
+    foot's normal force per body weight and its friction ratio |tangential| / normal."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    theta: np.ndarray
+    normal_per_weight: np.ndarray
+    friction_ratio: np.ndarray
+
+
+def orbit_profile(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> OrbitProfile:
+    """Sample the exact orbit (dense re-integration of one step at 1e-12)."""
     num = numeric(exact.controller.system)
-    orbit = exact.orbit
-    T, nq = orbit.period, robot.nq
+    nq = robot.nq
     sol = dense_orbit(exact, tol=1e-12)
-    t = np.linspace(0.0, T, samples)
+    t = np.linspace(0.0, exact.orbit.period, samples)
     X = sol.sol(t).T
     U = np.array([num.control(x) for x in X])
-    act = [robot.coordinates.index(a) for a in robot.desc.actuated]
-    power = U * X[:, nq:][:, act]
-    mass, g = robot.desc.total_mass, robot.desc.gravity
     fns = robot.trajectory_functions
-    swing_end = np.array(fns["swing_foot"](orbit.x_star[:nq], orbit.x_star[nq:])[0]).ravel()
-    step_length = float(swing_end[0])
     grf = np.array(
         [np.array(fns["inverse_dynamics"](x[:nq], x[nq:], num.F(x)[nq:])[1]).ravel() for x in X]
     )
@@ -360,6 +367,25 @@ def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[
     tangential = [k for k in range(len(axes)) if k != iz]
     normal = grf[:, iz]
     friction = np.linalg.norm(grf[:, tangential], axis=1) / np.maximum(normal, 1e-12)
+    weight = robot.desc.total_mass * robot.desc.gravity
+    return OrbitProfile(t, X, U, X[:, :nq] @ exact.controller.c, normal / weight, friction)
+
+
+def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[str, float]:
+    """Gait figures computed on the exact orbit (dense re-integration of one step)."""
+    orbit = exact.orbit
+    T, nq = orbit.period, robot.nq
+    profile = orbit_profile(robot, exact, samples)
+    X, U = profile.x, profile.u
+    act = [robot.coordinates.index(a) for a in robot.desc.actuated]
+    power = U * X[:, nq:][:, act]
+    mass, g = robot.desc.total_mass, robot.desc.gravity
+    fns = robot.trajectory_functions
+    swing_end = np.array(fns["swing_foot"](orbit.x_star[:nq], orbit.x_star[nq:])[0]).ravel()
+    step_length = float(swing_end[0])
+    axes = list(robot.world_axes)
+    iz = axes.index("z")
+    tangential = [k for k in range(len(axes)) if k != iz]
     impulse = robot.impact_impulse(orbit.x_star)
     work = simpson(power.sum(axis=1), T)
     loss = robot.energy(orbit.x_star) - robot.energy(orbit.x0)
@@ -375,9 +401,9 @@ def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[
         "energy_balance_error": abs(work - loss) / abs(loss),
         "fixed_point_residual": orbit.residual,
         "peak_torque": float(np.abs(U).max()),
-        "min_normal_force_per_weight": float(normal.min() / (mass * g)),
-        "peak_normal_force_per_weight": float(normal.max() / (mass * g)),
-        "max_friction_ratio": float(friction.max()),
+        "min_normal_force_per_weight": float(profile.normal_per_weight.min()),
+        "peak_normal_force_per_weight": float(profile.normal_per_weight.max()),
+        "max_friction_ratio": float(profile.friction_ratio.max()),
         "impact_normal_impulse": float(impulse[iz]),
         "impact_friction_ratio": float(
             np.linalg.norm(impulse[tangential]) / max(impulse[iz], 1e-12)

@@ -208,6 +208,39 @@ class Robot:
             "swing_foot_velocity": self._function("swing_foot_velocity", ca.jtimes(swing, q, dq)),
         }
 
+    @cached_property
+    def skeleton(self) -> tuple[ca.Function, tuple[tuple[int, int], ...], tuple[str, ...]]:
+        """A stick figure for drawing: (points(q) → 3×P world positions with the stance foot
+        at the origin, segments as index pairs, point names). Points: the base origin, the
+        base link's centre of mass doubled (the torso's top), every joint origin and every
+        contact point; segments join each joint to its parent body's joint (or the base) and
+        each contact to its link's joint."""
+        R, o = self.tree.poses(self._stance["qe"])
+        base = self.tree.nbase - 1
+        top = o[base] + ca.mtimes(R[base], ca.SX(2 * self.desc.link(self.desc.base_link).com))
+        names, points, segments = ["base", "top"], [o[base], top], [(0, 1)]
+        at = {base: 0}  # tree body index → point index of the joint that moves it
+        for i, joint in enumerate(self.tree.joints[self.tree.nbase :], start=self.tree.nbase):
+            at[i] = len(points)
+            names.append(joint.name)
+            points.append(o[i])
+            segments.append((at[joint.parent], at[i]))
+        for c in self.desc.contacts:
+            names.append(c.name)
+            points.append(self._contact_local(self._stance["qe"], c.name))
+            segments.append((at[self.tree.body_index[c.link]], len(points) - 1))
+        fn = ca.Function("skeleton", [self.q], [ca.horzcat(*points)], ["q"], ["points"])
+        return fn, tuple(segments), tuple(names)
+
+    @property
+    def mirrored(self) -> bool:
+        """Whether relabelling mirrors the world about the sagittal plane (3D walkers): the
+        states of every other step are then in the mirrored frame y → −y."""
+        return not self.planar and any(
+            sign < 0 for name, (sign, _) in self.desc.relabel.items()
+            if name in self.desc.base_coordinates
+        )  # fmt: skip
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """D(q) of the stance dynamics (nq×nq)."""
         return np.array(self.functions["D"](q))

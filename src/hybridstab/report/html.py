@@ -1,0 +1,331 @@
+"""``summary.json`` and a self-contained ``report.html`` for a run folder.
+
+``summary.json`` (format ``hybridstab-summary/1``): ``model``; ``gait`` (figures on the exact
+orbit); ``analysis`` (ρ(A11), ρ(A22) at (ξ0, η0), the separation check); ``controller`` and
+``observer`` (``rho_initial``, ``rho_final``, ``iterations``, ``method``, ``finished``,
+``target``, ``met``, ``seed``: the seed's numbers); ``separation`` at the final (ξ, η);
+``simulation`` (``steps``, ``fell``, ``fall``, ``section_error`` and ``estimation_error``
+per step, their ``*_ratio`` last/first, and ``converged``: the acceptance of a 100-step walk,
+section error ≤ 1e-6× step 1's and estimation error ≤ 1e-8× the initial); ``timings``
+per stage; ``figures`` (file names); ``versions`` of the packages.
+
+``report.html`` embeds every figure as a data URI (PNG, and the animation as GIF), so it is
+one file that opens anywhere. On load, a short script marks ``<body data-figures-loaded>``
+with the number of images the browser decoded, which the tests read in headless Chromium.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib.metadata
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..control import NominalOrbit
+from ..gait.files import atomic_write
+from ..gait.orbit import ExactOrbit, orbit_profile
+from . import figures
+from .animation import walk_gif
+from .results import Results
+
+FORMAT = "hybridstab-summary/1"
+PACKAGES = ("hybridstab", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "matplotlib")
+#: Coordinates of the seed's Fig. 2, where the model has them.
+PORTRAITS = ("torso_yaw", "torso_roll", "torso_pitch", "stance_hip_roll")
+
+
+def versions() -> dict[str, str]:
+    found = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            found[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def _design_part(record: dict | None, name: str) -> dict | None:
+    if record is None:
+        return None
+    target = figures.TARGET[name]
+    r0, r1, n = figures.SEED[name]
+    its = record["iterations"]
+    return {
+        "method": record["method"],
+        "rho_initial": record["rho_initial"],
+        "rho_final": record["rho_final"],
+        "iterations": len(its),
+        "finished": record["finished"],
+        "target": target,
+        "met": bool(record["rho_final"] <= target),
+        "certificate_min_eig": record.get("certificate_min_eig_final"),
+        "transient_growth": next(
+            (it.get("transient_growth") for it in reversed(its) if it["accepted"]), None
+        ),
+        "seconds": float(sum(sum(it["seconds"].values()) for it in its)),
+        "seed": {"rho_initial": r0, "rho_final": r1, "iterations": n},
+    }
+
+
+def _simulation(meta: dict | None) -> dict | None:
+    if meta is None:
+        return None
+    sim = dict(meta["simulation"])
+    sec, est = sim["section_error"], sim["estimation_error"]
+    sim["velocity_error"] = meta["velocity_error"]
+    sim["requested_steps"] = meta.get("requested_steps", sim["steps"])
+    sim["seconds"] = meta["seconds"]
+    if sec:
+        sim["section_error_ratio"] = sec[-1] / sec[0]
+        sim["estimation_error_ratio"] = est[-1] / est[0]
+    sim["converged"] = bool(
+        not sim["fell"] and sec and sim["section_error_ratio"] <= 1e-6
+        and sim["estimation_error_ratio"] <= 1e-8 and sim["steps"] >= 100
+    )  # fmt: skip
+    return sim
+
+
+def build_summary(res: Results, timings: dict[str, float]) -> dict:
+    g = res.gait
+    robot = g.robot
+    keys = ("speed", "cmt", "period", "step_length", "fixed_point_residual",
+            "energy_balance_error", "peak_torque", "min_normal_force_per_weight",
+            "peak_normal_force_per_weight", "max_friction_ratio")  # fmt: skip
+    summary: dict = {
+        "format": FORMAT,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "folder": str(res.folder),
+        "model": {
+            "name": robot.desc.name,
+            "summary": robot.desc.summary,
+            "nq": robot.nq,
+            "states": robot.n,
+            "inputs": robot.m,
+            "mass": robot.desc.total_mass,
+            "outputs": int(robot.output(g.x_star).size) if robot.sensor_sets else 0,
+        },
+        "gait": {k: g.meta[k] for k in keys if k in g.meta},
+    }
+    if res.analysis is not None:
+        a = res.analysis.meta
+        summary["analysis"] = {
+            "rho_A11": a["A11"]["spectral_radius"],
+            "rho_A22": a["A22"]["spectral_radius"],
+            "A21_relative_norm": a["A21_relative_norm"],
+            "eig_union_error": a["eig_union_error"],
+            "fd_check": a.get("fd_check", {}).get("relative_error"),
+        }
+    if res.design is not None:
+        d = res.design.meta
+        summary["controller"] = _design_part(d.get("controller"), "controller")
+        summary["observer"] = _design_part(d.get("observer"), "observer")
+        summary["separation"] = d.get("separation")
+    summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
+    summary["timings"] = timings
+    summary["versions"] = versions()
+    return summary
+
+
+def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str]:
+    """Every figure the folder's stages allow; returns the file stems written."""
+    robot = res.gait.robot
+    written = []
+    nominal = NominalOrbit.from_gait(res.gait)
+    profile = orbit_profile(robot, ExactOrbit(res.gait.controller, nominal.orbit, None, None, None))
+    mu = float(res.gait.meta.get("spec", {}).get("mu", 0.6))
+    figures.save(figures.gait(profile, robot.coordinates, robot.desc.actuated, mu), folder, "gait")
+    written.append("gait")
+    if res.analysis is not None:
+        blocks = {}
+        final = res.design.arrays if res.design is not None else {}
+        for name in ("A11", "A22"):
+            blocks[name] = (res.analysis.arrays[name], final.get(name))
+        figures.save(figures.eigenvalues(blocks), folder, "eigenvalues")
+        written.append("eigenvalues")
+    if res.design is not None:
+        parts = {k: res.design.meta[k] for k in ("controller", "observer") if k in res.design.meta}
+        if parts:
+            figures.save(figures.design_history(parts), folder, "design_history")
+            written.append("design_history")
+    sim = res.simulation
+    if sim is not None and "t" in sim.arrays:
+        a = sim.arrays
+        fig = figures.estimation_errors(a["t"], a["x"], a["x_hat"], robot.coordinates)
+        figures.save(fig, folder, "estimation_errors")
+        written.append("estimation_errors")
+        names = tuple(n for n in PORTRAITS if n in robot.coordinates) or robot.coordinates[:4]
+        fig = figures.phase_portraits(
+            a["path_x"], a["path_step"], res.gait.arrays["orbit_x"], robot.coordinates, names
+        )
+        figures.save(fig, folder, "phase_portraits")
+        written.append("phase_portraits")
+        keep = a["path_step"] < animate_steps
+        title = f"{robot.desc.name}: first steps of the walk"
+        walk_gif(robot, a["path_t"][keep], a["path_x"][keep], a["path_step"][keep],
+                 folder / "walk.gif", title=title)  # fmt: skip
+        written.append("walk")
+    return written
+
+
+CAPTIONS = {
+    "estimation_errors": "Seed Fig. 1: estimation errors of the velocity components over the "
+    "first steps (plant and observer simulated together from a {ve:.0%} velocity error).",
+    "phase_portraits": "Seed Fig. 2: phase portraits over every step of the walk; the dashed "
+    "black curve is the periodic orbit.",
+    "eigenvalues": "Eigenvalues of A11 and A22 at (ξ0, η0) and after the design, against the "
+    "unit circle (computed from the nonlinear model's variational equations).",
+    "design_history": "True spectral radius after each design iteration (rejected trials ×), "
+    "the acceptance targets (dashed) and the seed's results (★).",
+    "gait": "The periodic gait on its exact orbit: coordinates against θ, torques and the "
+    "stance foot's contact forces.",
+    "walk": "Animation of the first steps of the closed-loop walk.",
+}
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return html.escape(str(value))
+
+
+def _table(rows: list[tuple], header: tuple | None = None) -> str:
+    out = ["<table>"]
+    if header:
+        out.append("<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>")
+    for row in rows:
+        out.append("<tr>" + "".join(f"<td>{_fmt(c)}</td>" for c in row) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def render_html(summary: dict, folder: Path, written: list[str]) -> str:
+    model, gait = summary["model"], summary["gait"]
+    parts = [
+        f"<h1>hybridstab report: {html.escape(model['name'])}</h1>",
+        f"<p>{html.escape(model['summary'])}. {model['nq']} coordinates, {model['states']} "
+        f"states, {model['inputs']} inputs, {model['outputs']} measured outputs. Created "
+        f"{summary['created']}. Reproduces Hamed, Ames &amp; Gregg, ACC 2017 (the seed).</p>",
+        "<h2>Gait (figures on the exact periodic orbit)</h2>",
+        _table([(k.replace("_", " "), v) for k, v in gait.items()]),
+    ]
+    if "analysis" in summary:
+        a = summary["analysis"]
+        parts += [
+            "<h2>Linearization at (ξ0, η0) and the separation principle</h2>",
+            _table([
+                ("ρ(A11) at ξ0", a["rho_A11"]), ("ρ(A22) at η0", a["rho_A22"]),
+                ("‖A21‖/‖A‖", a["A21_relative_norm"]),
+                ("eig A vs eig A11 ∪ eig A22", a["eig_union_error"]),
+                ("variational A vs finite differences", a["fd_check"]),
+            ]),  # fmt: skip
+        ]
+    rows = []
+    for name in ("controller", "observer"):
+        p = summary.get(name)
+        if p:
+            s = p["seed"]
+            seed = f"{s['rho_initial']} → {s['rho_final']} in {s['iterations']}"
+            rows.append((
+                name, p["method"], p["rho_initial"], p["rho_final"], p["iterations"],
+                p["target"], p["met"], seed,
+                p["transient_growth"], p["seconds"],
+            ))  # fmt: skip
+    if rows:
+        parts += [
+            "<h2>Design (iterative BMI / spectral steps, seed §V–VI)</h2>",
+            _table(rows, ("part", "method", "ρ initial", "ρ final", "iterations", "target",
+                          "met", "seed", "max‖Aᵏ‖", "seconds")),  # fmt: skip
+        ]
+        sep = summary.get("separation")
+        if sep:
+            parts.append(
+                f"<p>Separation at the final (ξ, η): ‖A21‖/‖A‖ = {_fmt(sep['A21_relative_norm'])}, "
+                f"eig error {_fmt(sep['eig_union_error'])}, ρ(A) = {_fmt(sep['rho_A'])}.</p>"
+            )
+    sim = summary.get("simulation")
+    if sim:
+        sec, est = sim["section_error"], sim["estimation_error"]
+        verdict = (f"fell: {html.escape(sim['fall'])}" if sim["fell"]
+                   else f"walked {sim['steps']} steps without falling")  # fmt: skip
+        parts += [
+            "<h2>Closed-loop walk with the observer</h2>",
+            f"<p>{sim['requested_steps']} steps requested from a {sim['velocity_error']:.0%} "
+            f"velocity-estimation error; {verdict}.</p>",
+            _table([
+                ("section error ‖x[k] − x*‖, step 1", sec[0] if sec else None),
+                (f"section error, step {len(sec)}", sec[-1] if sec else None),
+                ("estimation error ‖e[k]‖, step 1", est[0] if est else None),
+                (f"estimation error, step {len(est)}", est[-1] if est else None),
+                ("converged (100 steps, ≤ 1e-6 and ≤ 1e-8 of the first)", sim["converged"]),
+            ]),  # fmt: skip
+        ]
+    ve = sim["velocity_error"] if sim else 0.9
+    for stem in written:
+        mime, ext = ("image/gif", "gif") if stem == "walk" else ("image/png", "png")
+        data = base64.b64encode((folder / f"{stem}.{ext}").read_bytes()).decode()
+        caption = html.escape(CAPTIONS[stem].format(ve=ve))
+        parts.append(
+            f'<figure id="{stem}"><img class="figure" alt="{stem}" '
+            f'src="data:{mime};base64,{data}"><figcaption>{caption}</figcaption></figure>'
+        )
+    parts += [
+        "<h2>Timings (s)</h2>",
+        _table([(k, v) for k, v in summary["timings"].items()]),
+        "<h2>Versions</h2>",
+        _table(list(summary["versions"].items())),
+    ]
+    body = "\n".join(parts)
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>hybridstab report: {html.escape(model["name"])}</title>
+<style>
+body {{ font-family: sans-serif; max-width: 1100px; margin: 2em auto; line-height: 1.4; }}
+table {{ border-collapse: collapse; margin: 0.5em 0; }}
+td, th {{ border: 1px solid #ccc; padding: 2px 8px; text-align: left; }}
+figure {{ margin: 1.5em 0; }} img.figure {{ max-width: 100%; }}
+figcaption {{ color: #444; font-size: 0.9em; }}
+</style></head>
+<body data-figures-expected="{len(written)}">
+{body}
+<script>
+window.addEventListener("load", function () {{
+  var imgs = document.querySelectorAll("img.figure"), ok = 0;
+  imgs.forEach(function (im) {{ if (im.complete && im.naturalWidth > 0) ok++; }});
+  document.body.setAttribute("data-figures-loaded", String(ok));
+}});
+</script>
+</body></html>
+"""
+
+
+def write_report(folder: Path, timings: dict[str, float], animate_steps: int = 6) -> dict:
+    """Figures, ``summary.json`` and ``report.html`` for ``folder``; returns the summary."""
+    folder = Path(folder)
+    res = Results.load(folder)
+    written = make_figures(res, folder, animate_steps)
+    summary = build_summary(res, timings)
+    summary["figures"] = [f"{s}.gif" if s == "walk" else f"{s}.png" for s in written]
+    atomic_write(
+        folder / "summary.json",
+        lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2, default=_json) + "\n"),
+    )
+    page = render_html(summary, folder, written)
+    atomic_write(folder / "report.html", lambda tmp: Path(tmp).write_text(page))
+    return summary
+
+
+def _json(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON-serializable: {type(value).__name__}")

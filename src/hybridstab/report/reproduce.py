@@ -1,0 +1,219 @@
+"""``hybridstab reproduce``: the seed's whole experiment on one run folder, stage by stage.
+
+gait → analysis → design → simulation → report, each stage reading what the ones before
+wrote (see :mod:`.stages`). ``stages.json`` in the folder records, per stage, a key (a
+SHA-256 of the stage's input files and options) and its wall time; a stage whose key is
+unchanged and whose outputs exist is reused, so a second run only re-does what changed
+(a new gait re-runs everything after it; other walk options re-run the walk and the report).
+A design interrupted mid-run resumes from its checkpoint with the same key.
+
+``quick`` is the reduced path CI affords: no sensitivities in the analysis, at most
+``QUICK_ITERATIONS`` design iterations per part, ``QUICK_STEPS`` walking steps.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..gait.files import atomic_write
+from . import stages
+from .html import write_report
+
+FORMAT = "hybridstab-stages/1"
+QUICK_ITERATIONS = 2
+QUICK_STEPS = 4
+#: Output files whose presence marks a stage as done.
+OUTPUTS = {
+    "gait": ("gait.json", "gait.npz"),
+    "analysis": ("analysis.json", "analysis.npz"),
+    "design": ("design.json", "design.npz"),
+    "simulation": ("simulation.json", "simulation.npz"),
+    "report": ("report.html", "summary.json"),
+}
+#: Files each stage reads (besides its options).
+INPUTS = {
+    "gait": (),
+    "analysis": ("gait.json", "gait.npz"),
+    "design": ("gait.json", "gait.npz"),
+    "simulation": ("gait.json", "gait.npz", "design.npz"),
+    "report": ("gait.json", "gait.npz", "analysis.npz", "design.json", "design.npz",
+               "simulation.json", "simulation.npz"),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Options:
+    """What ``reproduce`` does (the CLI's options)."""
+
+    model: str = "humanoid3d"
+    quick: bool = False
+    method: str = "spectral"
+    steps: int = 100
+    velocity_error: float = 0.9
+    omega: float = 20.0
+    max_iter_controller: int = 10
+    max_iter_observer: int = 25
+    animate_steps: int = 6
+
+    def effective(self) -> Options:
+        """The options with ``quick``'s reductions applied."""
+        if not self.quick:
+            return self
+        return Options(
+            self.model, True, self.method, min(self.steps, QUICK_STEPS), self.velocity_error,
+            self.omega, min(self.max_iter_controller, QUICK_ITERATIONS),
+            min(self.max_iter_observer, QUICK_ITERATIONS), min(self.animate_steps, QUICK_STEPS),
+        )  # fmt: skip
+
+
+def _key(folder: Path, files: tuple[str, ...], options: dict) -> str:
+    digest = hashlib.sha256(json.dumps(options, sort_keys=True).encode())
+    for name in files:
+        path = folder / name
+        digest.update(name.encode())
+        digest.update(path.read_bytes() if path.is_file() else b"<absent>")
+    return digest.hexdigest()
+
+
+class Reproduction:
+    """One ``reproduce`` run on ``folder`` (see the module docstring)."""
+
+    def __init__(
+        self,
+        folder: Path,
+        options: Options,
+        progress: Callable[[str], None] = lambda message: None,
+    ) -> None:
+        stages.reference_folder(options.model)  # fail before any work on a bad model
+        self.folder = Path(folder)
+        self.options = options.effective()
+        self.progress = progress
+        self.manifest_path = self.folder / "stages.json"
+        self.manifest: dict = {"format": FORMAT, "stages": {}}
+        if self.manifest_path.is_file():
+            try:
+                saved = json.loads(self.manifest_path.read_text())
+            except json.JSONDecodeError:
+                saved = None  # a damaged manifest only costs re-running stages
+            if isinstance(saved, dict) and saved.get("format") == FORMAT:
+                self.manifest = saved
+        self.reused: list[str] = []
+
+    def _save(self) -> None:
+        text = json.dumps(self.manifest, indent=2) + "\n"
+        atomic_write(self.manifest_path, lambda tmp: Path(tmp).write_text(text))
+
+    def _stage_options(self, stage: str) -> dict:
+        o = asdict(self.options)
+        wanted = {
+            "gait": ("model",),
+            "analysis": ("quick",),
+            "design": ("method", "omega", "max_iter_controller", "max_iter_observer"),
+            "simulation": ("steps", "velocity_error"),
+            "report": ("animate_steps",),
+        }[stage]
+        chosen = {k: o[k] for k in wanted}
+        if stage == "gait":  # a new shipped reference gait is a new input
+            source = stages.reference_folder(self.options.model)
+            chosen["reference"] = _key(source, OUTPUTS["gait"], {})
+        return chosen
+
+    def _run_stage(self, stage: str, action: Callable[[bool], None]) -> None:
+        key = _key(self.folder, INPUTS[stage], self._stage_options(stage))
+        entry = self.manifest["stages"].get(stage, {})
+        done = all((self.folder / f).is_file() for f in OUTPUTS[stage])
+        if entry.get("key") == key and entry.get("state") == "done" and done:
+            self.reused.append(stage)
+            self.progress(f"{stage}: reused (inputs unchanged)")
+            return
+        resume = entry.get("key") == key and entry.get("state") == "running"
+        self.manifest["stages"][stage] = {"key": key, "state": "running"}
+        self._save()
+        start = time.perf_counter()
+        action(resume)
+        self.manifest["stages"][stage] = {
+            "key": key,
+            "state": "done",
+            "seconds": time.perf_counter() - start,
+        }
+        self._save()
+
+    def timings(self) -> dict[str, float]:
+        return {
+            stage: float(entry["seconds"])
+            for stage, entry in self.manifest["stages"].items()
+            if "seconds" in entry
+        }
+
+    # -- the stages ----------------------------------------------------------------------------
+    def _gait(self, resume: bool) -> None:
+        self.progress(f"gait: the shipped reference gait of {self.options.model}")
+        stages.copy_reference_gait(self.options.model, self.folder)
+
+    def _analysis(self, resume: bool) -> None:
+        self.progress("analysis: A11, A22 and the augmented Jacobian at (ξ0, η0)")
+        stages.analyze(
+            self.folder, fd=False, sensitivities=not self.options.quick,
+            progress=lambda m: self.progress(f"analysis: {m}"),
+        )  # fmt: skip
+
+    def _design(self, resume: bool) -> None:
+        from ..design.runs import DesignFileError, DesignRun
+
+        o = self.options
+        try:
+            run = DesignRun.open(
+                self.folder, resume=resume and (self.folder / "design.json").is_file(),
+                omega=o.omega, method=o.method,
+            )  # fmt: skip
+        except DesignFileError as exc:
+            raise stages.StageError(str(exc)) from None
+        for part, cap in (("controller", o.max_iter_controller), ("observer", o.max_iter_observer)):
+
+            def show(it, part=part) -> None:
+                flag = "accepted" if it.accepted else "rejected"
+                self.progress(
+                    f"design: {part} iteration {it.index}: ρ {it.rho:.6g} ({flag}, "
+                    f"{sum(it.seconds.values()):.1f} s)"
+                )
+
+            record = run.design(part, max_iter=cap, progress=show)
+            self.progress(
+                f"design: {part} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
+                f"{len(record['iterations'])} iterations ({record['finished']})"
+            )
+        sep = run.separation_check()
+        self.progress(
+            f"design: separation at the final (ξ, η): ‖A21‖/‖A‖ = {sep['A21_relative_norm']:.1e}"
+        )
+
+    def _simulation(self, resume: bool) -> None:
+        o = self.options
+        self.progress(f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error")
+        summary, _ = stages.simulate(self.folder, steps=o.steps, velocity_error=o.velocity_error)
+        sim = summary["simulation"]
+        self.progress(
+            f"simulation: {sim['steps']} steps"
+            + (f", FELL at {sim['fall']}" if sim["fell"] else " without a fall")
+        )
+
+    def _report(self, resume: bool) -> None:
+        self.progress("report: figures, animation, summary.json and report.html")
+        write_report(self.folder, self.timings(), animate_steps=self.options.animate_steps)
+
+    def run(self) -> dict:
+        """Run (or reuse) every stage; returns summary.json's content."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for stage in ("gait", "analysis", "design", "simulation", "report"):
+            self._run_stage(stage, getattr(self, f"_{stage}"))
+        summary = json.loads((self.folder / "summary.json").read_text())
+        if summary.get("timings") != self.timings():  # the report stage's own time
+            summary["timings"] = self.timings()
+            text = json.dumps(summary, indent=2) + "\n"
+            atomic_write(self.folder / "summary.json", lambda tmp: Path(tmp).write_text(text))
+        return summary

@@ -1,0 +1,143 @@
+"""The pipeline's stages on a run folder, shared by the single commands and ``reproduce``.
+
+gait (``gait.json``/``.npz``) → analysis (``analysis.*``) → design (``design.*``) →
+simulation (``simulation.*``) → report (``report.html``, ``summary.json``, figures). Each
+function reads what the stages before it wrote, writes its own files atomically, and
+raises :class:`StageError` (one line) on bad input.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ..control import NominalOrbit, ObserverGain, default_gain, selector, unvec
+from ..control.walk import Walk, walk
+from ..gait.files import REFERENCE_DIR, GaitFileError, load_gait, write_results
+from ..models.description import DescriptionError
+
+Progress = Callable[[str], None]
+
+
+class StageError(ValueError):
+    """A stage cannot run on this folder (one line: which file or option, what is wrong)."""
+
+
+def reference_folder(model: str) -> Path:
+    """The shipped reference gait's folder of ``model``."""
+    source = REFERENCE_DIR / model
+    if not (source / "gait.json").is_file():
+        shipped = sorted(p.name for p in REFERENCE_DIR.iterdir() if (p / "gait.json").is_file())
+        raise StageError(f"model: no reference gait for {model!r} (shipped: {', '.join(shipped)})")
+    return source
+
+
+def copy_reference_gait(model: str, folder: Path) -> None:
+    """Put the shipped reference gait of ``model`` into ``folder`` (gait.json, gait.npz)."""
+    source = reference_folder(model)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("gait.npz", "gait.json"):  # the JSON last, as write_results does
+        shutil.copyfile(source / name, folder / name)
+
+
+def _open_gait(folder: Path, sensors: str | None):
+    try:
+        gait = load_gait(folder)
+    except (GaitFileError, DescriptionError) as exc:
+        raise StageError(str(exc)) from None
+    if sensors is not None and sensors not in gait.robot.sensor_sets:
+        raise StageError(
+            f"--sensors {sensors!r}: {gait.robot.desc.name} has "
+            f"{', '.join(gait.robot.sensor_sets) or 'no sensor sets'}"
+        )
+    if not gait.robot.sensor_sets:
+        raise StageError(f"{gait.robot.desc.name} has no sensors for an observer")
+    return gait
+
+
+def analyze(
+    folder: Path,
+    *,
+    sensors: str | None = None,
+    fd: bool = True,
+    sensitivities: bool = True,
+    progress: Progress = lambda message: None,
+) -> dict:
+    """A11, A22 and the augmented Jacobian at (ξ0, η0); writes analysis.json/.npz."""
+    from ..design.analysis import analyze as run_analysis
+
+    gait = _open_gait(folder, sensors)
+    start = time.perf_counter()
+    progress("exact orbit (Newton shooting from the saved x*)")
+    nominal = NominalOrbit.from_gait(gait, sensors)
+    summary, arrays = run_analysis(
+        nominal, selector(gait.robot), default_gain(nominal), fd=fd,
+        sensitivities=sensitivities, progress=progress,
+    )  # fmt: skip
+    summary["timings"]["total"] = time.perf_counter() - start
+    summary["gait"] = str(folder)
+    write_results(folder, "analysis", summary, arrays)
+    return summary
+
+
+def designed_parameters(folder: Path, robot) -> tuple[np.ndarray, ObserverGain]:
+    """(H, observer gain) from ``folder/design.npz``."""
+    path = folder / "design.npz"
+    if not path.is_file():
+        raise StageError(
+            f"{path}: no such file (run `hybridstab design {folder}` or pass --initial)"
+        )
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            xi, eta = data["xi"], data["eta"]
+    except (KeyError, ValueError, OSError) as exc:
+        raise StageError(f"{path}: expected arrays xi and eta ({exc})") from None
+    if xi.size != robot.m * robot.nq:
+        raise StageError(f"{path}: xi: expected {robot.m * robot.nq} entries, got {xi.size}")
+    try:
+        return unvec(xi, robot.m), ObserverGain.from_eta(eta, robot.n)
+    except ValueError as exc:
+        raise StageError(f"{path}: eta: {exc}") from None
+
+
+def simulate(
+    folder: Path,
+    *,
+    steps: int = 100,
+    velocity_error: float = 0.9,
+    initial: bool = False,
+    sensors: str | None = None,
+) -> tuple[dict, Walk]:
+    """The observer-based walk with the designed (ξ, η) (or ξ0, η0 with ``initial``);
+    writes simulation.json/.npz."""
+    if steps < 1:
+        raise StageError(f"--steps: expected a positive number, got {steps}")
+    if not 0 <= velocity_error < 10:
+        raise StageError(f"--velocity-error: expected a fraction ≥ 0, got {velocity_error}")
+    try:
+        gait = load_gait(folder)
+    except (GaitFileError, DescriptionError) as exc:
+        raise StageError(str(exc)) from None
+    robot = gait.robot
+    start = time.perf_counter()
+    if not initial:
+        H, gain = designed_parameters(folder, robot)
+    nominal = NominalOrbit.from_gait(gait, sensors)
+    if initial:
+        H, gain = selector(robot), default_gain(nominal)
+    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error)
+    summary = {
+        "format": "hybridstab-simulation/1",
+        "model": robot.desc.name,
+        "velocity_error": velocity_error,
+        "requested_steps": steps,
+        "parameters": "initial (ξ0, η0)" if initial else "designed (design.npz)",
+        "simulation": result.summary(),
+        "seconds": time.perf_counter() - start,
+    }
+    write_results(folder, "simulation", summary, result.arrays())
+    return summary, result

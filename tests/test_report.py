@@ -1,0 +1,125 @@
+"""`hybridstab reproduce`: stages, reuse, summary.json, figures, animation and report.html.
+
+One quick RABBIT run (module fixture) is shared; the humanoid's full run is the README's
+main job. The browser check needs Debian's chromium: `.ci/run` installs it and sets
+HYBRIDSTAB_REQUIRE_CHROMIUM=1, so there a missing browser fails instead of skipping.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from hybridstab import models
+from hybridstab.cli import main
+from hybridstab.report.animation import world_points
+from hybridstab.report.results import ResultsError, load_stage
+
+FIGURES = ("gait", "eigenvalues", "design_history", "estimation_errors", "phase_portraits")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("reproduce") / "rabbit"
+    assert main(["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"]) == 0
+    return folder
+
+
+def test_reproduce_writes_every_stage_and_the_summary(run):
+    for name in ("gait", "analysis", "design", "simulation"):
+        assert (run / f"{name}.json").is_file() and (run / f"{name}.npz").is_file()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["format"] == "hybridstab-summary/1"
+    assert summary["model"]["name"] == "rabbit"
+    sim = summary["simulation"]
+    assert sim["steps"] == 4 and sim["fell"] is False
+    assert len(sim["section_error"]) == len(sim["estimation_error"]) == 4
+    # The observer converges: the estimation error falls by orders of magnitude in 4 steps.
+    assert sim["estimation_error"][-1] < 1e-4 * sim["estimation_error"][0]
+    assert sim["converged"] is False  # a 4-step walk is not the 100-step acceptance
+    for part, seed in (("controller", 4.0307), ("observer", 26.8856)):
+        assert summary[part]["seed"]["rho_initial"] == seed
+        assert summary[part]["rho_final"] <= summary[part]["target"]
+    assert summary["separation"]["A21_relative_norm"] < 1e-8
+    assert set(summary["timings"]) == {"gait", "analysis", "design", "simulation", "report"}
+    assert summary["versions"]["numpy"] == np.__version__
+    # Figures as PNG and SVG, and the animation as a GIF with one frame per 1/20 s.
+    for stem in FIGURES:
+        assert (run / f"{stem}.png").stat().st_size > 10_000
+        assert (run / f"{stem}.svg").read_text().lstrip().startswith("<?xml")
+    sim_npz = load_stage(run, "simulation").arrays
+    with Image.open(run / "walk.gif") as gif:
+        frames = gif.n_frames
+    duration = sim_npz["path_t"][-1] - sim_npz["path_t"][0]
+    assert abs(frames - 20 * duration) <= 1
+
+
+def test_reproduce_reuses_unchanged_stages_and_reruns_what_changed(run, capsys):
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    assert main(["reproduce", "--out", str(run), "--model", "rabbit", "--quick"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("reused (inputs unchanged)") == 5
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
+    other = run.parent / "changed"
+    shutil.copytree(run, other)
+    assert main(["reproduce", "--out", str(other), "--model", "rabbit", "--quick",
+                 "--steps", "2"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    reused = set(re.findall(r"\] (\w+): reused", err))
+    assert reused == {"gait", "analysis", "design"}
+    assert json.loads((other / "summary.json").read_text())["simulation"]["steps"] == 2
+
+
+def test_report_html_loads_every_figure_in_headless_chromium(run, tmp_path):
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        if os.environ.get("HYBRIDSTAB_REQUIRE_CHROMIUM"):
+            pytest.fail("chromium is required (HYBRIDSTAB_REQUIRE_CHROMIUM) but not installed")
+        pytest.skip("chromium not installed (Debian package chromium)")
+    page = (run / "report.html").resolve()
+    dom = subprocess.run(
+        [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+         "--no-first-run", "--disable-background-networking", "--disable-component-update",
+         "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
+         "--virtual-time-budget=10000", "--dump-dom", page.as_uri()],
+        capture_output=True, text=True, timeout=120, check=True,
+    ).stdout  # fmt: skip
+    expected = re.search(r'data-figures-expected="(\d+)"', dom)
+    loaded = re.search(r'data-figures-loaded="(\d+)"', dom)
+    assert expected and loaded, "the page's load script did not run"
+    assert int(expected.group(1)) == len(FIGURES) + 1  # and the animation
+    assert loaded.group(1) == expected.group(1)
+    for stem in (*FIGURES, "walk"):
+        assert f'id="{stem}"' in dom
+
+
+def test_animation_keeps_the_stance_foot_still_and_steps_onto_the_swing_foot(run):
+    robot = models.load("rabbit")
+    a = load_stage(run, "simulation").arrays
+    stance = robot.skeleton[2].index("stance_foot")
+    times, pts, steps = world_points(robot, a["path_t"], a["path_x"], a["path_step"], fps=50)
+    assert len(times) == len(pts) == len(steps)
+    for k in np.unique(steps):
+        feet = pts[steps == k][:, :, stance]
+        assert np.ptp(feet, axis=0).max() < 1e-12  # pinned during its step
+    # Each new stance foot is where the previous swing foot landed (ahead, on the ground).
+    first = [pts[steps == k][0, :, stance] for k in np.unique(steps)]
+    assert np.all(np.diff(np.array(first)[:, 0]) > 0.1)
+    assert np.allclose(np.array(first)[:, 2], 0.0, atol=1e-9)
+
+
+def test_reproduce_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path / "x"), "--model", "five_link_3d"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no reference gait for 'five_link_3d'" in err and "\n" not in err
+    assert main(["reproduce", "--out", str(tmp_path / "y"), "--steps", "0"]) == 2
+    (tmp_path / "design.json").write_text("{not json")
+    with pytest.raises(ResultsError, match="design.json: not valid JSON"):
+        load_stage(tmp_path, "design")
