@@ -12,13 +12,16 @@ the impact time, and the checks a fall is made of:
   solver step of the phase.
 
 ``section_error[k]`` = ‖x[k] − x*‖ and ``estimation_error[k]`` = ‖x[k] − x̂[k]‖ at the k-th
-pre-impact section crossing. The plant's path of every step (``path_t``, ``path_x``, with
-``path_step`` the step of each sample) is kept at the solver's points for phase portraits
-and animation; estimates and inputs only for the first ``keep`` steps.
+pre-impact section crossing; the states themselves are ``section_x`` and ``section_x_hat``,
+and ``peak_torque`` is the largest |u| of each step. The plant's path of every step
+(``path_t``, ``path_x``, with ``path_step`` the step of each sample) is kept at the
+solver's points for phase portraits and animation; estimates and inputs only for the
+first ``keep`` steps.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +43,9 @@ class Walk:
     impact_times: list = field(default_factory=list)
     min_normal_force: list = field(default_factory=list)
     max_friction_ratio: list = field(default_factory=list)
+    peak_torque: list = field(default_factory=list)
+    section_x: list = field(default_factory=list)
+    section_x_hat: list = field(default_factory=list)
     t: np.ndarray | None = None
     x: np.ndarray | None = None
     x_hat: np.ndarray | None = None
@@ -58,12 +64,17 @@ class Walk:
             "impact_times": self.impact_times,
             "min_normal_force_per_weight": self.min_normal_force,
             "max_friction_ratio": self.max_friction_ratio,
+            "peak_torque": self.peak_torque,
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The dense records for ``simulation.npz`` (those the walk has)."""
         names = ("t", "x", "x_hat", "u", "path_t", "path_x", "path_step")
-        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
+        arrays = {k: getattr(self, k) for k in names if getattr(self, k) is not None}
+        if self.section_x:
+            arrays["section_x"] = np.array(self.section_x)
+            arrays["section_x_hat"] = np.array(self.section_x_hat)
+        return arrays
 
 
 def initial_estimate(x0: np.ndarray, velocity_error: float) -> np.ndarray:
@@ -84,9 +95,11 @@ def walk(
     offset: np.ndarray | None = None,
     mu: float = 0.6,
     keep: int = 5,
+    progress: Callable[[Walk], None] = lambda walk: None,
 ) -> Walk:
     """Walk ``steps`` steps (see the module docstring); dense records of the first
-    ``keep`` steps (t, x, x̂, u) are kept for figures."""
+    ``keep`` steps (t, x, x̂, u) are kept for figures; ``progress`` sees the walk after
+    every step."""
     if steps < 1:
         raise ValueError(f"steps: expected a positive number, got {steps}")
     if not 0 <= velocity_error < 10:
@@ -120,15 +133,19 @@ def walk(
             )
             break
         X = record.x
-        normal, friction = [], []
+        normal, friction, torque = [], [], []
         for yk in X:
             qdd = aug.F(yk)[nq:n]
             grf = np.array(inverse(yk[:nq], yk[nq:n], qdd)[1]).ravel()
             normal.append(grf[iz] / weight)
             friction.append(np.linalg.norm(grf[tangential]) / max(grf[iz], 1e-12))
+            torque.append(aug.control(yk))
         result.min_normal_force.append(float(min(normal)))
         result.max_friction_ratio.append(float(max(friction)))
+        result.peak_torque.append(float(np.abs(torque).max()))
         x_minus = record.x_minus
+        result.section_x.append(x_minus[:n])
+        result.section_x_hat.append(x_minus[n:])
         result.section_error.append(float(np.linalg.norm(x_minus[:n] - nominal.x_star)))
         result.estimation_error.append(float(np.linalg.norm(x_minus[:n] - x_minus[n:])))
         result.impact_times.append(float(t0 + record.t[-1]))
@@ -139,7 +156,7 @@ def walk(
             dense_t.append(t0 + record.t)
             dense_x.append(X[:, :n])
             dense_xh.append(X[:, n:])
-            dense_u.append(np.array([aug.control(yk) for yk in X]))
+            dense_u.append(np.array(torque))
         result.steps = k + 1
         if min(normal) <= 0:
             result.fell, result.fall = True, f"step {k + 1}: normal force ≤ 0 (foot lifts)"
@@ -150,6 +167,7 @@ def walk(
                 (f"step {k + 1}: friction ratio {max(friction):.3f} above μ = {mu}"),
             )
             break
+        progress(result)
         t0 += record.t[-1]
         y = record.x_plus
     if path_t:

@@ -195,7 +195,16 @@ class Reproduction:
     def _simulation(self, resume: bool) -> None:
         o = self.options
         self.progress(f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error")
-        summary, _ = stages.simulate(self.folder, steps=o.steps, velocity_error=o.velocity_error)
+        def show(w) -> None:
+            if w.steps % 10 == 0 or w.steps == o.steps:
+                self.progress(
+                    f"simulation: step {w.steps}/{o.steps}: section error "
+                    f"{w.section_error[-1]:.3e}, estimation error {w.estimation_error[-1]:.3e}"
+                )
+
+        summary, _ = stages.simulate(
+            self.folder, steps=o.steps, velocity_error=o.velocity_error, progress=show
+        )
         sim = summary["simulation"]
         self.progress(
             f"simulation: {sim['steps']} steps"

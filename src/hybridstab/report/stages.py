@@ -111,6 +111,7 @@ def simulate(
     velocity_error: float = 0.9,
     initial: bool = False,
     sensors: str | None = None,
+    progress: Callable[[Walk], None] = lambda walk: None,
 ) -> tuple[dict, Walk]:
     """The observer-based walk with the designed (ξ, η) (or ξ0, η0 with ``initial``);
     writes simulation.json/.npz."""
@@ -129,7 +130,7 @@ def simulate(
     nominal = NominalOrbit.from_gait(gait, sensors)
     if initial:
         H, gain = selector(robot), default_gain(nominal)
-    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error)
+    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error, progress=progress)
     summary = {
         "format": "hybridstab-simulation/1",
         "model": robot.desc.name,

@@ -1,0 +1,86 @@
+"""Benchmark: wall time of the controller and observer designs, by part and by method.
+
+Run: ``python bench/design.py [--model humanoid3d] [--methods bmi,spectral]
+[--controller-iter 10] [--observer-iter 25]``.
+
+On the model's shipped reference gait, after compiling its model (the orbit and one
+A11/A22 pass warm every cache), each method designs the controller from ξ0 and the
+observer from η0 (ω = 20) in the same process. Per design it prints the iterations, ρ
+initial → final, and the wall time split into the parts of an iteration: exact
+sensitivities, the step's convex or smooth subproblem, and the true-ρ check on the nonlinear
+model. The goal (issue 6) is ≤ 20 s for both designs together on 2 cores; the last JSON
+line has each method's total and its ratio to that goal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from hybridstab.control import NominalOrbit, default_gain, selector
+from hybridstab.design import OrbitLinearization
+from hybridstab.design.stabilize import design_controller, design_observer
+from hybridstab.gait.files import reference_gait
+
+GOAL_SECONDS = 20.0
+
+
+def run(kind: str, lin: OrbitLinearization, method: str, max_iter: int) -> dict:
+    nominal = lin.nominal
+    start = time.perf_counter()
+    if kind == "controller":
+        state = design_controller(lin, selector(nominal.robot), method=method, max_iter=max_iter)
+    else:
+        state = design_observer(lin, default_gain(nominal), method=method, max_iter=max_iter)
+    wall = time.perf_counter() - start
+    parts: dict[str, float] = {}
+    for it in state.iterations:
+        for key, value in it.seconds.items():
+            parts[key] = parts.get(key, 0.0) + value
+    return {
+        "design": kind,
+        "method": method,
+        "iterations": len(state.iterations),
+        "rho_initial": state.rho_initial,
+        "rho_final": state.rho,
+        "finished": state.finished,
+        "seconds": wall,
+        "by_part": parts,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default="humanoid3d")
+    parser.add_argument("--methods", default="bmi,spectral")
+    parser.add_argument("--controller-iter", type=int, default=10)
+    parser.add_argument("--observer-iter", type=int, default=25)
+    args = parser.parse_args()
+
+    nominal = NominalOrbit.from_gait(reference_gait(args.model))
+    lin = OrbitLinearization(nominal)
+    lin.controller(selector(nominal.robot), sensitivities=False)  # warm the caches
+    lin.observer(default_gain(nominal), sensitivities=False)
+    rows = []
+    for method in args.methods.split(","):
+        for kind, cap in (("controller", args.controller_iter), ("observer", args.observer_iter)):
+            row = run(kind, lin, method, cap)
+            rows.append(row)
+            parts = ", ".join(f"{k} {v:.1f} s" for k, v in row["by_part"].items())
+            print(
+                f"{kind:10} {method:8} ρ {row['rho_initial']:.4g} → {row['rho_final']:.4g} in "
+                f"{row['iterations']:2d} iterations, {row['seconds']:7.1f} s ({parts})",
+                flush=True,
+            )
+    totals = {}
+    for method in args.methods.split(","):
+        total = sum(r["seconds"] for r in rows if r["method"] == method)
+        totals[method] = {"seconds": total, "ratio_to_goal": total / GOAL_SECONDS}
+        print(f"{method:8} both designs {total:.1f} s = {total / GOAL_SECONDS:.1f}× the goal")
+    print(json.dumps({"model": args.model, "goal_seconds": GOAL_SECONDS, "totals": totals,
+                      "runs": rows}))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
