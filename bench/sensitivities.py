@@ -50,6 +50,7 @@ def main() -> None:
     H0, gain = selector(nominal.robot), default_gain(nominal)
     xi, eta = vec(H0), gain.eta
     lin.controller(H0, sensitivities=False)  # warm up: compile and cache
+    lin.forget()  # time the forward passes too
 
     t0 = time.perf_counter()
     ctrl = lin.controller(H0)

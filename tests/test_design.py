@@ -66,6 +66,20 @@ def test_observer_sensitivities_match_central_differences(rabbit):
         assert np.abs(cd[k] - exact.dA22[r]).max() <= 1e-6 * scale
 
 
+def test_a_kept_forward_pass_gives_the_same_sensitivities(rabbit):
+    nominal, lin = rabbit
+    gain = default_gain(nominal, omega=8.0)
+    lin.forget()
+    fresh = lin.observer(gain)
+    assert fresh.timings["forward"] > 0
+    lin.observer(gain, sensitivities=False)  # the design's true-ρ check, then ...
+    again = lin.observer(gain)  # ... the next iteration's sensitivities at the same point
+    assert again.timings["forward"] == 0.0  # reused
+    assert np.array_equal(again.A22, fresh.A22) and np.array_equal(again.dA22, fresh.dA22)
+    other = lin.observer(default_gain(nominal, omega=9.0), sensitivities=False)
+    assert not np.allclose(other.A22, fresh.A22)  # another gain is a new pass
+
+
 def test_rabbit_controller_family_is_degenerate(rabbit):
     """With one degree of underactuation, c·(q − q_d(θ)) ≡ 0, so H ν = 0 forces ν = 0 for
     every H with ker H ∩ c⊥ = {0}: the closed loop, hence A11, does not depend on H, and

@@ -33,6 +33,7 @@ becomes stiff and the tolerance, not the method, limits it.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -106,6 +107,9 @@ class OrbitLinearization:
         self.D = base.D(x_star)
         self.x0 = base.Delta(x_star)
         self.edges = self._piece_edges()
+        # The last forward pass: a design's true-ρ check at a trial point is the forward
+        # pass of the next iteration's sensitivities there (about a third of its cost).
+        self._last: tuple[bytes, Pass] | None = None
 
     def _piece_edges(self) -> np.ndarray:
         """0, the times θ(t) crosses the loop's kinks, and T*."""
@@ -128,6 +132,10 @@ class OrbitLinearization:
             )
         return np.array([0.0, *times, nom.period])
 
+    def forget(self) -> None:
+        """Drop the kept forward pass (for timing a pass from scratch)."""
+        self._last = None
+
     # -- the forward and backward passes ---------------------------------------------------
     def _jacobians(self, loop, x: np.ndarray, gain: ObserverGain | None):
         """(F, J11, J22 or None) at x on the orbit."""
@@ -139,6 +147,12 @@ class OrbitLinearization:
 
     def _forward(self, H: np.ndarray | None, gain: ObserverGain | None) -> Pass:
         """x, Φ11 (if H is given) and Φ22 (if gain is given) along the orbit."""
+        key = b"".join(
+            b"-" if v is None else np.ascontiguousarray(v, dtype=float).tobytes()
+            for v in (H, None if gain is None else gain.eta)
+        )
+        if self._last is not None and self._last[0] == key:
+            return dataclasses.replace(self._last[1], seconds=0.0)  # reused: no time spent
         n = self.n
         loop = numeric(self.nominal.closed_loop(self.H0 if H is None else H))
         blocks = [b for b, on in (("11", H is not None), ("22", gain is not None)) if on]
@@ -166,6 +180,7 @@ class OrbitLinearization:
                 y = sol.y[:, -1]
         result.seconds = time.perf_counter() - start
         result.blocks, result.loop = blocks, loop
+        self._last = (key, result)
         return result
 
     def _final(self, fwd: Pass, block: str) -> np.ndarray:
