@@ -29,6 +29,7 @@ import click
 import numpy as np
 
 from . import __version__, models
+from .gait.collocation import GaitSpec
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 
 
@@ -134,6 +135,20 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
     show_default=True,
     help="CMT with torque and torque-rate regularization, or mean squared torque alone.",
 )
+@click.option(
+    "--regularization",
+    type=float,
+    default=GaitSpec.regularization,
+    show_default=True,
+    help="Weight of the mean squared torque in the CMT cost.",
+)
+@click.option(
+    "--smoothing",
+    type=float,
+    default=GaitSpec.smoothing,
+    show_default=True,
+    help="Weight of the mean squared torque rate in the CMT cost.",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Initial-guess seed.")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 def gait(
@@ -144,6 +159,8 @@ def gait(
     refine: bool,
     cmt_tol: float,
     cost: str,
+    regularization: float,
+    smoothing: float,
     seed: int,
     as_json: bool,
 ) -> None:
@@ -153,7 +170,7 @@ def gait(
     virtual-constraint controller by Newton shooting; every reported figure is computed on
     that orbit.
     """
-    from .gait import GaitSpec, design_refined, design_step, exact_orbit, orbit_figures
+    from .gait import design_refined, design_step, exact_orbit, orbit_figures
     from .gait.collocation import MeshLevel
     from .gait.files import save_gait
 
@@ -163,7 +180,10 @@ def gait(
     if not 0 < cmt_tol < 1:
         raise InputError(f"gait: --cmt-tol: expected a fraction in (0, 1), got {cmt_tol}")
     try:
-        spec = GaitSpec(speed=speed, intervals=intervals, cost=cost)
+        spec = GaitSpec(
+            speed=speed, intervals=intervals, cost=cost, regularization=regularization,
+            smoothing=smoothing,
+        )  # fmt: skip
     except ValueError as exc:
         raise InputError(str(exc)) from None
     click.echo(
