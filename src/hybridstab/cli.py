@@ -414,12 +414,14 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 @click.option("--model", "model_name", default="humanoid3d", show_default=True,
               help="A model with a shipped reference gait.")  # fmt: skip
 @click.option("--quick", is_flag=True, help="Reduced path: fewer iterations and steps (CI).")
-@click.option("--method", type=click.Choice(["bmi", "spectral"]), default="spectral",
-              show_default=True, help="Design steps (see `hybridstab design`).")  # fmt: skip
+@click.option("--controller-method", type=click.Choice(["bmi", "spectral"]), default="spectral",
+              show_default=True, help="Controller design steps (see `hybridstab design`).")
+@click.option("--observer-method", type=click.Choice(["bmi", "spectral"]), default="bmi",
+              show_default=True, help="Observer design steps.")  # fmt: skip
 @click.option("--steps", type=int, default=100, show_default=True)
 @click.option("--velocity-error", type=float, default=0.9, show_default=True)
-def reproduce(out: Path | None, model_name: str, quick: bool, method: str, steps: int,
-              velocity_error: float) -> None:  # fmt: skip
+def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
+              observer_method: str, steps: int, velocity_error: float) -> None:  # fmt: skip
     """The seed's experiment in one command: gait → analyze → design → simulate → report.
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
@@ -434,7 +436,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, method: str, steps
         raise InputError(
             f"reproduce: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
         )
-    options = Options(model=model_name, quick=quick, method=method, steps=steps,
+    options = Options(model=model_name, quick=quick, controller_method=controller_method,
+                      observer_method=observer_method, steps=steps,
                       velocity_error=velocity_error)  # fmt: skip
     start = time.perf_counter()
 

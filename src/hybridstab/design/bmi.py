@@ -32,8 +32,9 @@ Then:
   (a fixed w stalled near ρ ≈ 0.01 in a prototype);
 * every step is checked on the TRUE A(p + Δp) from the nonlinear model: accepted only if
   the spectral radius falls (and ``admissible(p)`` holds, e.g. the decoupling matrix stays
-  well conditioned), the trust region growing when the Taylor model predicted the fall
-  well and shrinking on rejection;
+  well conditioned); otherwise the step is re-solved on the same Taylor model in a trust
+  region half as large, up to ``BACKTRACKS`` times within the iteration (no new
+  sensitivities); the trust region grows when the Taylor model predicted the fall well;
 * every accepted step is certified: the block matrix of (27) with the Lyapunov W of the
   new A (at β = 1 once ρ < 1) is positive definite, checked by its smallest eigenvalue.
 
@@ -73,6 +74,7 @@ class Iteration:
     transient_growth: float | None = None
     seconds: dict = field(default_factory=dict)
     note: str = ""
+    trials: list = field(default_factory=list)  # [radius, predicted ρ, true ρ] per attempt
 
 
 @dataclass
@@ -112,8 +114,10 @@ class DesignState:
         )
 
 
-#: SDP solves per iteration, alternating W and Δc on the Taylor model.
+#: SDP solves per step, alternating W and Δc on the Taylor model.
 INNER_ITERATIONS = 6
+#: Smaller steps tried within one iteration when the true ρ does not fall.
+BACKTRACKS = 3
 
 
 def spectral_radius(A: np.ndarray) -> float:
@@ -265,6 +269,36 @@ def spectral_step(A: np.ndarray, dA: np.ndarray, radius: float) -> tuple[np.ndar
     )
 
 
+def _step(
+    A: np.ndarray, dA: np.ndarray, radius: float, weight: float, method: str, joint: bool
+) -> tuple[np.ndarray, float, str, float, float]:
+    """One step on the Taylor model within ``radius``: (Δc, γ, status, predicted ρ, solver
+    seconds). ``bmi`` alternates W (from the latest prediction) and Δc for up to
+    ``INNER_ITERATIONS`` SDPs, keeping the smallest predicted ρ."""
+    rho = spectral_radius(A)
+    if method == "spectral":
+        dc, status, seconds = spectral_step(A, dA, radius)
+        return dc, 0.0, status, spectral_radius(A + np.einsum("r,rab->ab", dc, dA)), seconds
+    dc, gamma, status, seconds = np.zeros(len(dA)), 0.0, "not run", 0.0
+    rho_pred, metric, previous = np.inf, A, None
+    for _ in range(INNER_ITERATIONS):
+        dc_new, gamma_new, status_new, sdp = bmi_step(
+            A, dA, radius, weight, metric=metric, joint=joint
+        )
+        seconds += sdp
+        if status_new not in ("optimal", "optimal_inaccurate"):
+            status = status if previous is not None else status_new
+            break
+        metric = A + np.einsum("r,rab->ab", dc_new, dA)
+        rho_new = spectral_radius(metric)
+        if rho_new < rho_pred:
+            dc, gamma, status, rho_pred = dc_new, gamma_new, status_new, rho_new
+        if previous is not None and np.linalg.norm(dc_new - previous) < 1e-6:
+            break
+        previous = dc_new
+    return dc, gamma, status, (rho_pred if np.isfinite(rho_pred) else rho), seconds
+
+
 def bmi_design(
     evaluate: Callable[[np.ndarray], np.ndarray],
     sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
@@ -296,6 +330,7 @@ def bmi_design(
         state = resume
     else:
         state = DesignState(np.asarray(p0, dtype=float), spectral_radius(evaluate(p0)), radius)
+    kept = None
     while not state.finished:
         index = len(state.iterations)
         if state.rho <= target:
@@ -309,7 +344,9 @@ def bmi_design(
             break
         seconds = {}
         t0 = time.perf_counter()
-        A, dA = sensitivity(state.p)
+        if kept is None or kept[0] != state.p.tobytes():  # after a rejection, p is the same
+            kept = (state.p.tobytes(), *sensitivity(state.p))
+        A, dA = kept[1], kept[2]
         seconds["sensitivities"] = time.perf_counter() - t0
         rho = spectral_radius(A)
         S = scale(state.p)
@@ -318,62 +355,50 @@ def bmi_design(
         weight = weight0 / rho**2
         if method not in ("bmi", "spectral"):
             raise ValueError(f"method: expected 'bmi' or 'spectral', got {method!r}")
-        # Alternate: W from the Taylor model's latest prediction, then Δc again (each an
-        # SDP, no new sensitivities); keep the iterate with the smallest predicted ρ.
-        dc, gamma, status, seconds["sdp"] = np.zeros(len(dA_red)), 0.0, "not run", 0.0
-        rho_pred, metric, previous = np.inf, A, None
-        if method == "spectral":
-            dc, status, seconds["sdp"] = spectral_step(A, dA_red, state.radius)
-            rho_pred = spectral_radius(A + np.einsum("r,rab->ab", dc, dA_red))
-        for _ in range(INNER_ITERATIONS if method == "bmi" else 0):
-            dc_new, gamma_new, status_new, sdp = bmi_step(
-                A, dA_red, state.radius, weight, metric=metric, joint=joint
-            )
+        seconds["sdp"] = seconds["true_rho"] = 0.0
+        trials: list[list[float]] = []
+        radius = state.radius
+        # Backtracking within the iteration: the Taylor model (and so the sensitivities)
+        # stays; only the step is re-solved in a smaller trust region.
+        for _attempt in range(BACKTRACKS + 1):
+            dc, gamma, status, rho_pred, sdp = _step(A, dA_red, radius, weight, method, joint)
             seconds["sdp"] += sdp
-            if status_new not in ("optimal", "optimal_inaccurate"):
-                status = status if previous is not None else status_new
+            step = S * (B @ dc)
+            t0 = time.perf_counter()
+            trial = state.p + step
+            why = admissible(trial)
+            rho_trial, A_trial = np.inf, None
+            if not why and np.linalg.norm(dc) > 0:
+                A_trial = evaluate(trial)
+                rho_trial = spectral_radius(A_trial)
+            seconds["true_rho"] += time.perf_counter() - t0
+            accepted = rho_trial < rho
+            if accepted and max_growth is not None and rho_trial < 1:
+                growth = transient_growth(A_trial)
+                if growth > max_growth:
+                    accepted = False
+                    why = f"transient growth {growth:.3g} > {max_growth:g}"
+            trials.append([radius, float(rho_pred), float(rho_trial)])
+            size = np.linalg.norm(dc)
+            if accepted or size == 0 or radius / 2 < min_radius:
                 break
-            metric = A + np.einsum("r,rab->ab", dc_new, dA_red)
-            rho_new = spectral_radius(metric)
-            if rho_new < rho_pred:
-                dc, gamma, status, rho_pred = dc_new, gamma_new, status_new, rho_new
-            if previous is not None and np.linalg.norm(dc_new - previous) < 1e-6:
-                break
-            previous = dc_new
-        if not np.isfinite(rho_pred):
-            rho_pred = rho
-        step = S * (B @ dc)
-        t0 = time.perf_counter()
-        trial = state.p + step
-        why = admissible(trial)
-        rho_trial = np.inf
-        A_trial = None
-        if not why and np.linalg.norm(dc) > 0:
-            A_trial = evaluate(trial)
-            rho_trial = spectral_radius(A_trial)
-        seconds["true_rho"] = time.perf_counter() - t0
-        accepted = rho_trial < rho
-        if accepted and max_growth is not None and rho_trial < 1:
-            growth = transient_growth(A_trial)
-            if growth > max_growth:
-                accepted = False
-                why = f"transient growth {growth:.3g} > {max_growth:g}"
+            radius = 0.5 * min(radius, size)
         cert = growth = None
         if accepted:
             predicted, actual = rho - rho_pred, rho - rho_trial
-            full_step = np.linalg.norm(dc) > 0.9 * state.radius
+            full_step = np.linalg.norm(dc) > 0.9 * radius
             if predicted > 0 and actual >= 0.75 * predicted and full_step:
-                new_radius = 2.0 * state.radius
+                new_radius = 2.0 * radius
             elif predicted > 0 and actual < 0.25 * predicted:
-                new_radius = 0.5 * state.radius
+                new_radius = 0.5 * radius
             else:
-                new_radius = state.radius
+                new_radius = radius
             cert = certificate(A_trial)[1]
             growth = transient_growth(A_trial) if rho_trial < 1 else None
             state.p, state.rho = trial, rho_trial
         else:
             size = np.linalg.norm(dc)
-            new_radius = 0.5 * (min(state.radius, size) if size > 0 else state.radius)
+            new_radius = 0.5 * (min(radius, size) if size > 0 else radius)
         ev = np.linalg.eigvals(A_trial if accepted else A)
         ev = ev[np.argsort(-np.abs(ev), kind="stable")][:4]
         it = Iteration(
@@ -383,7 +408,7 @@ def bmi_design(
             rho_trial=float(rho_trial),
             accepted=bool(accepted),
             step_norm=float(np.linalg.norm(dc)),
-            radius=state.radius,
+            radius=radius,
             gamma=gamma,
             weight=weight,
             solver_status=status,
@@ -392,6 +417,7 @@ def bmi_design(
             transient_growth=growth,
             seconds=seconds,
             note=why,
+            trials=trials,
         )
         state.radius = new_radius
         state.iterations.append(it)

@@ -119,29 +119,32 @@ class DesignRun:
         max_iter: int | None = None,
         max_growth: float | None = None,
         progress=lambda it: None,
+        method: str | None = None,
     ) -> dict:
-        """Run (or continue) one part; returns its record."""
+        """Run (or continue) one part (with ``method``, default the run's); returns its
+        record."""
         if part not in ("controller", "observer"):
             raise ValueError(f"part: expected 'controller' or 'observer', got {part!r}")
+        method = method or self.method
         saved = self.record.get(part) if self.resume else None
-        if saved is not None and saved.get("method") != self.method:
+        if saved is not None and saved.get("method") != method:
             raise DesignFileError(
                 f"{self.folder / 'design.json'}: {part}.method: saved {saved.get('method')!r}, "
-                f"asked {self.method!r}"
+                f"asked {method!r}"
             )
         if saved is not None and saved["finished"]:
             return saved
         resume = None if saved is None else DesignState.from_json(saved["state"])
         for stale in ("A11" if part == "controller" else "A22", f"W_{part}"):
             self._arrays.pop(stale, None)  # until this part finishes again
-        options = {"method": self.method, "max_growth": max_growth}
+        options = {"method": method, "max_growth": max_growth}
         if max_iter is not None:
             options["max_iter"] = max_iter
 
         def checkpoint(state: DesignState) -> None:
             data = state.to_json()
             self.record[part] = {
-                "method": self.method,
+                "method": method,
                 "rho_initial": state.rho_initial,
                 "rho_final": state.rho,
                 "finished": state.finished,

@@ -13,6 +13,7 @@ A design interrupted mid-run resumes from its checkpoint with the same key.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
@@ -52,7 +53,8 @@ class Options:
 
     model: str = "humanoid3d"
     quick: bool = False
-    method: str = "spectral"
+    controller_method: str = "spectral"
+    observer_method: str = "bmi"
     steps: int = 100
     velocity_error: float = 0.9
     omega: float = 20.0
@@ -64,11 +66,13 @@ class Options:
         """The options with ``quick``'s reductions applied."""
         if not self.quick:
             return self
-        return Options(
-            self.model, True, self.method, min(self.steps, QUICK_STEPS), self.velocity_error,
-            self.omega, min(self.max_iter_controller, QUICK_ITERATIONS),
-            min(self.max_iter_observer, QUICK_ITERATIONS), min(self.animate_steps, QUICK_STEPS),
-        )  # fmt: skip
+        return dataclasses.replace(
+            self,
+            steps=min(self.steps, QUICK_STEPS),
+            max_iter_controller=min(self.max_iter_controller, QUICK_ITERATIONS),
+            max_iter_observer=min(self.max_iter_observer, QUICK_ITERATIONS),
+            animate_steps=min(self.animate_steps, QUICK_STEPS),
+        )
 
 
 def _key(folder: Path, files: tuple[str, ...], options: dict) -> str:
@@ -113,7 +117,8 @@ class Reproduction:
         wanted = {
             "gait": ("model",),
             "analysis": ("quick",),
-            "design": ("method", "omega", "max_iter_controller", "max_iter_observer"),
+            "design": ("controller_method", "observer_method", "omega", "max_iter_controller",
+                       "max_iter_observer"),  # fmt: skip
             "simulation": ("steps", "velocity_error"),
             "report": ("animate_steps",),
         }[stage]
@@ -169,11 +174,15 @@ class Reproduction:
         try:
             run = DesignRun.open(
                 self.folder, resume=resume and (self.folder / "design.json").is_file(),
-                omega=o.omega, method=o.method,
+                omega=o.omega,
             )  # fmt: skip
         except DesignFileError as exc:
             raise stages.StageError(str(exc)) from None
-        for part, cap in (("controller", o.max_iter_controller), ("observer", o.max_iter_observer)):
+        plan = (
+            ("controller", o.max_iter_controller, o.controller_method),
+            ("observer", o.max_iter_observer, o.observer_method),
+        )
+        for part, cap, method in plan:
 
             def show(it, part=part) -> None:
                 flag = "accepted" if it.accepted else "rejected"
@@ -182,7 +191,7 @@ class Reproduction:
                     f"{sum(it.seconds.values()):.1f} s)"
                 )
 
-            record = run.design(part, max_iter=cap, progress=show)
+            record = run.design(part, max_iter=cap, progress=show, method=method)
             self.progress(
                 f"design: {part} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
                 f"{len(record['iterations'])} iterations ({record['finished']})"
