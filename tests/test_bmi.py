@@ -92,6 +92,41 @@ def test_design_stabilizes_an_affine_family(method):
     assert all(it.certificate_min_eig > 0 for it in accepted)
 
 
+def test_a_rejected_step_backtracks_within_the_iteration():
+    """A(p) = (1 + 30‖p‖²) (A0 + Σ p_k A_k): the Taylor model is too optimistic for long
+    steps, so some first tries fail on the true ρ; the iteration retries smaller steps on
+    the same sensitivities instead of spending a new iteration on them."""
+    rng = np.random.default_rng(5)
+    A0 = rng.normal(size=(5, 5))
+    A0 *= 2.0 / spectral_radius(A0)
+    Ak = rng.normal(size=(6, 5, 5))
+    calls = []
+
+    def evaluate(p):
+        return (1 + 30 * p @ p) * (A0 + np.einsum("k,kab->ab", p, Ak))
+
+    def sensitivity(p):
+        calls.append(p.copy())
+        lin = A0 + np.einsum("k,kab->ab", p, Ak)
+        return evaluate(p), (1 + 30 * p @ p) * Ak + 60 * p[:, None, None] * lin
+
+    state = bmi_design(evaluate, sensitivity, np.zeros(6), lambda p: np.ones_like(p),
+                       target=0.9, max_iter=12, radius=1.0, method="spectral")  # fmt: skip
+    backtracked = [it for it in state.iterations if len(it.trials) > 1]
+    assert backtracked, [it.trials for it in state.iterations]
+    for it in backtracked:
+        radii = [t[0] for t in it.trials]
+        assert all(b < a for a, b in zip(radii, radii[1:], strict=False))
+        assert all(t[2] >= it.rho for t in it.trials[:-1])  # the failed tries
+        assert it.radius == radii[-1]
+    # One sensitivity evaluation per point visited, however many tries.
+    distinct = {c.tobytes() for c in calls}
+    assert len(calls) == len(distinct)
+    rhos = [state.rho_initial] + [it.rho for it in state.iterations]
+    assert all(b <= a for a, b in zip(rhos, rhos[1:], strict=False))
+    assert state.rho < state.rho_initial
+
+
 def _run(args, **kwargs):
     return subprocess.Popen(
         [sys.executable, "-m", "hybridstab.cli", *args],

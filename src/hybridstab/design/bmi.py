@@ -360,7 +360,9 @@ def bmi_design(
         radius = state.radius
         # Backtracking within the iteration: the Taylor model (and so the sensitivities)
         # stays; only the step is re-solved in a smaller trust region.
-        for _attempt in range(BACKTRACKS + 1):
+        for attempt in range(BACKTRACKS + 1):
+            if attempt:
+                radius = 0.5 * min(radius, float(np.linalg.norm(dc)))
             dc, gamma, status, rho_pred, sdp = _step(A, dA_red, radius, weight, method, joint)
             seconds["sdp"] += sdp
             step = S * (B @ dc)
@@ -379,10 +381,8 @@ def bmi_design(
                     accepted = False
                     why = f"transient growth {growth:.3g} > {max_growth:g}"
             trials.append([radius, float(rho_pred), float(rho_trial)])
-            size = np.linalg.norm(dc)
-            if accepted or size == 0 or radius / 2 < min_radius:
+            if accepted or np.linalg.norm(dc) == 0 or radius / 2 < min_radius:
                 break
-            radius = 0.5 * min(radius, size)
         cert = growth = None
         if accepted:
             predicted, actual = rho - rho_pred, rho - rho_trial

@@ -227,7 +227,9 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                 ("ρ(A11) at ξ0", a["rho_A11"]), ("ρ(A22) at η0", a["rho_A22"]),
                 ("‖A21‖/‖A‖", a["A21_relative_norm"]),
                 ("eig A vs eig A11 ∪ eig A22", a["eig_union_error"]),
-                ("variational A vs finite differences", a["fd_check"]),
+                ("variational A vs finite differences of the map",
+                 "not run (`hybridstab analyze` runs it)" if a["fd_check"] is None
+                 else a["fd_check"]),
             ]),  # fmt: skip
         ]
     rows = []
