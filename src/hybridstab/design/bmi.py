@@ -360,10 +360,12 @@ def bmi_design(
         radius = state.radius
         # Backtracking within the iteration: the Taylor model (and so the sensitivities)
         # stays; only the step is re-solved in a smaller trust region.
+        size = radius
         for attempt in range(BACKTRACKS + 1):
             if attempt:
-                radius = 0.5 * min(radius, float(np.linalg.norm(dc)))
+                radius = 0.5 * min(radius, size)
             dc, gamma, status, rho_pred, sdp = _step(A, dA_red, radius, weight, method, joint)
+            size = float(np.linalg.norm(dc))
             seconds["sdp"] += sdp
             step = S * (B @ dc)
             t0 = time.perf_counter()
@@ -381,7 +383,7 @@ def bmi_design(
                     accepted = False
                     why = f"transient growth {growth:.3g} > {max_growth:g}"
             trials.append([radius, float(rho_pred), float(rho_trial)])
-            if accepted or np.linalg.norm(dc) == 0 or radius / 2 < min_radius:
+            if accepted or size == 0 or radius / 2 < min_radius:
                 break
         cert = growth = None
         if accepted:
