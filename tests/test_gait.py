@@ -111,6 +111,8 @@ def test_gait_cli_errors(capsys):
     assert "passive walker" in capsys.readouterr().err
     assert main(["gait", "rabbit", "--out", "x", "--speed", "-1"]) == 2
     assert "invalid speed" in capsys.readouterr().err
+    assert main(["gait", "rabbit", "--out", "x", "--regularization", "-1"]) == 2
+    assert "invalid regularization" in capsys.readouterr().err
 
 
 def test_orbit_reference_is_accurate_between_samples(rabbit_step):

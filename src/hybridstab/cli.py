@@ -398,7 +398,10 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
         )
         if sec:
             click.echo(f"section error    {sec[0]:.3e} (step 1) → {sec[-1]:.3e} (step {len(sec)})")
-            click.echo(f"estimation error {est[0]:.3e} (step 1) → {est[-1]:.3e} (step {len(est)})")
+            click.echo(
+                f"estimation error {result.initial_estimation_error:.3e} (t = 0), {est[0]:.3e} "
+                f"(step 1) → {est[-1]:.3e} (step {len(est)})"
+            )
     click.echo(f"wrote {folder / 'simulation.json'} and {folder / 'simulation.npz'}", err=True)
     if result.fell:
         raise click.ClickException(f"the robot fell at {result.fall}")
@@ -463,7 +466,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
         sec, est = sim["section_error"], sim["estimation_error"]
         click.echo(
             f"walk       {sim['steps']} of {sim['requested_steps']} steps; section error "
-            f"{sec[0]:.3e} → {sec[-1]:.3e}; estimation error {est[0]:.3e} → {est[-1]:.3e}"
+            f"{sec[0]:.3e} → {sec[-1]:.3e}; estimation error {sim['initial_estimation_error']:.3e} "
+            f"(t = 0) → {est[-1]:.3e}"
             + (f"; FELL at {sim['fall']}" if sim["fell"] else "")
         )
     click.echo(f"report     {(folder / 'report.html').resolve()}")

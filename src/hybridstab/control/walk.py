@@ -12,7 +12,8 @@ the impact time, and the checks a fall is made of:
   solver step of the phase.
 
 ``section_error[k]`` = ‖x[k] − x*‖ and ``estimation_error[k]`` = ‖x[k] − x̂[k]‖ at the k-th
-pre-impact section crossing; the states themselves are ``section_x`` and ``section_x_hat``,
+pre-impact section crossing (``initial_estimation_error`` is ‖x(0) − x̂(0)‖); the states
+themselves are ``section_x`` and ``section_x_hat``,
 and ``peak_torque`` is the largest |u| of each step. The plant's path of every step
 (``path_t``, ``path_x``, with ``path_step`` the step of each sample) is kept at the
 solver's points for phase portraits and animation; estimates and inputs only for the
@@ -38,6 +39,7 @@ class Walk:
     steps: int
     fell: bool
     fall: str
+    initial_estimation_error: float = float("nan")
     section_error: list = field(default_factory=list)
     estimation_error: list = field(default_factory=list)
     impact_times: list = field(default_factory=list)
@@ -59,6 +61,7 @@ class Walk:
             "steps": self.steps,
             "fell": self.fell,
             "fall": self.fall,
+            "initial_estimation_error": self.initial_estimation_error,
             "section_error": self.section_error,
             "estimation_error": self.estimation_error,
             "impact_times": self.impact_times,
@@ -115,7 +118,7 @@ def walk(
     iz = axes.index("z")
     tangential = [k for k in range(len(axes)) if k != iz]
     inverse = robot.trajectory_functions["inverse_dynamics"]
-    result = Walk(0, False, "")
+    result = Walk(0, False, "", float(np.linalg.norm(y[:n] - y[n:])))
     dense_t, dense_x, dense_xh, dense_u = [], [], [], []
     path_t, path_x, path_step = [], [], []
     t0 = 0.0

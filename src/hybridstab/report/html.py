@@ -5,8 +5,10 @@ orbit); ``analysis`` (ρ(A11), ρ(A22) at (ξ0, η0), the separation check); ``c
 ``observer`` (``rho_initial``, ``rho_final``, ``iterations``, ``method``, ``finished``,
 ``target``, ``met``, ``seed``: the seed's numbers); ``separation`` at the final (ξ, η);
 ``simulation`` (``steps``, ``fell``, ``fall``, ``section_error`` and ``estimation_error``
-per step, their ``*_ratio`` last/first, and ``converged``: the acceptance of a 100-step walk,
-section error ≤ 1e-6× step 1's and estimation error ≤ 1e-8× the initial); ``timings``
+per step, ``initial_estimation_error`` ‖x(0) − x̂(0)‖, ``section_error_ratio`` (last over
+step 1), ``estimation_error_ratio`` (last over the initial) and ``converged``: the
+acceptance of a 100-step walk, section error ≤ 1e-6× step 1's and estimation error
+≤ 1e-8× the initial); ``timings``
 per stage; ``figures`` (file names); ``versions`` of the packages.
 
 ``report.html`` embeds every figure as a data URI (PNG, and the animation as GIF), so it is
@@ -82,7 +84,8 @@ def _simulation(meta: dict | None) -> dict | None:
     sim["seconds"] = meta["seconds"]
     if sec:
         sim["section_error_ratio"] = sec[-1] / sec[0]
-        sim["estimation_error_ratio"] = est[-1] / est[0]
+        initial = sim.get("initial_estimation_error", est[0])
+        sim["estimation_error_ratio"] = est[-1] / initial
     sim["converged"] = bool(
         not sim["fell"] and sec and sim["section_error_ratio"] <= 1e-6
         and sim["estimation_error_ratio"] <= 1e-8 and sim["steps"] >= 100
@@ -267,6 +270,7 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
             _table([
                 ("section error ‖x[k] − x*‖, step 1", sec[0] if sec else None),
                 (f"section error, step {len(sec)}", sec[-1] if sec else None),
+                ("estimation error ‖e(0)‖, initial", sim.get("initial_estimation_error")),
                 ("estimation error ‖e[k]‖, step 1", est[0] if est else None),
                 (f"estimation error, step {len(est)}", est[-1] if est else None),
                 ("converged (100 steps, ≤ 1e-6 and ≤ 1e-8 of the first)", sim["converged"]),
