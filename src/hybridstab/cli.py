@@ -421,10 +421,13 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
               show_default=True, help="Controller design steps (see `hybridstab design`).")
 @click.option("--observer-method", type=click.Choice(["bmi", "spectral"]), default="bmi",
               show_default=True, help="Observer design steps.")  # fmt: skip
+@click.option("--omega", type=float, default=20.0, show_default=True,
+              help="ω of the initial observer gain η0 (20: unstable, as the seed's).")
 @click.option("--steps", type=int, default=100, show_default=True)
 @click.option("--velocity-error", type=float, default=0.9, show_default=True)
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
-              observer_method: str, steps: int, velocity_error: float) -> None:  # fmt: skip
+              observer_method: str, omega: float, steps: int,
+              velocity_error: float) -> None:  # fmt: skip
     """The seed's experiment in one command: gait → analyze → design → simulate → report.
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
@@ -435,12 +438,14 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     folder = out if out is not None else Path("results") / model_name
     if steps < 1:
         raise InputError(f"reproduce: --steps: expected a positive number, got {steps}")
+    if not omega > 0:
+        raise InputError(f"reproduce: --omega: expected a positive number, got {omega}")
     if not 0 <= velocity_error < 10:
         raise InputError(
             f"reproduce: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
         )
     options = Options(model=model_name, quick=quick, controller_method=controller_method,
-                      observer_method=observer_method, steps=steps,
+                      observer_method=observer_method, omega=omega, steps=steps,
                       velocity_error=velocity_error)  # fmt: skip
     start = time.perf_counter()
 
