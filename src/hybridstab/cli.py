@@ -421,8 +421,9 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
               show_default=True, help="Controller design steps (see `hybridstab design`).")
 @click.option("--observer-method", type=click.Choice(["bmi", "spectral"]), default="bmi",
               show_default=True, help="Observer design steps.")  # fmt: skip
-@click.option("--omega", type=float, default=20.0, show_default=True,
-              help="ω of the initial observer gain η0 (20: unstable, as the seed's).")
+@click.option("--omega", type=float, default=48.0, show_default=True,
+              help="ω of the initial observer gain η0 (48: already stable; 20: unstable, "
+                   "as the seed's start, designed by the BMI).")  # fmt: skip
 @click.option("--steps", type=int, default=100, show_default=True)
 @click.option("--velocity-error", type=float, default=0.9, show_default=True)
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,

@@ -26,6 +26,13 @@ from . import stages
 from .html import write_report
 
 FORMAT = "hybridstab-stages/1"
+#: ω of the initial observer gain η0. At the seed's kind of start (ω = 20: ρ(A22) = 18.6 on
+#: the humanoid) the BMI design reaches ρ(A22) = 0.00154 in 8 iterations, but that
+#: observer's first-step transient kicks the humanoid 0.38 off the orbit and its foot
+#: slips at step 3 of the 90% walk; at ω = 48, η0 is already stable (1.3e-6, 0 design
+#: iterations), the kick is 0.11 and the walk converges (section error 0.111 → 2.0e-9 in
+#: 100 steps). `--omega 20` runs the seed's observer design.
+OMEGA = 48.0
 QUICK_ITERATIONS = 2
 QUICK_STEPS = 4
 #: Output files whose presence marks a stage as done.
@@ -57,7 +64,7 @@ class Options:
     observer_method: str = "bmi"
     steps: int = 100
     velocity_error: float = 0.9
-    omega: float = 20.0
+    omega: float = OMEGA
     max_iter_controller: int = 10
     max_iter_observer: int = 25
     animate_steps: int = 6
