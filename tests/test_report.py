@@ -44,9 +44,12 @@ def test_reproduce_writes_every_stage_and_the_summary(run):
     # The observer converges: the estimation error falls by orders of magnitude in 4 steps.
     assert sim["estimation_error"][-1] < 1e-4 * sim["estimation_error"][0]
     assert sim["converged"] is False  # a 4-step walk is not the 100-step acceptance
-    for part, seed in (("controller", 4.0307), ("observer", 26.8856)):
-        assert summary[part]["seed"]["rho_initial"] == seed
+    design = json.loads((run / "design.json").read_text())
+    for part in ("controller", "observer"):
+        assert summary[part]["rho_final"] == design[part]["rho_final"]
         assert summary[part]["rho_final"] <= summary[part]["target"]
+    # The analysis is at the design's starting point η0 (reproduce's ω).
+    assert summary["analysis"]["rho_A22"] == pytest.approx(design["observer"]["rho_initial"])
     assert summary["separation"]["A21_relative_norm"] < 1e-8
     assert set(summary["timings"]) == {"gait", "analysis", "design", "simulation", "report"}
     assert summary["versions"]["numpy"] == np.__version__
@@ -120,6 +123,20 @@ def test_reproduce_bad_input_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "no reference gait for 'five_link_3d'" in err and "\n" not in err
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--steps", "0"]) == 2
+    assert "--steps: expected a positive number, got 0" in capsys.readouterr().err
+    assert main(["reproduce", "--out", str(tmp_path / "z"), "--omega", "-1"]) == 2
+    assert "--omega: expected a positive number" in capsys.readouterr().err
     (tmp_path / "design.json").write_text("{not json")
     with pytest.raises(ResultsError, match="design.json: not valid JSON"):
         load_stage(tmp_path, "design")
+
+
+def test_summary_ratios_without_an_initial_estimation_error():
+    from hybridstab.report.html import _simulation
+
+    meta = {"velocity_error": 0.0, "seconds": 1.0, "simulation": {
+        "steps": 2, "fell": False, "fall": "", "initial_estimation_error": 0.0,
+        "section_error": [1e-3, 1e-4], "estimation_error": [0.0, 0.0]}}  # fmt: skip
+    sim = _simulation(meta)
+    assert sim["estimation_error_ratio"] is None and sim["converged"] is False
+    assert sim["section_error_ratio"] == pytest.approx(0.1)

@@ -433,7 +433,11 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
     report.html into the run folder; stages whose inputs did not change are reused."""
+    from .design.runs import DesignFileError
+    from .gait.files import GaitFileError
+    from .models.description import DescriptionError
     from .report.reproduce import Options, Reproduction
+    from .report.results import ResultsError
     from .report.stages import StageError
 
     folder = out if out is not None else Path("results") / model_name
@@ -455,7 +459,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
 
     try:
         summary = Reproduction(folder, options, progress).run()
-    except StageError as exc:
+    except (StageError, ResultsError, GaitFileError, DesignFileError, DescriptionError) as exc:
         raise InputError(f"reproduce: {exc}") from None
     for part in ("controller", "observer"):
         p = summary.get(part)
@@ -468,7 +472,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                 f"{seed['rho_final']} in {seed['iterations']})"
             )
     sim = summary.get("simulation")
-    if sim:
+    if sim and sim["section_error"]:
         sec, est = sim["section_error"], sim["estimation_error"]
         click.echo(
             f"walk       {sim['steps']} of {sim['requested_steps']} steps; section error "

@@ -101,7 +101,7 @@ class NominalOrbit:
 
     def closed_loop(self, H: np.ndarray) -> HybridSystem:
         """Σ_ξ^cl of seed eq. (4) with z = H (q − q_d(θ)); the plant keeps its sensors."""
-        H = np.asarray(H, dtype=float)
+        H = np.array(H, dtype=float)  # a copy: the loop must not change with the caller's H
         if H.shape != (self.m, self.robot.nq):
             raise ControlError(
                 f"H: expected shape ({self.m}, {self.robot.nq}) (m × nq), got {H.shape}"

@@ -18,6 +18,7 @@ stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -53,8 +54,11 @@ class DesignRun:
         self._arrays: dict[str, np.ndarray] = {}
         npz = folder / "design.npz"
         if ("controller" in record or "observer" in record) and npz.is_file():
-            with np.load(npz, allow_pickle=False) as data:
-                self._arrays = {k: data[k] for k in data.files if k not in ("xi", "eta")}
+            try:
+                with np.load(npz, allow_pickle=False) as data:
+                    self._arrays = {k: data[k] for k in data.files if k not in ("xi", "eta")}
+            except (OSError, ValueError, zipfile.BadZipFile) as exc:
+                raise DesignFileError(f"{npz}: not a readable NPZ file ({exc})") from None
 
     @classmethod
     def open(

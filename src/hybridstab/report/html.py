@@ -85,10 +85,11 @@ def _simulation(meta: dict | None) -> dict | None:
     if sec:
         sim["section_error_ratio"] = sec[-1] / sec[0]
         initial = sim.get("initial_estimation_error", est[0])
-        sim["estimation_error_ratio"] = est[-1] / initial
+        sim["estimation_error_ratio"] = est[-1] / initial if initial > 0 else None
+    ratios = (sim.get("section_error_ratio"), sim.get("estimation_error_ratio"))
     sim["converged"] = bool(
-        not sim["fell"] and sec and sim["section_error_ratio"] <= 1e-6
-        and sim["estimation_error_ratio"] <= 1e-8 and sim["steps"] >= 100
+        not sim["fell"] and sim["steps"] >= 100 and None not in ratios
+        and ratios[0] <= 1e-6 and ratios[1] <= 1e-8
     )  # fmt: skip
     return sim
 

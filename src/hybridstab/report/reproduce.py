@@ -113,7 +113,6 @@ class Reproduction:
                 saved = None  # a damaged manifest only costs re-running stages
             if isinstance(saved, dict) and saved.get("format") == FORMAT:
                 self.manifest = saved
-        self.reused: list[str] = []
 
     def _save(self) -> None:
         text = json.dumps(self.manifest, indent=2) + "\n"
@@ -123,7 +122,7 @@ class Reproduction:
         o = asdict(self.options)
         wanted = {
             "gait": ("model",),
-            "analysis": ("quick",),
+            "analysis": ("quick", "omega"),
             "design": ("controller_method", "observer_method", "omega", "max_iter_controller",
                        "max_iter_observer"),  # fmt: skip
             "simulation": ("steps", "velocity_error"),
@@ -140,7 +139,6 @@ class Reproduction:
         entry = self.manifest["stages"].get(stage, {})
         done = all((self.folder / f).is_file() for f in OUTPUTS[stage])
         if entry.get("key") == key and entry.get("state") == "done" and done:
-            self.reused.append(stage)
             self.progress(f"{stage}: reused (inputs unchanged)")
             return
         resume = entry.get("key") == key and entry.get("state") == "running"
@@ -171,13 +169,16 @@ class Reproduction:
         self.progress("analysis: A11, A22 and the augmented Jacobian at (ξ0, η0)")
         stages.analyze(
             self.folder, fd=False, sensitivities=not self.options.quick,
-            progress=lambda m: self.progress(f"analysis: {m}"),
+            omega=self.options.omega, progress=lambda m: self.progress(f"analysis: {m}"),
         )  # fmt: skip
 
     def _design(self, resume: bool) -> None:
         from ..design.runs import DesignFileError, DesignRun
 
         o = self.options
+        if not resume:  # new inputs: neither part of an earlier design.json is valid
+            for name in ("design.json", "design.npz"):
+                (self.folder / name).unlink(missing_ok=True)
         try:
             run = DesignRun.open(
                 self.folder, resume=resume and (self.folder / "design.json").is_file(),

@@ -10,6 +10,7 @@ malformed file raises :class:`ResultsError` naming the file.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,7 +48,7 @@ def load_stage(folder: Path, stem: str) -> Stage | None:
         try:
             with np.load(npz, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:
             raise ResultsError(f"{npz}: not a readable NPZ file ({exc})") from None
     return Stage(meta, arrays)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import shutil
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -65,9 +66,11 @@ def analyze(
     sensors: str | None = None,
     fd: bool = True,
     sensitivities: bool = True,
+    omega: float = 20.0,
     progress: Progress = lambda message: None,
 ) -> dict:
-    """A11, A22 and the augmented Jacobian at (ξ0, η0); writes analysis.json/.npz."""
+    """A11, A22 and the augmented Jacobian at (ξ0, η0 = ``default_gain`` at ``omega``);
+    writes analysis.json/.npz."""
     from ..design.analysis import analyze as run_analysis
 
     gait = _open_gait(folder, sensors)
@@ -75,7 +78,7 @@ def analyze(
     progress("exact orbit (Newton shooting from the saved x*)")
     nominal = NominalOrbit.from_gait(gait, sensors)
     summary, arrays = run_analysis(
-        nominal, selector(gait.robot), default_gain(nominal), fd=fd,
+        nominal, selector(gait.robot), default_gain(nominal, omega=omega), fd=fd,
         sensitivities=sensitivities, progress=progress,
     )  # fmt: skip
     summary["timings"]["total"] = time.perf_counter() - start
@@ -94,7 +97,7 @@ def designed_parameters(folder: Path, robot) -> tuple[np.ndarray, ObserverGain]:
     try:
         with np.load(path, allow_pickle=False) as data:
             xi, eta = data["xi"], data["eta"]
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise StageError(f"{path}: expected arrays xi and eta ({exc})") from None
     if xi.size != robot.m * robot.nq:
         raise StageError(f"{path}: xi: expected {robot.m * robot.nq} entries, got {xi.size}")
@@ -119,10 +122,7 @@ def simulate(
         raise StageError(f"--steps: expected a positive number, got {steps}")
     if not 0 <= velocity_error < 10:
         raise StageError(f"--velocity-error: expected a fraction ≥ 0, got {velocity_error}")
-    try:
-        gait = load_gait(folder)
-    except (GaitFileError, DescriptionError) as exc:
-        raise StageError(str(exc)) from None
+    gait = _open_gait(folder, sensors)
     robot = gait.robot
     start = time.perf_counter()
     if not initial:
