@@ -41,8 +41,10 @@ def test_reproduce_writes_every_stage_and_the_summary(run):
     sim = summary["simulation"]
     assert sim["steps"] == 4 and sim["fell"] is False
     assert len(sim["section_error"]) == len(sim["estimation_error"]) == 4
-    # The observer converges: the estimation error falls by orders of magnitude in 4 steps.
-    assert sim["estimation_error"][-1] < 1e-4 * sim["estimation_error"][0]
+    # The observer converges: 8 orders of magnitude below the initial error within 4 steps.
+    assert sim["initial_estimation_error"] > 0.1
+    assert sim["estimation_error"][-1] < 1e-8 * sim["initial_estimation_error"]
+    assert sim["estimation_error_ratio"] < 1e-8
     assert sim["converged"] is False  # a 4-step walk is not the 100-step acceptance
     design = json.loads((run / "design.json").read_text())
     for part in ("controller", "observer"):
