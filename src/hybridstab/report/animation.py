@@ -35,9 +35,7 @@ def world_points(
     origins, frames = [np.zeros(3)], []
     for k in range(steps):
         last = path_x[path_step == k][-1, :nq]
-        local = np.array(fn(last))
-        if local.shape[0] == 2:  # planar models: points in (x, z)
-            local = np.vstack((local[0], np.zeros(local.shape[1]), local[1]))
+        local = np.array(fn(last))  # 3 × P world vectors, planar models included
         origins.append(origins[-1] + np.linalg.matrix_power(mirror, k) @ local[:, swing])
     times = np.arange(path_t[0], path_t[-1], 1.0 / fps)
     steps_at = []
@@ -45,8 +43,6 @@ def world_points(
         i = min(int(np.searchsorted(path_t, t)), len(path_t) - 1)
         k = int(path_step[i])
         local = np.array(fn(path_x[i, :nq]))
-        if local.shape[0] == 2:
-            local = np.vstack((local[0], np.zeros(local.shape[1]), local[1]))
         frames.append(origins[k][:, None] + np.linalg.matrix_power(mirror, k) @ local)
         steps_at.append(k)
     return times, np.array(frames), np.array(steps_at)
