@@ -14,6 +14,7 @@ import pytest
 from hybridstab.design.bmi import (
     bmi_design,
     certificate,
+    kick_design,
     lyapunov_factor,
     reduced_basis,
     spectral_radius,
@@ -90,6 +91,44 @@ def test_design_stabilizes_an_affine_family(method):
     assert len(checkpoints) >= len(state.iterations)
     accepted = [it for it in state.iterations if it.accepted and it.rho < 1]
     assert all(it.certificate_min_eig > 0 for it in accepted)
+
+
+def test_kick_design_shrinks_the_kick_and_keeps_rho_bounded():
+    """An affine A(p) and an affine kick k(p): κ falls to the target while every accepted
+    point keeps ρ(A) ≤ rho_max, on the true functions."""
+    rng = np.random.default_rng(5)
+    A0 = rng.normal(size=(4, 4))
+    A0 *= 0.3 / spectral_radius(A0)
+    Ak = 0.2 * rng.normal(size=(12, 4, 4))
+    k0, G = rng.normal(size=6), rng.normal(size=(12, 6))
+
+    def evaluate(p):
+        return A0 + np.einsum("k,kab->ab", p, Ak), k0 + G.T @ p
+
+    state = kick_design(
+        evaluate,
+        lambda p: (*evaluate(p)[:1], Ak, evaluate(p)[1], G),
+        np.zeros(12),
+        lambda p: np.ones_like(p),
+        rho_max=0.5,
+        target=0.05 * np.linalg.norm(k0),
+        max_iter=12,
+        radius=0.2,
+    )
+    assert state.finished.startswith("target"), state.finished
+    A, k = evaluate(state.p)
+    assert np.linalg.norm(k) == pytest.approx(state.rho) and state.rho < state.rho_initial
+    kicks = [it.kick for it in state.iterations]
+    assert all(b <= a for a, b in zip(kicks, kicks[1:], strict=False))
+    for it in state.iterations:
+        assert it.rho <= 0.5
+        if it.accepted:  # exact Taylor model: the true kick is the predicted one
+            assert it.kick_trial == pytest.approx(it.kick_predicted, rel=1e-5, abs=1e-8)
+    assert spectral_radius(A) <= 0.5
+    with pytest.raises(ValueError, match="stabilize first"):
+        kick_design(
+            evaluate, None, np.zeros(12), lambda p: np.ones_like(p), rho_max=0.1, target=0.1
+        )
 
 
 def test_a_rejected_step_backtracks_within_the_iteration():

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from hybridstab.cli import main
-from hybridstab.control import NominalOrbit, default_gain, selector, vec
+from hybridstab.control import NominalOrbit, ObserverGain, default_gain, selector, vec
+from hybridstab.control.walk import walk
 from hybridstab.design import OrbitLinearization
 from hybridstab.design.analysis import augmented_jacobian, relative_error
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
@@ -78,6 +79,37 @@ def test_a_kept_forward_pass_gives_the_same_sensitivities(rabbit):
     assert np.array_equal(again.A22, fresh.A22) and np.array_equal(again.dA22, fresh.dA22)
     other = lin.observer(default_gain(nominal, omega=9.0), sensitivities=False)
     assert not np.allclose(other.A22, fresh.A22)  # another gain is a new pass
+
+
+def test_kick_is_A12_predicts_the_first_step_and_has_exact_sensitivities(
+    rabbit, rabbit_augmented
+):
+    """K = Π Φ12(T*, 0) against three independent references: the 2n-state variational
+    equation's A12 block (A12 = liftᵀ K D), the nonlinear first step of a walk from a
+    0.1% velocity error, and central differences of K in η (measured on the humanoid:
+    ≤ 1.4e-3 of the largest entry at step 1e-4, limited by the integration tolerance)."""
+    nominal, lin = rabbit
+    H, gain = selector(nominal.robot), default_gain(nominal)
+    kick = lin.kick(H, gain)
+    assert relative_error(lin.lift.T @ kick.K @ lin.D, rabbit_augmented.A12) <= 1e-6
+    assert relative_error(kick.A22, lin.observer(gain, sensitivities=False).A22) <= 1e-8
+    nq = nominal.robot.nq
+    e0 = np.zeros(2 * nq)
+    e0[nq:] = 1e-3 * lin.x0[nq:]
+    first = walk(nominal, H, gain, steps=1, velocity_error=1e-3).section_error[0]
+    assert first == pytest.approx(np.linalg.norm(kick.K @ e0), rel=0.02)
+    eta = gain.eta
+    r = 3  # an entry of L0 (ε's derivative is their weighted sum, as for A22)
+    h = 1e-4 * max(1.0, abs(eta[r]))
+    step = np.zeros_like(eta)
+    step[r] = h
+    plus, minus = (
+        lin.kick(H, ObserverGain.from_eta(eta + s * step, 2 * nq), sensitivities=False).K
+        for s in (1, -1)
+    )
+    scale = np.abs(kick.dK[r]).max()
+    assert scale > 0
+    assert np.abs((plus - minus) / (2 * h) - kick.dK[r]).max() <= 1e-4 * scale
 
 
 def test_rabbit_controller_family_is_degenerate(rabbit):

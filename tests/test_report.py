@@ -50,6 +50,14 @@ def test_reproduce_writes_every_stage_and_the_summary(run):
     for part in ("controller", "observer"):
         assert summary[part]["rho_final"] == design[part]["rho_final"]
         assert summary[part]["rho_final"] <= summary[part]["target"]
+    # The observer's transient refinement ran from the designed η and kept ρ(A22) bounded;
+    # its η is the design's.
+    tr = summary["transient"]
+    assert tr["iterations"] <= 1 and tr["kick_final"] <= tr["kick_initial"]
+    assert tr["rho_final"] <= tr["rho_max"] == 0.0053
+    eta = np.load(run / "design.npz")["eta"]
+    p = np.array(design["transient"]["state"]["p"])
+    assert np.allclose(eta, np.append(p[:-1], np.exp(p[-1])), rtol=1e-14, atol=0)
     # The analysis is at the design's starting point η0 (reproduce's ω).
     assert summary["analysis"]["rho_A22"] == pytest.approx(design["observer"]["rho_initial"])
     assert summary["separation"]["A21_relative_norm"] < 1e-8

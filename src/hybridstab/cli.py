@@ -314,10 +314,17 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
     show_default=True,
     help="ω of the initial observer gain η0 (see control.default_gain).",
 )
+@click.option(
+    "--kick-target",
+    type=float,
+    default=None,
+    help="Then refine the observer's first-step kick κ to this target, ρ(A22) ≤ 0.0053 "
+    "(beyond the seed; reproduce uses 0.2).",
+)
 @click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
 def design(folder: Path, controller: bool, observer: bool, method: str, resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float,
-           sensors: str | None) -> None:  # fmt: skip
+           kick_target: float | None, sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
     FOLDER by the iterative BMI algorithm; checkpoint FOLDER/design.json and design.npz
     after every iteration."""
@@ -341,8 +348,10 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
         )
 
     parts = [p for p, on in (("controller", controller), ("observer", observer)) if on]
-    if not parts:
+    if not parts and kick_target is None:
         raise InputError("design: nothing to do (--no-controller and --no-observer)")
+    if kick_target is not None and not kick_target > 0:
+        raise InputError(f"design: --kick-target: expected a positive number, got {kick_target}")
     for part in parts:
         result = run.design(
             part, max_iter=max_iter, max_growth=max_growth, progress=lambda it, p=part: show(p, it)
@@ -350,6 +359,25 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
         click.echo(
             f"{part:10} ρ {result['rho_initial']:.6g} → {result['rho_final']:.6g} in "
             f"{len(result['iterations'])} iterations ({result['finished']})"
+        )
+    if kick_target is not None:
+        A22 = run.lin.observer(run.gain(), sensitivities=False).A22
+        if np.abs(np.linalg.eigvals(A22)).max() > 0.0053:
+            raise InputError("design: --kick-target needs an observer with ρ(A22) ≤ 0.0053 first")
+
+        def show_kick(it) -> None:
+            flag = "accepted" if it.accepted else "rejected"
+            click.echo(
+                f"transient  {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
+                f"predicted {it.kick_predicted:<11.6g} ρ(A22) {it.rho:.3g} r {it.radius:.3f} "
+                f"{flag}  {sum(it.seconds.values()):.1f} s {it.note[:60]}",
+                err=True,
+            )
+
+        tr = run.design_transient(target=kick_target, max_iter=max_iter or 8, progress=show_kick)
+        click.echo(
+            f"transient  κ {tr['kick_initial']:.6g} → {tr['kick_final']:.6g} in "
+            f"{len(tr['iterations'])} iterations, ρ(A22) {tr['rho_final']:.3g} ({tr['finished']})"
         )
     sep = run.separation_check()
     click.echo(
@@ -417,18 +445,31 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 @click.option("--model", "model_name", default="humanoid3d", show_default=True,
               help="A model with a shipped reference gait.")  # fmt: skip
 @click.option("--quick", is_flag=True, help="Reduced path: fewer iterations and steps (CI).")
-@click.option("--controller-method", type=click.Choice(["bmi", "spectral"]), default="spectral",
-              show_default=True, help="Controller design steps (see `hybridstab design`).")
+@click.option(
+    "--controller-method",
+    type=click.Choice(["bmi", "spectral"]),
+    default="spectral",
+    show_default=True,
+    help="Controller design steps (see `hybridstab design`).",
+)
 @click.option("--observer-method", type=click.Choice(["bmi", "spectral"]), default="bmi",
               show_default=True, help="Observer design steps.")  # fmt: skip
-@click.option("--omega", type=float, default=48.0, show_default=True,
-              help="ω of the initial observer gain η0 (48: already stable; 20: unstable, "
-                   "as the seed's start, designed by the BMI).")  # fmt: skip
+@click.option("--omega", type=float, default=20.0, show_default=True,
+              help="ω of the initial observer gain η0 (20: unstable, as the seed's start, "
+                   "designed by the BMI; 48: already stable).")  # fmt: skip
+@click.option(
+    "--transient/--no-transient",
+    default=True,
+    show_default=True,
+    help="Refine the designed observer's first-step kick κ (beyond the seed).",
+)
+@click.option("--kick-target", type=float, default=0.2, show_default=True,
+              help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
 @click.option("--steps", type=int, default=100, show_default=True)
 @click.option("--velocity-error", type=float, default=0.9, show_default=True)
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
-              observer_method: str, omega: float, steps: int,
-              velocity_error: float) -> None:  # fmt: skip
+              observer_method: str, omega: float, transient: bool, kick_target: float,
+              steps: int, velocity_error: float) -> None:  # fmt: skip
     """The seed's experiment in one command: gait → analyze → design → simulate → report.
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
@@ -449,8 +490,11 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
         raise InputError(
             f"reproduce: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
         )
+    if not kick_target > 0:
+        raise InputError(f"reproduce: --kick-target: expected a positive number, got {kick_target}")
     options = Options(model=model_name, quick=quick, controller_method=controller_method,
-                      observer_method=observer_method, omega=omega, steps=steps,
+                      observer_method=observer_method, omega=omega, transient=transient,
+                      kick_target=kick_target, steps=steps,
                       velocity_error=velocity_error)  # fmt: skip
     start = time.perf_counter()
 
@@ -471,14 +515,20 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                 f"{'met' if p['met'] else 'not met'}; seed {seed['rho_initial']} → "
                 f"{seed['rho_final']} in {seed['iterations']})"
             )
+    tr = summary.get("transient")
+    if tr:
+        click.echo(
+            f"transient  κ {tr['kick_initial']:.4g} → {tr['kick_final']:.4g} in "
+            f"{tr['iterations']} iterations, ρ(A22) {tr['rho_final']:.3g} (target κ "
+            f"{tr['kick_target']}: {'met' if tr['met'] else 'not met'})"
+        )
     sim = summary.get("simulation")
     if sim and sim["section_error"]:
         sec, est = sim["section_error"], sim["estimation_error"]
         click.echo(
             f"walk       {sim['steps']} of {sim['requested_steps']} steps; section error "
             f"{sec[0]:.3e} → {sec[-1]:.3e}; estimation error {sim['initial_estimation_error']:.3e} "
-            f"(t = 0) → {est[-1]:.3e}"
-            + (f"; FELL at {sim['fall']}" if sim["fell"] else "")
+            f"(t = 0) → {est[-1]:.3e}" + (f"; FELL at {sim['fall']}" if sim["fell"] else "")
         )
     click.echo(f"report     {(folder / 'report.html').resolve()}")
     click.echo(f"total      {time.perf_counter() - start:.1f} s")

@@ -427,3 +427,182 @@ def bmi_design(
         progress(it)
     checkpoint(state)
     return state
+
+
+@dataclass
+class KickIteration:
+    """One iteration of :func:`kick_design` (times in seconds); ``rho`` is ρ(A22) after
+    the iteration, ``kick`` the true κ after it."""
+
+    index: int
+    kick: float
+    kick_predicted: float
+    kick_trial: float
+    rho: float
+    rho_trial: float
+    accepted: bool
+    step_norm: float
+    radius: float
+    solver_status: str
+    seconds: dict = field(default_factory=dict)
+    note: str = ""
+    trials: list = field(default_factory=list)  # [radius, predicted κ, true κ, true ρ]
+
+
+def kick_step(
+    A: np.ndarray,
+    dA: np.ndarray,
+    k: np.ndarray,
+    dk: np.ndarray,
+    radius: float,
+    rho_max: float,
+    solver: str = "CLARABEL",
+) -> tuple[np.ndarray, str, float]:
+    """min ‖k + Σ Δc_j dk_j‖ over ‖Δc‖ ≤ ``radius`` while the Taylor model of A keeps
+    ‖R⁻¹ Â R‖₂ ≤ ``rho_max`` (so ρ(Â) ≤ ``rho_max``), W = R Rᵀ the Lyapunov matrix of A
+    at β = ``rho_max`` (seed eq. 27 with the decay rate fixed): Δc, status, seconds."""
+    R = lyapunov_factor(A, rho_max)
+    n, r = len(A), len(dA)
+    Rinv = np.linalg.inv(R)
+    M0 = Rinv @ A @ R
+    Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, n * n)
+    dc = cp.Variable(r)
+    M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
+    lmi = cp.bmat([[rho_max * np.eye(n), M], [M.T, rho_max * np.eye(n)]])
+    problem = cp.Problem(
+        cp.Minimize(cp.norm(k + dk.T @ dc)),
+        [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
+    )
+    start = time.perf_counter()
+    status = ""
+    for name in (solver, "SCS"):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=name)
+            status = str(problem.status)
+            break
+        except cp.SolverError as exc:
+            status = f"solver error ({name}): {str(exc)[:60]}"
+    seconds = time.perf_counter() - start
+    if dc.value is None or status not in ("optimal", "optimal_inaccurate"):
+        return np.zeros(r), status, seconds
+    return np.asarray(dc.value).ravel(), status, seconds
+
+
+def kick_design(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    p0: np.ndarray,
+    scale: Callable[[np.ndarray], np.ndarray],
+    *,
+    rho_max: float,
+    target: float,
+    max_iter: int = 8,
+    radius: float = 0.3,
+    resume: DesignState | None = None,
+    checkpoint: Callable[[DesignState], None] = lambda state: None,
+    progress: Callable[[KickIteration], None] = lambda it: None,
+    min_radius: float = 1e-3,
+) -> DesignState:
+    """Shrink a stable observer's first-step kick κ = ‖k(p)‖ while ρ(A(p)) ≤ ``rho_max``,
+    until κ ≤ ``target``, ``max_iter`` iterations or a trust region below ``min_radius``.
+
+    The same sequential convex scheme as :func:`bmi_design` (scaled reduced coordinates,
+    trust region, backtracking, every step checked on the TRUE κ and ρ), with
+    :func:`kick_step` as the subproblem. ``evaluate(p)`` → (A(p), k(p));
+    ``sensitivity(p)`` → (A, ∂A/∂p (P, n, n), k, ∂k/∂p (P, K)). The state's ``rho`` and
+    ``rho_initial`` hold κ here (the objective of this design)."""
+    if resume is not None:
+        state = resume
+    else:
+        A, k = evaluate(p0)
+        if spectral_radius(A) > rho_max:
+            raise ValueError(
+                f"kick design: ρ(A) = {spectral_radius(A):.4g} at the start is above "
+                f"rho_max = {rho_max:g}; stabilize first"
+            )
+        state = DesignState(np.asarray(p0, dtype=float), float(np.linalg.norm(k)), radius)
+    kept = None
+    while not state.finished:
+        index = len(state.iterations)
+        if state.rho <= target:
+            state.finished = f"target κ ≤ {target:g} reached"
+            break
+        if index >= max_iter:
+            state.finished = f"iteration cap {max_iter} reached"
+            break
+        if state.radius < min_radius:
+            state.finished = f"stalled: trust region below {min_radius:g}"
+            break
+        seconds = {}
+        t0 = time.perf_counter()
+        if kept is None or kept[0] != state.p.tobytes():
+            kept = (state.p.tobytes(), *sensitivity(state.p))
+        A, dA, k, dk = kept[1:]
+        seconds["sensitivities"] = time.perf_counter() - t0
+        kick, rho = float(np.linalg.norm(k)), spectral_radius(A)
+        S = scale(state.p)
+        stacked = np.concatenate((dA.reshape(len(dA), -1), dk), axis=1)
+        B = reduced_basis(stacked[:, :, None], S)
+        BS = B * S[:, None]
+        dA_red = np.einsum("pr,pab->rab", BS, dA)
+        dk_red = BS.T @ dk
+        seconds["sdp"] = seconds["true"] = 0.0
+        trials: list[list[float]] = []
+        radius = size = state.radius
+        accepted, why = False, ""
+        for attempt in range(BACKTRACKS + 1):
+            if attempt:
+                radius = 0.5 * min(radius, size)
+            dc, status, sdp = kick_step(A, dA_red, k, dk_red, radius, rho_max)
+            seconds["sdp"] += sdp
+            size = float(np.linalg.norm(dc))
+            predicted = float(np.linalg.norm(k + dk_red.T @ dc))
+            trial = state.p + S * (B @ dc)
+            kick_trial = rho_trial = np.inf
+            t0 = time.perf_counter()
+            if size > 0:
+                A_trial, k_trial = evaluate(trial)
+                kick_trial = float(np.linalg.norm(k_trial))
+                rho_trial = spectral_radius(A_trial)
+            seconds["true"] += time.perf_counter() - t0
+            accepted = kick_trial < kick and rho_trial <= rho_max
+            why = "" if accepted or size == 0 else (
+                f"ρ(A22) {rho_trial:.3g} > {rho_max:g}" if rho_trial > rho_max
+                else f"κ did not fall ({kick_trial:.4g})"
+            )  # fmt: skip
+            trials.append([radius, predicted, kick_trial, rho_trial])
+            if accepted or size == 0 or radius / 2 < min_radius:
+                break
+        if accepted:
+            gain_ratio = (kick - kick_trial) / max(kick - predicted, 1e-300)
+            full_step = size > 0.9 * radius
+            new_radius = 2 * radius if gain_ratio >= 0.75 and full_step else (
+                0.5 * radius if gain_ratio < 0.25 else radius
+            )  # fmt: skip
+            state.p, state.rho = trial, kick_trial
+            rho = rho_trial
+        else:
+            new_radius = 0.5 * (min(radius, size) if size > 0 else radius)
+        it = KickIteration(
+            index=index,
+            kick=state.rho,
+            kick_predicted=predicted,
+            kick_trial=float(kick_trial),
+            rho=float(rho),
+            rho_trial=float(rho_trial),
+            accepted=bool(accepted),
+            step_norm=size,
+            radius=radius,
+            solver_status=status,
+            seconds=seconds,
+            note=why,
+            trials=trials,
+        )
+        state.radius = new_radius
+        state.iterations.append(it)
+        checkpoint(state)
+        progress(it)
+    checkpoint(state)
+    return state

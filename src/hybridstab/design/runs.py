@@ -8,8 +8,14 @@ record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
 ``weight``, ``solver_status``, ``dominant`` eigenvalues as [re, im],
 ``certificate_min_eig``, ``transient_growth`` (max ‖Aᵏ‖ over 50 steps, for stable
 steps), ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
-continues from). After both parts, ``separation`` holds the augmented-Jacobian check at
-the final (ξ, η). ``design.npz`` holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each
+continues from). An optional third part, ``transient``, refines the designed observer's
+first-step kick κ (``stabilize.design_observer_transient``): ``kick_initial``,
+``kick_final``, ``kick_target``, ``rho_max``, ``rho_final`` (ρ(A22) at its η),
+``finished``, ``iterations`` (``kick``, ``kick_trial``, ``kick_predicted``, ``rho``,
+``rho_trial``, ``accepted``, ``step_norm``, ``radius``, ``solver_status``, ``seconds``,
+``note``, ``trials``) and ``state``; when present, its η is the design's. After the parts,
+``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
+holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each
 finished part the true Jacobian at its final parameters (``A11``, ``A22``) and, if
 stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
 ``bmi.certificate``). Both files are replaced atomically; nothing is unpickled.
@@ -29,7 +35,12 @@ from ..gait.files import GaitFileError, load_gait, write_results
 from .analysis import augmented_jacobian
 from .bmi import DesignState, certificate, spectral_radius
 from .sensitivity import OrbitLinearization
-from .stabilize import design_controller, design_observer, observer_gain
+from .stabilize import (
+    design_controller,
+    design_observer,
+    design_observer_transient,
+    observer_gain,
+)
 
 FORMAT = "hybridstab-design/1"
 
@@ -111,7 +122,7 @@ class DesignRun:
         return unvec(np.array(part["state"]["p"]), self.nominal.m)
 
     def gain(self):
-        part = self.record.get("observer")
+        part = self.record.get("transient") or self.record.get("observer")
         if part is None:
             return default_gain(self.nominal, omega=self.record["omega"])
         return observer_gain(np.array(part["state"]["p"]), self.nominal.robot.n)
@@ -129,6 +140,8 @@ class DesignRun:
         record."""
         if part not in ("controller", "observer"):
             raise ValueError(f"part: expected 'controller' or 'observer', got {part!r}")
+        if not self.resume:
+            self.record.pop("transient", None)  # it refines this (ξ, η): no longer valid
         method = method or self.method
         saved = self.record.get(part) if self.resume else None
         if saved is not None and saved.get("method") != method:
@@ -177,6 +190,57 @@ class DesignRun:
         self.record[part]["certificate_min_eig_final"] = margin
         self.save()
         return self.record[part]
+
+    def design_transient(
+        self,
+        target: float = 0.3,
+        max_iter: int = 8,
+        rho_max: float | None = None,
+        progress=lambda it: None,
+    ) -> dict:
+        """Run (or continue) the observer's transient refinement from the designed (ξ, η);
+        ``rho_max`` defaults to the observer design's target ρ(A22) ≤ 0.0053. Returns its
+        record."""
+        rho_max = 0.0053 if rho_max is None else rho_max
+        saved = self.record.get("transient") if self.resume else None
+        if saved is not None and saved["finished"]:
+            return saved
+        if saved is None:
+            self.record.pop("transient", None)
+        resume = None if saved is None else DesignState.from_json(saved["state"])
+        H, gain0 = self.H(), self.gain()
+
+        def checkpoint(state: DesignState) -> None:
+            data = state.to_json()
+            self.record["transient"] = {
+                "method": "kick",
+                "kick_initial": state.rho_initial,
+                "kick_final": state.rho,
+                "kick_target": target,
+                "rho_max": rho_max,
+                "rho_final": data["iterations"][-1]["rho"] if data["iterations"] else None,
+                "finished": state.finished,
+                "iterations": data["iterations"],
+                "state": data,
+            }
+            self.save()
+
+        state = design_observer_transient(
+            self.lin, H, gain0, rho_max=rho_max, target=target, max_iter=max_iter,
+            resume=resume, checkpoint=checkpoint, progress=progress,
+        )  # fmt: skip
+        checkpoint(state)
+        A = self.lin.observer(self.gain(), sensitivities=False).A22
+        record = self.record["transient"]
+        record["rho_final"] = spectral_radius(A)
+        W, margin = certificate(A)
+        self._arrays["A22"] = A
+        self._arrays.pop("W_observer", None)
+        if W is not None:
+            self._arrays["W_observer"] = W
+        record["certificate_min_eig_final"] = margin
+        self.save()
+        return record
 
     def _final_jacobian(self, part: str) -> np.ndarray:
         if part == "controller":

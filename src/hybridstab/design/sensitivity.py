@@ -50,6 +50,8 @@ from ..hybrid.poincare import tangent_lift
 
 #: Gauss–Legendre nodes per sub-piece.
 GL_NODES = 8
+#: Forward passes kept (the last ones, e.g. one kick and one observer pass of a design).
+KEPT_PASSES = 2
 #: The most time constants of J (h max |eig J|) one quadrature sub-piece may span.
 STIFF_SPAN = 4.0
 
@@ -69,13 +71,16 @@ class Pass:
 
 @dataclass(frozen=True)
 class Jacobians:
-    """A11 (restricted, (n−1)×(n−1)) and/or A22 (n×n), with sensitivity stacks when asked:
-    ``dA11[r]`` = ∂A11/∂ξ_r, ``dA22[r]`` = ∂A22/∂η_r. Times in seconds."""
+    """A11 (restricted, (n−1)×(n−1)), A22 (n×n) and/or the kick K (n×n), with sensitivity
+    stacks when asked: ``dA11[r]`` = ∂A11/∂ξ_r, ``dA22[r]`` = ∂A22/∂η_r, ``dK[r]`` =
+    ∂K/∂η_r. Times in seconds."""
 
     A11: np.ndarray | None = None
     A22: np.ndarray | None = None
     dA11: np.ndarray | None = None
     dA22: np.ndarray | None = None
+    K: np.ndarray | None = None
+    dK: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
 
 
@@ -107,9 +112,9 @@ class OrbitLinearization:
         self.D = base.D(x_star)
         self.x0 = base.Delta(x_star)
         self.edges = self._piece_edges()
-        # The last forward pass: a design's true-ρ check at a trial point is the forward
+        # The last forward passes: a design's true-ρ check at a trial point is the forward
         # pass of the next iteration's sensitivities there (about a third of its cost).
-        self._last: tuple[bytes, Pass] | None = None
+        self._kept: dict[bytes, Pass] = {}
 
     def _piece_edges(self) -> np.ndarray:
         """0, the times θ(t) crosses the loop's kinks, and T*."""
@@ -133,39 +138,55 @@ class OrbitLinearization:
         return np.array([0.0, *times, nom.period])
 
     def forget(self) -> None:
-        """Drop the kept forward pass (for timing a pass from scratch)."""
-        self._last = None
+        """Drop the kept forward passes (for timing a pass from scratch)."""
+        self._kept.clear()
 
     # -- the forward and backward passes ---------------------------------------------------
     def _jacobians(self, loop, x: np.ndarray, gain: ObserverGain | None):
-        """(F, J11, J22 or None) at x on the orbit."""
+        """(F, J11, J22, Jp) at x on the orbit (J22 and Jp None without a gain); Jp is
+        the plant's ∂(f + g u*)/∂x at the fixed input, so Jp − J11 = −g ∂Γ/∂x is how an
+        estimation error e (x̂ = x − e) drives the plant."""
         F, J11, u, _ = loop.feedback_jacobian(x)
         if gain is None:
-            return F, J11, None
+            return F, J11, None, None
         _, Jp, _ = loop.plant(x, u, jacobian=True)
-        return F, J11, Jp - gain.L @ loop.output(x)[1]
+        return F, J11, Jp - gain.L @ loop.output(x)[1], Jp
 
-    def _forward(self, H: np.ndarray | None, gain: ObserverGain | None) -> Pass:
-        """x, Φ11 (if H is given) and Φ22 (if gain is given) along the orbit."""
+    def _forward(self, H: np.ndarray | None, gain: ObserverGain | None, kick: bool = False) -> Pass:
+        """x, Φ11 (if H is given and not ``kick``), Φ22 (if gain is given) and, with
+        ``kick``, Φ12 of the (x, e) loop: Φ12̇ = J11 Φ12 + (Jp − J11) Φ22, Φ12(0) = 0."""
         key = b"".join(
             b"-" if v is None else np.ascontiguousarray(v, dtype=float).tobytes()
             for v in (H, None if gain is None else gain.eta)
-        )
-        if self._last is not None and self._last[0] == key:
-            return dataclasses.replace(self._last[1], seconds=0.0)  # reused: no time spent
+        ) + (b"kick" if kick else b"")
+        if key in self._kept:
+            return dataclasses.replace(self._kept[key], seconds=0.0)  # reused: no time spent
         n = self.n
         loop = numeric(self.nominal.closed_loop(self.H0 if H is None else H))
-        blocks = [b for b, on in (("11", H is not None), ("22", gain is not None)) if on]
+        blocks = [
+            b
+            for b, on in (
+                ("11", H is not None and not kick), ("22", gain is not None), ("12", kick)
+            )
+            if on
+        ]  # fmt: skip
 
         def rhs(_t: float, y: np.ndarray) -> np.ndarray:
-            F, J11, J22 = self._jacobians(loop, y[:n], gain)
+            F, J11, J22, Jp = self._jacobians(loop, y[:n], gain)
             out = [F]
-            for k, b in enumerate(blocks):
-                Phi = y[n + k * n * n : n + (k + 1) * n * n].reshape(n, n)
-                out.append(((J11 if b == "11" else J22) @ Phi).reshape(-1))
+            Phi = {
+                b: y[n + k * n * n : n + (k + 1) * n * n].reshape(n, n)
+                for k, b in enumerate(blocks)
+            }
+            for b in blocks:
+                if b == "12":
+                    out.append((J11 @ Phi["12"] + (Jp - J11) @ Phi["22"]).reshape(-1))
+                else:
+                    out.append(((J11 if b == "11" else J22) @ Phi[b]).reshape(-1))
             return np.concatenate(out)
 
-        y = np.concatenate([self.x0] + [np.eye(n).reshape(-1)] * len(blocks))
+        start_of = {"11": np.eye(n), "22": np.eye(n), "12": np.zeros((n, n))}
+        y = np.concatenate([self.x0] + [start_of[b].reshape(-1) for b in blocks])
         result = Pass()
         start = time.perf_counter()
         with threadpool_limits(limits=1, user_api="blas"):
@@ -180,7 +201,7 @@ class OrbitLinearization:
                 y = sol.y[:, -1]
         result.seconds = time.perf_counter() - start
         result.blocks, result.loop = blocks, loop
-        self._last = (key, result)
+        self._kept = dict(list(self._kept.items())[-(KEPT_PASSES - 1) :]) | {key: result}
         return result
 
     def _final(self, fwd: Pass, block: str) -> np.ndarray:
@@ -193,16 +214,29 @@ class OrbitLinearization:
         return fwd.loop.saltation(fwd.pieces[-1].y[: self.n, -1])
 
     def _backward(self, fwd: Pass, block: str, gain: ObserverGain | None) -> Pass:
-        """Ψ(s) = Φ(T*, s) for one block, on the forward pass's pieces."""
+        """Ψ(s) = Φ(T*, s) for one block, on the forward pass's pieces; for block "12",
+        the stacked [Ψ11, Ψ12, Ψ22] of the (x, e) loop: Ψ12̇ = −(Ψ11 (Jp − J11) + Ψ12 J22),
+        Ψ12(T*) = 0."""
         n = self.n
         loop = fwd.loop
 
         def rhs(t: float, y: np.ndarray, k: int) -> np.ndarray:
             x = fwd(t, k)[:n]
-            _, J11, J22 = self._jacobians(loop, x, gain if block == "22" else None)
+            _, J11, J22, Jp = self._jacobians(loop, x, None if block == "11" else gain)
+            if block == "12":
+                P11, P12, P22 = (y[i * n * n : (i + 1) * n * n].reshape(n, n) for i in range(3))
+                return -np.concatenate(
+                    (
+                        (P11 @ J11).reshape(-1),
+                        (P11 @ (Jp - J11) + P12 @ J22).reshape(-1),
+                        (P22 @ J22).reshape(-1),
+                    )
+                )
             return -(y.reshape(n, n) @ (J11 if block == "11" else J22)).reshape(-1)
 
         psi = np.eye(n).reshape(-1)
+        if block == "12":
+            psi = np.concatenate((psi, np.zeros(n * n), psi))
         result = Pass(pieces=[None] * (len(self.edges) - 1))
         start = time.perf_counter()
         with threadpool_limits(limits=1, user_api="blas"):
@@ -225,9 +259,9 @@ class OrbitLinearization:
         loop = fwd.loop
         for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
             x = fwd(a, k)[: self.n]
-            _, J11, J22 = self._jacobians(loop, x, gain if block == "22" else None)
-            J = J11 if block == "11" else J22
-            rate = float(np.abs(np.linalg.eigvals(J)).max())
+            _, J11, J22, _ = self._jacobians(loop, x, None if block == "11" else gain)
+            J = {"11": [J11], "22": [J22], "12": [J11, J22]}[block]
+            rate = max(float(np.abs(np.linalg.eigvals(j)).max()) for j in J)
             sub = max(1, int(np.ceil((b - a) * rate / STIFF_SPAN)))
             cuts = np.linspace(a, b, sub + 1)
             for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
@@ -267,10 +301,27 @@ class OrbitLinearization:
         timings["quadrature"] = time.perf_counter() - start
         return Jacobians(A11=A11, dA11=dA, timings=timings)
 
+    def _gain_derivative(self, fwd: Pass, bwd: Pass, gain: ObserverGain, block: str, left):
+        """∂Y/∂η_r, η = (vec L0, ε), for Y = ∫-weighted left(Ψ) Φ22: the quadrature of
+        left(Ψ(s)) ∂J22/∂L0_kl(s) Φ22(s, 0) with ∂J22/∂L0_kl = −(1/ε) e_k C[l, :], ordered
+        as vec L0 (column-major), then ε (∂/∂ε = −(1/ε) Σ L0_kl ∂/∂L0_kl)."""
+        n, nu = self.n, self.nu
+        j = fwd.blocks.index("22")
+        S = np.zeros((n, nu, n, n))
+        loop = fwd.loop
+        for k, t, wt in self._nodes(fwd, gain, block):
+            y = fwd(t, k)
+            x, Phi = y[:n], y[n + j * n * n : n + (j + 1) * n * n].reshape(n, n)
+            b = loop.output(x)[1] @ Phi  # (ν, n)
+            S += wt * np.einsum("pk,lq->klpq", left(bwd(t, k)), b)
+        dL0 = (-S / gain.eps).transpose(1, 0, 2, 3).reshape(n * nu, n, n)
+        d_eps = -np.einsum("r,rab->ab", vec(gain.L0), dL0) / gain.eps
+        return np.concatenate((dL0, d_eps[None]))
+
     def observer(self, gain: ObserverGain, sensitivities: bool = True) -> Jacobians:
         """A22(η) and, with ``sensitivities``, ∂A22/∂η_r for η = (vec L0, ε) (271 for the
         humanoid)."""
-        n, nu = self.n, self.nu
+        n = self.n
         fwd = self._forward(None, gain)
         A22 = self._final(fwd, "22") @ self.D
         timings = {"forward": fwd.seconds}
@@ -279,20 +330,40 @@ class OrbitLinearization:
         bwd = self._backward(fwd, "22", gain)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
-        S = np.zeros((n, nu, n, n))
-        loop = fwd.loop
-        for k, t, wt in self._nodes(fwd, gain, "22"):
-            y = fwd(t, k)
-            x, Phi = y[:n], y[n : n + n * n].reshape(n, n)
-            Psi = bwd(t, k).reshape(n, n)
-            b = loop.output(x)[1] @ Phi  # (ν, n)
-            S += wt * np.einsum("pk,lq->klpq", Psi, b)
-        S *= -1.0 / gain.eps
-        # ∂A22/∂L0_kl = ∂Φ22/∂L0_kl D, ordered as vec L0 (column-major), then ε.
-        dL0 = np.einsum("klpq,qb->lkpb", S, self.D).reshape(n * nu, n, n)
-        d_eps = -np.einsum("r,rab->ab", vec(gain.L0), dL0) / gain.eps
+        d = self._gain_derivative(fwd, bwd, gain, "22", lambda psi: psi.reshape(n, n))
         timings["quadrature"] = time.perf_counter() - start
-        return Jacobians(A22=A22, dA22=np.concatenate((dL0, d_eps[None])), timings=timings)
+        return Jacobians(A22=A22, dA22=d @ self.D, timings=timings)
+
+    def kick(self, H: np.ndarray, gain: ObserverGain, sensitivities: bool = True) -> Jacobians:
+        """The first step's kick K(ξ, η) = Π Φ12(T*, 0) and A22(η), with ``sensitivities``
+        also ∂K/∂η_r and ∂A22/∂η_r (η as in :meth:`observer`), from one forward and one
+        backward pass.
+
+        K maps an estimation error e(0⁺) just after an impact to the plant's deviation at
+        the next pre-impact section (first order): the part of the augmented Jacobian that
+        the separation principle leaves free, A12 = liftᵀ K D (seed eq. 20's coupling
+        through Γ(x̂)). ρ(A22) bounds how fast e dies step to step; K measures how hard the
+        dying error pushes the plant first. With Φ12(T*, s) from the stacked adjoint,
+        ∂K/∂η_r = Π ∫ Φ12(T*, s) ∂J22/∂η_r(s) Φ22(s, 0) ds (∂J11/∂η = 0). A22 does not
+        depend on ξ (u = u* on the orbit), so it is the same as :meth:`observer`'s."""
+        n = self.n
+        fwd = self._forward(np.asarray(H, dtype=float), gain, kick=True)
+        Pi = self._saltation(fwd)
+        K, A22 = Pi @ self._final(fwd, "12"), self._final(fwd, "22") @ self.D
+        timings = {"forward": fwd.seconds}
+        if not sensitivities:
+            return Jacobians(A22=A22, K=K, timings=timings)
+        bwd = self._backward(fwd, "12", gain)
+        timings["adjoint"] = bwd.seconds
+        start = time.perf_counter()
+        dK = self._gain_derivative(
+            fwd, bwd, gain, "12", lambda psi: Pi @ psi[n * n : 2 * n * n].reshape(n, n)
+        )
+        d22 = self._gain_derivative(
+            fwd, bwd, gain, "12", lambda psi: psi[2 * n * n :].reshape(n, n)
+        )
+        timings["quadrature"] = time.perf_counter() - start
+        return Jacobians(A22=A22, dA22=d22 @ self.D, K=K, dK=dK, timings=timings)
 
     def central_differences(
         self,

@@ -8,6 +8,15 @@
 * Observer: p = (vec L0, log ε) (271), from η0 = ``control.default_gain``; ε moves through
   log ε (∂/∂log ε = ε ∂/∂ε), and the L0 entries are scaled by their RMS, so that a trust
   region on ‖Δc‖ is a relative change of the gain.
+* Observer transient (beyond the seed): from a stable η, shrink the first step's kick
+  κ(η) = ‖K(ξ, η) E‖_F (``OrbitLinearization.kick``) while ρ(A22) stays ≤ its target. The
+  columns of E are the velocity errors in proportion to the orbit's post-impact velocities
+  (E = [0; diag q̇*(0⁺)]), so the seed's 90% error e0 = 0.9 E 1 is among the directions
+  weighed. Why: ρ(A22) says how fast e dies step to step, not how hard it pushes the plant
+  while dying. Measured on the humanoid (designed ξ, ρ(A11) 0.594): the BMI observer from
+  ω = 20 (ρ(A22) 0.00154) has κ 2.44, and its 90% walk slips at step 3; the default gain at
+  ω = 48 (ρ(A22) 1.3e-6) has κ 0.36 and its walk converges. ‖K e‖ predicts the nonlinear
+  first-step section error for small e to 1% (0.0025466 vs 0.0025258 at a 0.1% error).
 """
 
 from __future__ import annotations
@@ -16,7 +25,7 @@ import numpy as np
 
 from ..control.constraints import ControlError, NominalOrbit, unvec, vec
 from ..control.observer import ObserverGain
-from .bmi import DesignState, bmi_design
+from .bmi import DesignState, bmi_design, kick_design
 from .sensitivity import OrbitLinearization
 
 
@@ -70,6 +79,13 @@ def observer_parameters(gain: ObserverGain) -> np.ndarray:
     return np.append(gain.L0.reshape(-1, order="F"), np.log(gain.eps))
 
 
+def observer_scale(p: np.ndarray) -> np.ndarray:
+    """Step scales of (vec L0, log ε): the RMS of L0's entries, and 1 for log ε."""
+    S = np.full(p.size, float(np.sqrt(np.mean(p[:-1] ** 2))) or 1.0)
+    S[-1] = 1.0
+    return S
+
+
 def observer_gain(p: np.ndarray, n: int) -> ObserverGain:
     return ObserverGain.from_eta(np.append(p[:-1], np.exp(p[-1])), n)
 
@@ -92,16 +108,61 @@ def design_observer(
         dA[-1] *= gain.eps  # ∂/∂log ε
         return result.A22, dA
 
-    def scale(p: np.ndarray) -> np.ndarray:
-        S = np.full(p.size, float(np.sqrt(np.mean(p[:-1] ** 2))) or 1.0)
-        S[-1] = 1.0
-        return S
-
     return bmi_design(
         lambda p: lin.observer(observer_gain(p, n), sensitivities=False).A22,
         sensitivity,
         observer_parameters(gain0),
-        scale,
+        observer_scale,
+        target=target,
+        max_iter=max_iter,
+        **options,
+    )
+
+
+def kick_directions(lin: OrbitLinearization) -> np.ndarray:
+    """E = [0; diag q̇*(0⁺)] (n × nq): velocity errors in proportion to the post-impact
+    velocities of the orbit."""
+    E = np.zeros((lin.n, lin.nq))
+    E[lin.nq :] = np.diag(lin.x0[lin.nq :])
+    return E
+
+
+def design_observer_transient(
+    lin: OrbitLinearization,
+    H: np.ndarray,
+    gain0: ObserverGain,
+    *,
+    rho_max: float = 0.0053,
+    target: float = 0.3,
+    max_iter: int = 8,
+    **options,
+) -> DesignState:
+    """Shrink κ(η) = ‖K E‖_F from a stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the
+    module docstring); the state's ``p`` is (vec L0, log ε) and its ``rho`` is κ.
+
+    ``target`` 0.3: below the ω = 48 gain's 0.36, whose 90% walk converges."""
+    n = lin.n
+    E = kick_directions(lin)
+
+    def evaluate(p):
+        kick = lin.kick(H, observer_gain(p, n), sensitivities=False)
+        return kick.A22, (kick.K @ E).reshape(-1)
+
+    def sensitivity(p):
+        gain = observer_gain(p, n)
+        kick = lin.kick(H, gain)
+        dA, dK = kick.dA22.copy(), kick.dK.copy()
+        dA[-1] *= gain.eps  # ∂/∂log ε
+        dK[-1] *= gain.eps
+        dk = np.einsum("rab,bc->rac", dK, E).reshape(len(dK), -1)
+        return kick.A22, dA, (kick.K @ E).reshape(-1), dk
+
+    return kick_design(
+        evaluate,
+        sensitivity,
+        observer_parameters(gain0),
+        observer_scale,
+        rho_max=rho_max,
         target=target,
         max_iter=max_iter,
         **options,

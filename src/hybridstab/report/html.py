@@ -3,7 +3,10 @@
 ``summary.json`` (format ``hybridstab-summary/1``): ``model``; ``gait`` (figures on the exact
 orbit); ``analysis`` (ρ(A11), ρ(A22) at (ξ0, η0), the separation check); ``controller`` and
 ``observer`` (``rho_initial``, ``rho_final``, ``iterations``, ``method``, ``finished``,
-``target``, ``met``, ``seed``: the seed's numbers); ``separation`` at the final (ξ, η);
+``target``, ``met``, ``seed``: the seed's numbers); ``transient`` (the observer's
+kick refinement: ``kick_initial``, ``kick_final``, ``kick_target``, ``met``,
+``rho_final``, ``rho_max``, ``iterations``, ``finished``; null when not run);
+``separation`` at the final (ξ, η);
 ``simulation`` (``steps``, ``fell``, ``fall``, ``section_error`` and ``estimation_error``
 per step, ``initial_estimation_error`` ‖x(0) − x̂(0)‖, ``section_error_ratio`` (last over
 step 1), ``estimation_error_ratio`` (last over the initial) and ``converged``: the
@@ -74,6 +77,24 @@ def _design_part(record: dict | None, name: str) -> dict | None:
     }
 
 
+def _transient(record: dict | None) -> dict | None:
+    if record is None:
+        return None
+    its = record["iterations"]
+    return {
+        "kick_initial": record["kick_initial"],
+        "kick_final": record["kick_final"],
+        "kick_target": record["kick_target"],
+        "met": bool(record["kick_final"] <= record["kick_target"]),
+        "rho_final": record["rho_final"],
+        "rho_max": record["rho_max"],
+        "iterations": len(its),
+        "finished": record["finished"],
+        "certificate_min_eig": record.get("certificate_min_eig_final"),
+        "seconds": float(sum(sum(it["seconds"].values()) for it in its)),
+    }
+
+
 def _simulation(meta: dict | None) -> dict | None:
     if meta is None:
         return None
@@ -128,6 +149,7 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
         d = res.design.meta
         summary["controller"] = _design_part(d.get("controller"), "controller")
         summary["observer"] = _design_part(d.get("observer"), "observer")
+        summary["transient"] = _transient(d.get("transient"))
         summary["separation"] = d.get("separation")
     summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
     summary["timings"] = timings
@@ -227,14 +249,20 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         a = summary["analysis"]
         parts += [
             "<h2>Linearization at (ξ0, η0) and the separation principle</h2>",
-            _table([
-                ("ρ(A11) at ξ0", a["rho_A11"]), ("ρ(A22) at η0", a["rho_A22"]),
-                ("‖A21‖/‖A‖", a["A21_relative_norm"]),
-                ("eig A vs eig A11 ∪ eig A22", a["eig_union_error"]),
-                ("variational A vs finite differences of the map",
-                 "not run (`hybridstab analyze` runs it)" if a["fd_check"] is None
-                 else a["fd_check"]),
-            ]),  # fmt: skip
+            _table(
+                [
+                    ("ρ(A11) at ξ0", a["rho_A11"]),
+                    ("ρ(A22) at η0", a["rho_A22"]),
+                    ("‖A21‖/‖A‖", a["A21_relative_norm"]),
+                    ("eig A vs eig A11 ∪ eig A22", a["eig_union_error"]),
+                    (
+                        "variational A vs finite differences of the map",
+                        "not run (`hybridstab analyze` runs it)"
+                        if a["fd_check"] is None
+                        else a["fd_check"],
+                    ),
+                ]
+            ),  # fmt: skip
         ]
     rows = []
     for name in ("controller", "observer"):
@@ -250,9 +278,36 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
     if rows:
         parts += [
             "<h2>Design (iterative BMI / spectral steps, seed §V–VI)</h2>",
-            _table(rows, ("part", "method", "ρ initial", "ρ final", "iterations", "target",
-                          "met", "seed", "max‖Aᵏ‖", "seconds")),  # fmt: skip
+            _table(
+                rows,
+                (
+                    "part",
+                    "method",
+                    "ρ initial",
+                    "ρ final",
+                    "iterations",
+                    "target",
+                    "met",
+                    "seed",
+                    "max‖Aᵏ‖",
+                    "seconds",
+                ),
+            ),  # fmt: skip
         ]
+        tr = summary.get("transient")
+        if tr:
+            parts += [
+                "<p>Observer transient (beyond the seed): the first step's kick κ = ‖K E‖_F "
+                "(the plant's first-order deviation at the next section per post-impact "
+                "velocity error, E in proportion to the orbit's velocities), shrunk with "
+                "ρ(A22) kept ≤ its target.</p>",
+                _table(
+                    [("κ initial", tr["kick_initial"]), ("κ final", tr["kick_final"]),
+                     ("target κ", tr["kick_target"]), ("met", tr["met"]),
+                     ("iterations", tr["iterations"]), ("ρ(A22) final", tr["rho_final"]),
+                     ("ρ(A22) bound", tr["rho_max"]), ("seconds", tr["seconds"])]
+                ),
+            ]  # fmt: skip
         sep = summary.get("separation")
         if sep:
             parts.append(
@@ -268,14 +323,16 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
             "<h2>Closed-loop walk with the observer</h2>",
             f"<p>{sim['requested_steps']} steps requested from a {sim['velocity_error']:.0%} "
             f"velocity-estimation error; {verdict}.</p>",
-            _table([
-                ("section error ‖x[k] − x*‖, step 1", sec[0] if sec else None),
-                (f"section error, step {len(sec)}", sec[-1] if sec else None),
-                ("estimation error ‖e(0)‖, initial", sim.get("initial_estimation_error")),
-                ("estimation error ‖e[k]‖, step 1", est[0] if est else None),
-                (f"estimation error, step {len(est)}", est[-1] if est else None),
-                ("converged (100 steps, ≤ 1e-6 and ≤ 1e-8 of the first)", sim["converged"]),
-            ]),  # fmt: skip
+            _table(
+                [
+                    ("section error ‖x[k] − x*‖, step 1", sec[0] if sec else None),
+                    (f"section error, step {len(sec)}", sec[-1] if sec else None),
+                    ("estimation error ‖e(0)‖, initial", sim.get("initial_estimation_error")),
+                    ("estimation error ‖e[k]‖, step 1", est[0] if est else None),
+                    (f"estimation error, step {len(est)}", est[-1] if est else None),
+                    ("converged (100 steps, ≤ 1e-6 and ≤ 1e-8 of the first)", sim["converged"]),
+                ]
+            ),  # fmt: skip
         ]
     ve = sim["velocity_error"] if sim else 0.9
     for stem in written:

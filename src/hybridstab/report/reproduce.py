@@ -8,7 +8,8 @@ unchanged and whose outputs exist is reused, so a second run only re-does what c
 A design interrupted mid-run resumes from its checkpoint with the same key.
 
 ``quick`` is the reduced path CI affords: no sensitivities in the analysis, at most
-``QUICK_ITERATIONS`` design iterations per part, ``QUICK_STEPS`` walking steps.
+``QUICK_ITERATIONS`` design iterations per part (``QUICK_TRANSIENT_ITERATIONS`` for the
+observer's transient refinement), ``QUICK_STEPS`` walking steps.
 """
 
 from __future__ import annotations
@@ -26,14 +27,17 @@ from . import stages
 from .html import write_report
 
 FORMAT = "hybridstab-stages/1"
-#: ω of the initial observer gain η0. At the seed's kind of start (ω = 20: ρ(A22) = 18.6 on
-#: the humanoid) the BMI design reaches ρ(A22) = 0.00154 in 8 iterations, but that
-#: observer's first-step transient kicks the humanoid 0.38 off the orbit and its foot
-#: slips at step 3 of the 90% walk; at ω = 48, η0 is already stable (1.3e-6, 0 design
-#: iterations), the kick is 0.11 and the walk converges (section error 0.111 → 2.0e-9 in
-#: 100 steps). `--omega 20` runs the seed's observer design.
-OMEGA = 48.0
+#: ω of the initial observer gain η0: the seed's kind of start, unstable (ρ(A22) = 18.6 on
+#: the humanoid). The BMI designs it to ρ(A22) = 0.00154 in 8 iterations; alone, that
+#: observer's first-step transient kicks the humanoid 0.38 off the orbit and its foot slips
+#: at step 3 of the 90% walk, so the transient refinement (``KICK_TARGET``) follows.
+OMEGA = 20.0
+#: Target of the observer's transient refinement, κ = ‖K E‖_F (``design.stabilize``): on
+#: the humanoid the BMI observer has κ 2.44 (its walk slips), the ω = 48 gain 0.36 (its
+#: walk converges).
+KICK_TARGET = 0.2
 QUICK_ITERATIONS = 2
+QUICK_TRANSIENT_ITERATIONS = 1
 QUICK_STEPS = 4
 #: Output files whose presence marks a stage as done.
 OUTPUTS = {
@@ -67,6 +71,9 @@ class Options:
     omega: float = OMEGA
     max_iter_controller: int = 10
     max_iter_observer: int = 25
+    transient: bool = True
+    kick_target: float = KICK_TARGET
+    max_iter_transient: int = 8
     animate_steps: int = 6
 
     def effective(self) -> Options:
@@ -78,6 +85,7 @@ class Options:
             steps=min(self.steps, QUICK_STEPS),
             max_iter_controller=min(self.max_iter_controller, QUICK_ITERATIONS),
             max_iter_observer=min(self.max_iter_observer, QUICK_ITERATIONS),
+            max_iter_transient=min(self.max_iter_transient, QUICK_TRANSIENT_ITERATIONS),
             animate_steps=min(self.animate_steps, QUICK_STEPS),
         )
 
@@ -123,8 +131,16 @@ class Reproduction:
         wanted = {
             "gait": ("model",),
             "analysis": ("quick", "omega"),
-            "design": ("controller_method", "observer_method", "omega", "max_iter_controller",
-                       "max_iter_observer"),  # fmt: skip
+            "design": (
+                "controller_method",
+                "observer_method",
+                "omega",
+                "max_iter_controller",
+                "max_iter_observer",
+                "transient",
+                "kick_target",
+                "max_iter_transient",
+            ),  # fmt: skip
             "simulation": ("steps", "velocity_error"),
             "report": ("animate_steps",),
         }[stage]
@@ -204,6 +220,26 @@ class Reproduction:
                 f"design: {part} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
                 f"{len(record['iterations'])} iterations ({record['finished']})"
             )
+        observer = run.record["observer"]
+        if o.transient and observer["rho_final"] > 0.0053:
+            self.progress("design: observer transient skipped (ρ(A22) is above 0.0053)")
+        elif o.transient:
+
+            def show_kick(it) -> None:
+                flag = "accepted" if it.accepted else "rejected"
+                self.progress(
+                    f"design: observer transient iteration {it.index}: κ {it.kick:.4g}, "
+                    f"ρ(A22) {it.rho:.3g} ({flag}, {sum(it.seconds.values()):.1f} s)"
+                )
+
+            record = run.design_transient(
+                target=o.kick_target, max_iter=o.max_iter_transient, progress=show_kick
+            )
+            self.progress(
+                f"design: observer transient κ {record['kick_initial']:.4g} → "
+                f"{record['kick_final']:.4g} in {len(record['iterations'])} iterations, "
+                f"ρ(A22) {record['rho_final']:.3g} ({record['finished']})"
+            )
         sep = run.separation_check()
         self.progress(
             f"design: separation at the final (ξ, η): ‖A21‖/‖A‖ = {sep['A21_relative_norm']:.1e}"
@@ -212,6 +248,7 @@ class Reproduction:
     def _simulation(self, resume: bool) -> None:
         o = self.options
         self.progress(f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error")
+
         def show(w) -> None:
             if w.steps % 10 == 0 or w.steps == o.steps:
                 self.progress(
