@@ -28,7 +28,8 @@ FIGURES = ("gait", "eigenvalues", "design_history", "estimation_errors", "phase_
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("reproduce") / "rabbit"
-    assert main(["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"]) == 0
+    args = ["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"]
+    assert main([*args, "--omega", "20", "--transient"]) == 0
     return folder
 
 
@@ -76,14 +77,15 @@ def test_reproduce_writes_every_stage_and_the_summary(run):
 
 def test_reproduce_reuses_unchanged_stages_and_reruns_what_changed(run, capsys):
     before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
-    assert main(["reproduce", "--out", str(run), "--model", "rabbit", "--quick"]) == 0
+    args = ["reproduce", "--out", str(run), "--model", "rabbit", "--quick"]
+    assert main([*args, "--omega", "20", "--transient"]) == 0
     err = capsys.readouterr().err
     assert err.count("reused (inputs unchanged)") == 5
     assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
     other = run.parent / "changed"
     shutil.copytree(run, other)
     assert main(["reproduce", "--out", str(other), "--model", "rabbit", "--quick",
-                 "--steps", "2"]) == 0  # fmt: skip
+                 "--omega", "20", "--transient", "--steps", "2"]) == 0  # fmt: skip
     err = capsys.readouterr().err
     reused = set(re.findall(r"\] (\w+): reused", err))
     assert reused == {"gait", "analysis", "design"}

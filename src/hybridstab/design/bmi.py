@@ -98,7 +98,7 @@ class DesignState:
             "rho": self.rho,
             "rho_initial": self.rho_initial,
             "radius": self.radius,
-            "iterations": [asdict(i) if isinstance(i, Iteration) else i for i in self.iterations],
+            "iterations": [i if isinstance(i, dict) else asdict(i) for i in self.iterations],
             "finished": self.finished,
         }
 
@@ -429,6 +429,10 @@ def bmi_design(
     return state
 
 
+#: The fraction of ``rho_max`` the Taylor model of A must stay below in :func:`kick_step`.
+KICK_MARGIN = 0.5
+
+
 @dataclass
 class KickIteration:
     """One iteration of :func:`kick_design` (times in seconds); ``rho`` is ρ(A22) after
@@ -459,16 +463,20 @@ def kick_step(
     solver: str = "CLARABEL",
 ) -> tuple[np.ndarray, str, float]:
     """min ‖k + Σ Δc_j dk_j‖ over ‖Δc‖ ≤ ``radius`` while the Taylor model of A keeps
-    ‖R⁻¹ Â R‖₂ ≤ ``rho_max`` (so ρ(Â) ≤ ``rho_max``), W = R Rᵀ the Lyapunov matrix of A
-    at β = ``rho_max`` (seed eq. 27 with the decay rate fixed): Δc, status, seconds."""
-    R = lyapunov_factor(A, rho_max)
+    ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β = b (seed eq.
+    27 with the decay rate fixed): Δc, status, seconds. b = max(``KICK_MARGIN`` ·
+    ``rho_max``, 1.02 ρ(A)): the eigenvalues of a near-nilpotent A22 move much faster
+    than its Taylor model says (on the humanoid, steps the model kept at 0.0053 gave true
+    ρ up to 0.0136), so the model is held below the bound the true ρ must meet."""
+    bound = max(KICK_MARGIN * rho_max, 1.02 * spectral_radius(A))
+    R = lyapunov_factor(A, bound)
     n, r = len(A), len(dA)
     Rinv = np.linalg.inv(R)
     M0 = Rinv @ A @ R
     Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, n * n)
     dc = cp.Variable(r)
     M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
-    lmi = cp.bmat([[rho_max * np.eye(n), M], [M.T, rho_max * np.eye(n)]])
+    lmi = cp.bmat([[bound * np.eye(n), M], [M.T, bound * np.eye(n)]])
     problem = cp.Problem(
         cp.Minimize(cp.norm(k + dk.T @ dc)),
         [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
