@@ -12,7 +12,9 @@ Constraints:
 * impact and relabelling: K(q_N) z = r(q_N, q̇_N), x_0 = E_q q_N + E_z z, i.e.
   x(0) = Δ(x(T)) — with the mirror relabelling this is a left/right symmetric gait;
 * average speed: the swing foot lands v·T ahead (world x); swing foot on the ground at the
-  end and above c·sin(π t/T) at interior nodes; the new swing foot lifts off after impact;
+  end and above c·sin(π t/T) at interior nodes; the new swing foot lifts off after impact,
+  upwards at ``liftoff_speed`` or faster, and the swing foot lands downwards at
+  ``touchdown_speed`` or faster (see *Transversal touchdown* below);
 * stance-foot reaction force and impact impulse: normal component ≥ 0, inside the friction
   cone ‖f_t‖ ≤ μ f_n;
 * joint-angle and torque bounds;
@@ -38,6 +40,17 @@ The absolute values are split into slack pairs p = p⁺ − p⁻, p± ≥ 0, and
 the same Simpson weights as the dynamics. ``cost="torque"`` minimizes the mean squared
 torque alone.
 
+Transversal touchdown (``touchdown_speed``, ``liftoff_speed``; ``None`` = the robot's entry
+in :data:`ROBOT_DEFAULTS`, else 0 = no margin). Without them the CMT optimum of
+``five_link_3d`` at 0.6 m/s (N = 16) lands its swing foot tangentially — vertical foot speed
+0 at impact, which saves impact loss — and lifts the other one off at speed 0. The exact
+orbit's guard crossing is then a grazing one and its impact time ill-conditioned: from the
+optimizer's post-impact state the closed loop was within 0.29 of the optimizer's state at
+the optimizer's T = 0.552 s, but reached the guard at 0.548 s, ‖P(x) − x‖ = 1.785, with
+Poincaré multipliers −12.75 and 0.966, and Newton shooting stalled. With a downward
+touchdown speed ≥ 0.2 m/s and a lift-off speed ≥ 0.02 m/s it converges in 5 steps. RABBIT
+and the humanoid keep 0: their optima land at 0.19 and 0.50 m/s as they are.
+
 Mesh refinement (:func:`design_refined`): solve, then re-solve on a 1.5× finer mesh
 warm-started from the last solution, until the CMT estimate changes by less than 1%.
 
@@ -60,6 +73,11 @@ from ..models.robot import Robot
 
 GRAVITY_INDEX = 2  # world z
 
+#: Per-robot values for the :class:`GaitSpec` fields left at ``None`` (others: 0).
+ROBOT_DEFAULTS: dict[str, dict[str, float]] = {
+    "five_link_3d": {"touchdown_speed": 0.2, "liftoff_speed": 0.02},
+}
+
 
 @dataclass(frozen=True)
 class GaitSpec:
@@ -74,6 +92,8 @@ class GaitSpec:
     cost: Literal["cmt", "torque"] = "cmt"
     regularization: float = 10.0
     smoothing: float = 0.3
+    touchdown_speed: float | None = None  # m/s, downward swing foot at impact; None: robot's
+    liftoff_speed: float | None = None  # m/s, upward new swing foot after impact; None: robot's
     max_iter: int = 1000
     tol: float = 1e-8
 
@@ -88,10 +108,25 @@ class GaitSpec:
             "cost": self.cost in ("cmt", "torque"),
             "regularization": self.regularization >= 0,
             "smoothing": self.smoothing >= 0,
+            "touchdown_speed": self.touchdown_speed is None or self.touchdown_speed >= 0,
+            "liftoff_speed": self.liftoff_speed is None or self.liftoff_speed >= 0,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"gait spec: invalid {name} = {getattr(self, name)!r}")
+
+
+def resolve_spec(robot: Robot, spec: GaitSpec) -> GaitSpec:
+    """``spec`` with its ``None`` margins replaced by the robot's defaults (or 0)."""
+    defaults = ROBOT_DEFAULTS.get(robot.desc.name, {})
+    return dataclasses.replace(
+        spec,
+        **{
+            name: defaults.get(name, 0.0)
+            for name in ("touchdown_speed", "liftoff_speed")
+            if getattr(spec, name) is None
+        },
+    )
 
 
 @dataclass
@@ -187,7 +222,9 @@ def design_step(
 ) -> CollocationResult:
     """Solve the step NLP for ``robot``; raises ``RuntimeError`` when IPOPT fails.
 
-    ``ipopt`` adds or overrides IPOPT options (e.g. ``{"mu_init": 1e-3}``)."""
+    ``ipopt`` adds or overrides IPOPT options (e.g. ``{"mu_init": 1e-3}``). The result's
+    ``spec`` has the robot's margins filled in (:func:`resolve_spec`)."""
+    spec = resolve_spec(robot, spec)
     fns = robot.trajectory_functions
     N, nq, m = spec.intervals, robot.nq, robot.m
     n_pts = 2 * N + 1
@@ -245,7 +282,9 @@ def design_step(
     opti.subject_to(pos[0, -1] == spec.speed * T)
     clearance = spec.clearance * np.sin(np.pi * np.arange(1, N) / N)
     opti.subject_to(pos[2, 1:-1] - ca.DM(clearance).T >= 0)
-    opti.subject_to(vel[2, 0] >= 0)
+    opti.subject_to(vel[2, 0] >= spec.liftoff_speed)
+    if spec.touchdown_speed:
+        opti.subject_to(vel[2, -1] <= -spec.touchdown_speed)
 
     # Bounds.
     lo, hi = joint_bounds(robot)
