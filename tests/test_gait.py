@@ -19,6 +19,7 @@ def rabbit_step():
 def test_collocation_converges_with_consistent_energy(rabbit_step):
     robot, res = rabbit_step
     assert res.stats["status"] == "Solve_Succeeded"
+    assert (res.spec.touchdown_speed, res.spec.liftoff_speed) == (0.0, 0.0)  # resolved
     act = [robot.coordinates.index(a) for a in robot.desc.actuated]
     N = res.spec.intervals
     h = res.T / N
@@ -113,6 +114,21 @@ def test_gait_cli_errors(capsys):
     assert "invalid speed" in capsys.readouterr().err
     assert main(["gait", "rabbit", "--out", "x", "--regularization", "-1"]) == 2
     assert "invalid regularization" in capsys.readouterr().err
+
+
+def test_touchdown_margins_default_per_robot():
+    """None takes the robot's margins (five_link_3d's land transversally), explicit values
+    stay; the result's spec records them."""
+    from hybridstab.gait.collocation import ROBOT_DEFAULTS, resolve_spec
+
+    five = resolve_spec(models.load("five_link_3d"), GaitSpec())
+    assert (five.touchdown_speed, five.liftoff_speed) == (0.2, 0.02)
+    assert ROBOT_DEFAULTS["five_link_3d"] == {"touchdown_speed": 0.2, "liftoff_speed": 0.02}
+    rabbit = models.load("rabbit")
+    assert resolve_spec(rabbit, GaitSpec()).touchdown_speed == 0.0
+    assert resolve_spec(rabbit, GaitSpec(touchdown_speed=0.1)).touchdown_speed == 0.1
+    with pytest.raises(ValueError, match="invalid touchdown_speed"):
+        GaitSpec(touchdown_speed=-0.1)
 
 
 def test_orbit_reference_is_accurate_between_samples(rabbit_step):

@@ -13,7 +13,7 @@ from hybridstab.gait.files import reference_gait, reference_models
 from hybridstab.gait.orbit import ExactOrbit
 from hybridstab.hybrid import PeriodicOrbit, numeric, poincare_map
 
-MODELS = ["rabbit", "humanoid3d"]
+MODELS = ["rabbit", "humanoid3d", "five_link_3d"]
 
 
 def test_all_robots_ship_a_reference_gait():

@@ -121,9 +121,9 @@ def test_animation_keeps_the_stance_foot_still_and_steps_onto_the_swing_foot(run
 
 
 def test_reproduce_bad_input_is_one_line(tmp_path, capsys):
-    assert main(["reproduce", "--out", str(tmp_path / "x"), "--model", "five_link_3d"]) == 2
+    assert main(["reproduce", "--out", str(tmp_path / "x"), "--model", "compass-gait"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "no reference gait for 'five_link_3d'" in err and "\n" not in err
+    assert "no reference gait for 'compass-gait'" in err and "\n" not in err
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--steps", "0"]) == 2
     assert "--steps: expected a positive number, got 0" in capsys.readouterr().err
     assert main(["reproduce", "--out", str(tmp_path / "z"), "--omega", "-1"]) == 2

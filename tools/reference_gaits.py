@@ -12,8 +12,7 @@ from pathlib import Path
 
 from hybridstab.cli import main
 
-# Not five_link_3d yet: Newton shooting of its closed loop fails from its optimum (README).
-MODELS = ("rabbit", "humanoid3d")
+MODELS = ("rabbit", "humanoid3d", "five_link_3d")
 DATA = Path(__file__).resolve().parents[1] / "src" / "hybridstab" / "gait" / "data"
 
 if __name__ == "__main__":
