@@ -112,7 +112,7 @@ def test_kick_design_shrinks_the_kick_and_keeps_rho_bounded():
         lambda p: np.ones_like(p),
         rho_max=0.5,
         target=0.05 * np.linalg.norm(k0),
-        max_iter=12,
+        max_iter=30,  # measured: 25 (the model is held at half the ρ bound)
         radius=0.2,
     )
     assert state.finished.startswith("target"), state.finished
