@@ -518,7 +518,8 @@ def kick_design(
 
     The same sequential convex scheme as :func:`bmi_design` (scaled reduced coordinates,
     trust region, backtracking, every step checked on the TRUE κ and ρ), with
-    :func:`kick_step` as the subproblem. ``evaluate(p)`` → (A(p), k(p));
+    :func:`kick_step` as the subproblem. ``evaluate(p)`` → (A(p), k(p)), where k may be
+    None when ρ(A(p)) > ``rho_max`` already rejects p (it is the costlier part);
     ``sensitivity(p)`` → (A, ∂A/∂p (P, n, n), k, ∂k/∂p (P, K)). The state's ``rho`` and
     ``rho_initial`` hold κ here (the objective of this design)."""
     if resume is not None:
@@ -572,8 +573,8 @@ def kick_design(
             t0 = time.perf_counter()
             if size > 0:
                 A_trial, k_trial = evaluate(trial)
-                kick_trial = float(np.linalg.norm(k_trial))
                 rho_trial = spectral_radius(A_trial)
+                kick_trial = np.inf if k_trial is None else float(np.linalg.norm(k_trial))
             seconds["true"] += time.perf_counter() - t0
             accepted = kick_trial < kick and rho_trial <= rho_max
             why = "" if accepted or size == 0 else (

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..control.constraints import ControlError, NominalOrbit, unvec, vec
 from ..control.observer import ObserverGain
-from .bmi import DesignState, bmi_design, kick_design
+from .bmi import DesignState, bmi_design, kick_design, spectral_radius
 from .sensitivity import OrbitLinearization
 
 
@@ -145,8 +145,13 @@ def design_observer_transient(
     E = kick_directions(lin)
 
     def evaluate(p):
-        kick = lin.kick(H, observer_gain(p, n), sensitivities=False)
-        return kick.A22, (kick.K @ E).reshape(-1)
+        # The observer's own pass (~1 s on the humanoid) screens ρ(A22) before the kick's
+        # (~11 s): most rejected trials fail on ρ.
+        gain = observer_gain(p, n)
+        A22 = lin.observer(gain, sensitivities=False).A22
+        if spectral_radius(A22) > rho_max:
+            return A22, None
+        return A22, (lin.kick(H, gain, sensitivities=False).K @ E).reshape(-1)
 
     def sensitivity(p):
         gain = observer_gain(p, n)
