@@ -77,7 +77,7 @@ class Options:
     max_iter_observer: int = 25
     transient: bool = False
     kick_target: float = KICK_TARGET
-    max_iter_transient: int = 8
+    max_iter_transient: int = 16
     animate_steps: int = 6
 
     def effective(self) -> Options:
