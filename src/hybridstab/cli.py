@@ -454,12 +454,12 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 )
 @click.option("--observer-method", type=click.Choice(["bmi", "spectral"]), default="bmi",
               show_default=True, help="Observer design steps.")  # fmt: skip
-@click.option("--omega", type=float, default=48.0, show_default=True,
-              help="ω of the initial observer gain η0 (48: already stable; 20: unstable, "
-                   "as the seed's start, designed by the BMI).")  # fmt: skip
+@click.option("--omega", type=float, default=20.0, show_default=True,
+              help="ω of the initial observer gain η0 (20: unstable, as the seed's start, "
+                   "designed by the BMI; 48: already stable).")  # fmt: skip
 @click.option(
     "--transient/--no-transient",
-    default=False,
+    default=True,
     show_default=True,
     help="Then refine the designed observer's first-step kick κ (beyond the seed).",
 )

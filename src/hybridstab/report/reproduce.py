@@ -27,15 +27,14 @@ from . import stages
 from .html import write_report
 
 FORMAT = "hybridstab-stages/1"
-#: ω of the initial observer gain η0. At the seed's kind of start (ω = 20: ρ(A22) = 18.6 on
-#: the humanoid) the BMI design reaches ρ(A22) ≈ 0.0015–0.0029 in 8 iterations, but alone
+#: ω of the initial observer gain η0: the seed's kind of start, unstable (ρ(A22) = 18.6 on
+#: the humanoid). The BMI designs it to ρ(A22) ≈ 0.0015–0.0029 in 8 iterations; alone,
 #: that observer's first-step transient kicks the humanoid 0.38 off the orbit and its foot
-#: slips at step 3 of the 90% walk; ``--omega 20 --transient`` adds the kick refinement
-#: (``KICK_TARGET``), which carried the walk through in one measured run and stopped short
-#: of its target (κ 0.931, a fall at step 3) in another. At ω = 48, η0 is already stable
-#: (1.3e-6, 0 design iterations), its kick κ is 0.36 and the walk converges (section error
-#: 0.111 → 2.0e-9 in 100 steps).
-OMEGA = 48.0
+#: slips at step 3 of the 90% walk, so the transient refinement follows (κ 2.40 → 0.178 in
+#: 13 iterations, then the walk converges: section error 0.086 → 2.0e-9). At ω = 48
+#: (``--omega 48 --no-transient``, faster) η0 is already stable (1.3e-6, 0 design
+#: iterations), its kick κ is 0.36 and the walk converges too.
+OMEGA = 20.0
 #: Target of the observer's transient refinement, κ = ‖K E‖_F (``design.stabilize``): on
 #: the humanoid the BMI observer has κ 2.0–2.4 (its walk slips), the ω = 48 gain 0.36 (its
 #: walk converges).
@@ -75,7 +74,7 @@ class Options:
     omega: float = OMEGA
     max_iter_controller: int = 10
     max_iter_observer: int = 25
-    transient: bool = False
+    transient: bool = True
     kick_target: float = KICK_TARGET
     max_iter_transient: int = 16
     animate_steps: int = 6
