@@ -193,7 +193,7 @@ class DesignRun:
 
     def design_transient(
         self,
-        target: float = 0.3,
+        target: float = 0.2,
         max_iter: int = 8,
         rho_max: float | None = None,
         progress=lambda it: None,

@@ -133,14 +133,15 @@ def design_observer_transient(
     gain0: ObserverGain,
     *,
     rho_max: float = 0.0053,
-    target: float = 0.3,
+    target: float = 0.2,
     max_iter: int = 8,
     **options,
 ) -> DesignState:
     """Shrink κ(η) = ‖K E‖_F from a stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the
     module docstring); the state's ``p`` is (vec L0, log ε) and its ``rho`` is κ.
 
-    ``target`` 0.3: below the ω = 48 gain's 0.36, whose 90% walk converges."""
+    ``target`` 0.2: below the ω = 48 gain's 0.36, whose 90% walk converges; measured walks
+    converged after refinements to 0.1985 and 0.1778."""
     n = lin.n
     E = kick_directions(lin)
 
