@@ -374,7 +374,7 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
                 err=True,
             )
 
-        tr = run.design_transient(target=kick_target, max_iter=max_iter or 8, progress=show_kick)
+        tr = run.design_transient(target=kick_target, max_iter=max_iter or 16, progress=show_kick)
         click.echo(
             f"transient  κ {tr['kick_initial']:.6g} → {tr['kick_final']:.6g} in "
             f"{len(tr['iterations'])} iterations, ρ(A22) {tr['rho_final']:.3g} ({tr['finished']})"

@@ -506,7 +506,7 @@ def kick_design(
     *,
     rho_max: float,
     target: float,
-    max_iter: int = 8,
+    max_iter: int = 16,
     radius: float = 0.3,
     resume: DesignState | None = None,
     checkpoint: Callable[[DesignState], None] = lambda state: None,

@@ -194,7 +194,7 @@ class DesignRun:
     def design_transient(
         self,
         target: float = 0.2,
-        max_iter: int = 8,
+        max_iter: int = 16,
         rho_max: float | None = None,
         progress=lambda it: None,
     ) -> dict:

@@ -134,7 +134,7 @@ def design_observer_transient(
     *,
     rho_max: float = 0.0053,
     target: float = 0.2,
-    max_iter: int = 8,
+    max_iter: int = 16,
     **options,
 ) -> DesignState:
     """Shrink κ(η) = ‖K E‖_F from a stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the
