@@ -61,6 +61,18 @@ def run(kind: str, lin: OrbitLinearization, method: str, max_iter: int, start_fr
     }
 
 
+def show(row: dict, symbol: str) -> dict:
+    """Print one design's line (``symbol``: its objective, ρ or κ); returns the row."""
+    parts = ", ".join(f"{k} {v:.1f} s" for k, v in row["by_part"].items())
+    print(
+        f"{row['design']:10} {row['method']:8} {symbol} {row['rho_initial']:.4g} → "
+        f"{row['rho_final']:.4g} in {row['iterations']:2d} iterations, {row['seconds']:7.1f} s "
+        f"({parts})",
+        flush=True,
+    )
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="humanoid3d")
@@ -77,26 +89,12 @@ def main() -> None:
     rows = []
     for method in args.methods.split(","):
         for kind, cap in (("controller", args.controller_iter), ("observer", args.observer_iter)):
-            row = run(kind, lin, method, cap)
-            rows.append(row)
-            parts = ", ".join(f"{k} {v:.1f} s" for k, v in row["by_part"].items())
-            print(
-                f"{kind:10} {method:8} ρ {row['rho_initial']:.4g} → {row['rho_final']:.4g} in "
-                f"{row['iterations']:2d} iterations, {row['seconds']:7.1f} s ({parts})",
-                flush=True,
-            )
+            rows.append(show(run(kind, lin, method, cap), "ρ"))
     if args.transient:
         first = [r for r in rows if r["method"] == args.methods.split(",")[0]]
         H = unvec(first[0]["p"], nominal.m)
         gain = observer_gain(first[1]["p"], nominal.robot.n)
-        row = run("transient", lin, "kick", 8, start_from=(H, gain))
-        rows.append(row)
-        parts = ", ".join(f"{k} {v:.1f} s" for k, v in row["by_part"].items())
-        print(
-            f"transient  kick     κ {row['rho_initial']:.4g} → {row['rho_final']:.4g} in "
-            f"{row['iterations']:2d} iterations, {row['seconds']:7.1f} s ({parts})",
-            flush=True,
-        )
+        rows.append(show(run("transient", lin, "kick", 16, start_from=(H, gain)), "κ"))
     for row in rows:
         row.pop("p")
     totals = {}

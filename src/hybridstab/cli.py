@@ -329,6 +329,7 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
     FOLDER by the iterative BMI algorithm; checkpoint FOLDER/design.json and design.npz
     after every iteration."""
     from .design.runs import DesignFileError, DesignRun
+    from .design.stabilize import OBSERVER_TARGET
     from .gait.files import GaitFileError
     from .models.description import DescriptionError
 
@@ -362,8 +363,10 @@ def design(folder: Path, controller: bool, observer: bool, method: str, resume: 
         )
     if kick_target is not None:
         A22 = run.lin.observer(run.gain(), sensitivities=False).A22
-        if np.abs(np.linalg.eigvals(A22)).max() > 0.0053:
-            raise InputError("design: --kick-target needs an observer with ρ(A22) ≤ 0.0053 first")
+        if np.abs(np.linalg.eigvals(A22)).max() > OBSERVER_TARGET:
+            raise InputError(
+                f"design: --kick-target needs an observer with ρ(A22) ≤ {OBSERVER_TARGET} first"
+            )
 
         def show_kick(it) -> None:
             flag = "accepted" if it.accepted else "rejected"

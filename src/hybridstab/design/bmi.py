@@ -165,6 +165,35 @@ def reduced_basis(dA: np.ndarray, scale: np.ndarray, rtol: float = 1e-6) -> np.n
     return Vt[keep].T
 
 
+def _solve(problem: cp.Problem, solver: str) -> tuple[str, float]:
+    """Solve with ``solver``, SCS as the fallback when the interior point fails: (status,
+    seconds)."""
+    start = time.perf_counter()
+    status = ""
+    for name in (solver, "SCS"):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # the status says it
+                problem.solve(solver=name)
+            status = str(problem.status)
+            break
+        except cp.SolverError as exc:
+            status = f"solver error ({name}): {str(exc)[:60]}"
+    return status, time.perf_counter() - start
+
+
+def _finished(state: DesignState, target: float, max_iter: int, min_radius: float, what: str):
+    """Why a design stops before its next iteration ("" to go on); ``what`` names the
+    objective (ρ, κ)."""
+    if state.rho <= target:
+        return f"target {what} ≤ {target:g} reached"
+    if len(state.iterations) >= max_iter:
+        return f"iteration cap {max_iter} reached"
+    if state.radius < min_radius:
+        return f"stalled: trust region below {min_radius:g}"
+    return ""
+
+
 def bmi_step(
     A: np.ndarray,
     dA: np.ndarray,
@@ -207,18 +236,7 @@ def bmi_step(
         cp.norm(dc) <= radius,
     ]
     problem = cp.Problem(cp.Minimize(-weight * gamma + delta), constraints)
-    start = time.perf_counter()
-    status = ""
-    for name in (solver, "SCS"):  # SCS as the fallback when the interior point fails
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # the status says it
-                problem.solve(solver=name)
-            status = str(problem.status)
-            break
-        except cp.SolverError as exc:
-            status = f"solver error ({name}): {str(exc)[:60]}"
-    seconds = time.perf_counter() - start
+    status, seconds = _solve(problem, solver)
     if status.startswith("solver error"):
         return np.zeros(r), 0.0, status, seconds
     if dc.value is None:
@@ -333,14 +351,8 @@ def bmi_design(
     kept = None
     while not state.finished:
         index = len(state.iterations)
-        if state.rho <= target:
-            state.finished = f"target ρ ≤ {target:g} reached"
-            break
-        if index >= max_iter:
-            state.finished = f"iteration cap {max_iter} reached"
-            break
-        if state.radius < min_radius:
-            state.finished = f"stalled: trust region below {min_radius:g}"
+        state.finished = _finished(state, target, max_iter, min_radius, "ρ")
+        if state.finished:
             break
         seconds = {}
         t0 = time.perf_counter()
@@ -481,18 +493,7 @@ def kick_step(
         cp.Minimize(cp.norm(k + dk.T @ dc)),
         [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
     )
-    start = time.perf_counter()
-    status = ""
-    for name in (solver, "SCS"):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                problem.solve(solver=name)
-            status = str(problem.status)
-            break
-        except cp.SolverError as exc:
-            status = f"solver error ({name}): {str(exc)[:60]}"
-    seconds = time.perf_counter() - start
+    status, seconds = _solve(problem, solver)
     if dc.value is None or status not in ("optimal", "optimal_inaccurate"):
         return np.zeros(r), status, seconds
     return np.asarray(dc.value).ravel(), status, seconds
@@ -535,14 +536,8 @@ def kick_design(
     kept = None
     while not state.finished:
         index = len(state.iterations)
-        if state.rho <= target:
-            state.finished = f"target κ ≤ {target:g} reached"
-            break
-        if index >= max_iter:
-            state.finished = f"iteration cap {max_iter} reached"
-            break
-        if state.radius < min_radius:
-            state.finished = f"stalled: trust region below {min_radius:g}"
+        state.finished = _finished(state, target, max_iter, min_radius, "κ")
+        if state.finished:
             break
         seconds = {}
         t0 = time.perf_counter()

@@ -36,6 +36,7 @@ from .analysis import augmented_jacobian
 from .bmi import DesignState, certificate, spectral_radius
 from .sensitivity import OrbitLinearization
 from .stabilize import (
+    OBSERVER_TARGET,
     design_controller,
     design_observer,
     design_observer_transient,
@@ -201,7 +202,7 @@ class DesignRun:
         """Run (or continue) the observer's transient refinement from the designed (ξ, η);
         ``rho_max`` defaults to the observer design's target ρ(A22) ≤ 0.0053. Returns its
         record."""
-        rho_max = 0.0053 if rho_max is None else rho_max
+        rho_max = OBSERVER_TARGET if rho_max is None else rho_max
         saved = self.record.get("transient") if self.resume else None
         if saved is not None and saved["finished"]:
             return saved

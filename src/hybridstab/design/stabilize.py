@@ -28,6 +28,9 @@ from ..control.observer import ObserverGain
 from .bmi import DesignState, bmi_design, kick_design, spectral_radius
 from .sensitivity import OrbitLinearization
 
+#: The observer designs' bound on ρ(A22): the seed's designed value (§VI-C).
+OBSERVER_TARGET = 0.0053
+
 
 def design_controller(
     lin: OrbitLinearization,
@@ -94,7 +97,7 @@ def design_observer(
     lin: OrbitLinearization,
     gain0: ObserverGain,
     *,
-    target: float = 0.0053,
+    target: float = OBSERVER_TARGET,
     max_iter: int = 25,
     **options,
 ) -> DesignState:
@@ -132,7 +135,7 @@ def design_observer_transient(
     H: np.ndarray,
     gain0: ObserverGain,
     *,
-    rho_max: float = 0.0053,
+    rho_max: float = OBSERVER_TARGET,
     target: float = 0.2,
     max_iter: int = 16,
     **options,

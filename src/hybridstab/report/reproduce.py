@@ -193,6 +193,7 @@ class Reproduction:
 
     def _design(self, resume: bool) -> None:
         from ..design.runs import DesignFileError, DesignRun
+        from ..design.stabilize import OBSERVER_TARGET
 
         o = self.options
         if not resume:  # new inputs: neither part of an earlier design.json is valid
@@ -224,8 +225,8 @@ class Reproduction:
                 f"{len(record['iterations'])} iterations ({record['finished']})"
             )
         observer = run.record["observer"]
-        if o.transient and observer["rho_final"] > 0.0053:
-            self.progress("design: observer transient skipped (ρ(A22) is above 0.0053)")
+        if o.transient and observer["rho_final"] > OBSERVER_TARGET:
+            self.progress(f"design: observer transient skipped (ρ(A22) is above {OBSERVER_TARGET})")
         elif o.transient:
 
             def show_kick(it) -> None:
