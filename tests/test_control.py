@@ -119,6 +119,30 @@ def test_zero_estimation_error_stays_zero(nominal, augmented, seed):
     assert np.abs(fd - J).max() <= 1e-6 * np.abs(J).max()
 
 
+def test_pinned_stretches_match_predicted_breaks_with_fewer_steps(nominal, augmented):
+    """The simulator integrates a phase-constrained loop one stretch of q_d at a time (cut
+    where θ reaches a kink, no stage past it); the older way, stepping onto predicted
+    break crossings, must give the same step and cost more solver steps."""
+    from hybridstab.hybrid import simulate
+
+    x0 = augmented.loop.Delta(nominal.x_star)
+    y0 = np.concatenate((x0, x0 + 0.05 * np.r_[np.zeros(x0.size // 2), x0[x0.size // 2 :]]))
+
+    class Predicted(AugmentedLoop):
+        can_stretch = False
+
+    assert augmented.can_stretch
+    pinned = simulate(augmented, y0, 1)[0]
+    predicted = simulate(Predicted(augmented.loop, augmented.gain), y0, 1)[0]
+    np.testing.assert_allclose(pinned.x_minus, predicted.x_minus, rtol=0, atol=1e-10)
+    assert pinned.duration == pytest.approx(predicted.duration, abs=1e-12)
+    assert len(pinned.t) < 0.8 * len(predicted.t)
+    # Every kink the step passes is a solver-step end: θ(x̂) is on it to rounding.
+    theta = pinned.x[:, x0.size :][:, : x0.size // 2] @ nominal.c
+    kinks = nominal.kinks[(nominal.kinks > theta[0]) & (nominal.kinks < theta[-1])]
+    assert len(kinks) and all(np.abs(theta - k).min() < 1e-12 for k in kinks)
+
+
 def test_error_coordinates_are_an_involution():
     T = to_error(3)
     np.testing.assert_array_equal(T @ T, np.eye(6))

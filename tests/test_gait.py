@@ -72,6 +72,28 @@ def test_piecewise_quintic_is_exact_on_quintics_and_matches_its_symbolic_form():
     np.testing.assert_allclose(pq.select([1])(probe)[:, 0], poly[1](probe), atol=1e-11)
 
 
+def test_between_keeps_the_pieces_and_extrapolates_them_past_the_ends():
+    knots = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+    rng = np.random.default_rng(3)
+    pq = PiecewisePolynomial(knots, rng.normal(size=(4, 4, 2)))
+    part = pq.between(0.5, 1.5)  # the two middle pieces
+    np.testing.assert_array_equal(part.knots, knots[1:4])
+    inside = np.linspace(0.5, 1.5, 11)[1:-1]
+    np.testing.assert_allclose(part(inside), pq(inside), rtol=0, atol=0)
+    # Past its ends it continues its own end pieces, not the neighbours.
+    for theta, piece in ((1.5 + 1e-3, 2), (0.5 - 1e-3, 1)):
+        d = theta - knots[piece]
+        want = sum(pq.coefficients[piece, i] * d**i for i in range(4))
+        np.testing.assert_allclose(part.jet(theta, 0)[0], want, rtol=1e-14)
+        assert np.abs(part.jet(theta, 0)[0] - pq.jet(theta, 0)[0]).max() > 0
+    # A rounding error inside an end does not add its neighbour; ±inf keeps all the ends.
+    assert len(pq.between(0.5 - 1e-14, 1.0 + 1e-14).knots) == 2
+    np.testing.assert_array_equal(pq.between(-np.inf, 0.5).knots, knots[:2])
+    np.testing.assert_array_equal(pq.between(1.0, np.inf).knots, knots[2:])
+    with pytest.raises(ValueError, match="lo < hi"):
+        pq.between(1.0, 1.0)
+
+
 def test_controller_reproduces_the_optimizer_vector_field(rabbit_step):
     """On every collocation point the closed loop's accelerations are the optimizer's."""
     from hybridstab.gait import gait_controller
@@ -132,27 +154,16 @@ def test_touchdown_margins_default_per_robot():
 
 
 def test_orbit_reference_is_accurate_between_samples(rabbit_step):
-    """q_d(θ) and its θ-derivatives match a dense re-integration of the exact orbit."""
-    from scipy.integrate import solve_ivp
-
+    """q_d(θ) and its θ-derivatives match a re-integration of the exact orbit by the
+    simulator (stepping onto the kinks, the other code path), at its solver's steps."""
     from hybridstab.gait import orbit_reference
-    from hybridstab.hybrid import numeric
+    from hybridstab.hybrid import numeric, simulate
 
     robot, res = rabbit_step
     exact = exact_orbit(robot, res)
     ref = orbit_reference(exact)
     num = numeric(exact.controller.system)
-    sol = solve_ivp(
-        lambda _t, x: num.F(x),
-        (0, exact.orbit.period),
-        exact.orbit.x0,
-        method="DOP853",
-        rtol=1e-13,  # at 1e-12, without stepping onto the kinks, this is the less accurate one
-        atol=1e-13,
-        dense_output=True,
-    )
-    t = np.linspace(0.01, exact.orbit.period - 0.01, 301)
-    X = sol.sol(t).T
+    X = simulate(exact.controller.system, exact.orbit.x0, 1, rtol=1e-13, atol=1e-13)[0].x
     nq = robot.nq
     c = exact.controller.c
     theta = X[:, :nq] @ c

@@ -132,7 +132,7 @@ def test_breaks_are_stepped_onto_not_across():
     # Far from t = 0 the predicted break times fall below the resolution of t; the segment
     # logic must still make progress (it used to fail there or restart forever).
     num = numeric(broken)
-    late = flow_to_guard(num, np.zeros(2), lambda _t, y: num.F(y), t0=1e9)
+    late = flow_to_guard(num, np.zeros(2), lambda _t, y, sys: sys.F(y), t0=1e9)
     assert late.y_minus[1] == pytest.approx(exact, rel=1e-6)
     with pytest.raises(HybridSystemError, match="breaks: weights: expected 2 entries"):
         dataclasses.replace(smooth, breaks=Breaks(np.ones(3), knots))

@@ -125,6 +125,15 @@ class AugmentedLoop(NumericSystem):
     def breaks(self):
         return self._breaks
 
+    @property
+    def can_stretch(self) -> bool:
+        return self.loop.can_stretch
+
+    def stretch(self, lo: float, hi: float) -> AugmentedLoop:
+        """This loop with the estimate's feedback on lo ≤ θ(x̂) ≤ hi, extended smoothly
+        (see ``NumericSystem.stretch``)."""
+        return AugmentedLoop(self.loop.stretch(lo, hi), self.gain)
+
     def F(self, y: np.ndarray) -> np.ndarray:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]

@@ -34,13 +34,13 @@ becomes stiff and the tolerance, not the method, limits it.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.polynomial.legendre import leggauss
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 from threadpoolctl import threadpool_limits
 
 from ..control.constraints import NominalOrbit, selector, unvec, vec
@@ -63,7 +63,7 @@ class Pass:
     pieces: list = field(default_factory=list)
     seconds: float = 0.0
     blocks: list[str] = field(default_factory=list)
-    loop: object = None
+    loops: list = field(default_factory=list)
 
     def __call__(self, t: float, k: int) -> np.ndarray:
         return self.pieces[k].sol(t)
@@ -112,6 +112,11 @@ class OrbitLinearization:
         self.D = base.D(x_star)
         self.x0 = base.Delta(x_star)
         self.edges = self._piece_edges()
+        # Per piece, q_d's polynomials between its ends, extrapolated: a stage a rounding
+        # error past a kink would otherwise see J jump (on the humanoid half the steps of a
+        # controller pass were rejected steps shrinking onto the kinks).
+        theta = self.nominal.dense.sol(self.edges)[: self.nq].T @ nominal.c
+        self.stretches = list(itertools.pairwise(theta))
         # The last forward passes: a design's true-ρ check at a trial point is the forward
         # pass of the next iteration's sensitivities there (about a third of its cost).
         self._kept: dict[bytes, Pass] = {}
@@ -123,19 +128,12 @@ class OrbitLinearization:
         theta = sol.y[: self.nq].T @ nom.c
         knots = nom.kinks
         inner = knots[(knots > theta[0]) & (knots < theta[-1])]
-        times = []
-        for value in inner:
-            k = int(np.searchsorted(theta, value))
-            times.append(
-                brentq(
-                    lambda t, v=value: sol.sol(t)[: self.nq] @ nom.c - v,
-                    sol.t[k - 1],
-                    sol.t[k],
-                    xtol=1e-15,
-                    rtol=1e-15,
-                )
-            )
-        return np.array([0.0, *times, nom.period])
+        return np.array([0.0, *(sol.when(nom.c, value) for value in inner), nom.period])
+
+    def _loops(self, H: np.ndarray | None) -> list:
+        """The closed loop at H (H0 if None), one copy per piece with its stretch of q_d."""
+        loop = numeric(self.nominal.closed_loop(self.H0 if H is None else H))
+        return [loop.stretch(lo, hi) for lo, hi in self.stretches]
 
     def forget(self) -> None:
         """Drop the kept forward passes (for timing a pass from scratch)."""
@@ -162,7 +160,7 @@ class OrbitLinearization:
         if key in self._kept:
             return dataclasses.replace(self._kept[key], seconds=0.0)  # reused: no time spent
         n = self.n
-        loop = numeric(self.nominal.closed_loop(self.H0 if H is None else H))
+        loops = self._loops(H)
         blocks = [
             b
             for b, on in (
@@ -171,8 +169,8 @@ class OrbitLinearization:
             if on
         ]  # fmt: skip
 
-        def rhs(_t: float, y: np.ndarray) -> np.ndarray:
-            F, J11, J22, Jp = self._jacobians(loop, y[:n], gain)
+        def rhs(_t: float, y: np.ndarray, k: int) -> np.ndarray:
+            F, J11, J22, Jp = self._jacobians(loops[k], y[:n], gain)
             out = [F]
             Phi = {
                 b: y[n + k * n * n : n + (k + 1) * n * n].reshape(n, n)
@@ -190,17 +188,17 @@ class OrbitLinearization:
         result = Pass()
         start = time.perf_counter()
         with threadpool_limits(limits=1, user_api="blas"):
-            for a, b in zip(self.edges[:-1], self.edges[1:], strict=True):
+            for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
                 sol = solve_ivp(
                     rhs, (a, b), y, method="DOP853", rtol=self.tol, atol=self.tol,
-                    dense_output=True,
+                    dense_output=True, args=(k,),
                 )  # fmt: skip
                 if sol.status != 0:
                     raise RuntimeError(f"variational equation along the orbit: {sol.message}")
                 result.pieces.append(sol)
                 y = sol.y[:, -1]
         result.seconds = time.perf_counter() - start
-        result.blocks, result.loop = blocks, loop
+        result.blocks, result.loops = blocks, loops
         self._kept = dict(list(self._kept.items())[-(KEPT_PASSES - 1) :]) | {key: result}
         return result
 
@@ -211,18 +209,17 @@ class OrbitLinearization:
         return y[n + k * n * n : n + (k + 1) * n * n].reshape(n, n)
 
     def _saltation(self, fwd: Pass) -> np.ndarray:
-        return fwd.loop.saltation(fwd.pieces[-1].y[: self.n, -1])
+        return fwd.loops[-1].saltation(fwd.pieces[-1].y[: self.n, -1])
 
     def _backward(self, fwd: Pass, block: str, gain: ObserverGain | None) -> Pass:
         """Ψ(s) = Φ(T*, s) for one block, on the forward pass's pieces; for block "12",
         the stacked [Ψ11, Ψ12, Ψ22] of the (x, e) loop: Ψ12̇ = −(Ψ11 (Jp − J11) + Ψ12 J22),
         Ψ12(T*) = 0."""
         n = self.n
-        loop = fwd.loop
 
         def rhs(t: float, y: np.ndarray, k: int) -> np.ndarray:
             x = fwd(t, k)[:n]
-            _, J11, J22, Jp = self._jacobians(loop, x, None if block == "11" else gain)
+            _, J11, J22, Jp = self._jacobians(fwd.loops[k], x, None if block == "11" else gain)
             if block == "12":
                 P11, P12, P22 = (y[i * n * n : (i + 1) * n * n].reshape(n, n) for i in range(3))
                 return -np.concatenate(
@@ -256,10 +253,9 @@ class OrbitLinearization:
     def _nodes(self, fwd: Pass, gain: ObserverGain | None, block: str):
         """Quadrature nodes (piece, t, weight), sub-pieces sized by the stiffness of J."""
         base, weights = leggauss(GL_NODES)
-        loop = fwd.loop
         for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
             x = fwd(a, k)[: self.n]
-            _, J11, J22, _ = self._jacobians(loop, x, None if block == "11" else gain)
+            _, J11, J22, _ = self._jacobians(fwd.loops[k], x, None if block == "11" else gain)
             J = {"11": [J11], "22": [J22], "12": [J11, J22]}[block]
             rate = max(float(np.abs(np.linalg.eigvals(j)).max()) for j in J)
             sub = max(1, int(np.ceil((b - a) * rate / STIFF_SPAN)))
@@ -286,12 +282,11 @@ class OrbitLinearization:
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
         S = np.zeros((m, nq, n, n))
-        loop = fwd.loop
         for k, t, wt in self._nodes(fwd, None, "11"):
             y = fwd(t, k)
             x, Phi = y[:n], y[n : n + n * n].reshape(n, n)
             Psi = bwd(t, k).reshape(n, n)
-            G, rho = loop.constraint_sensitivity(x)
+            G, rho = fwd.loops[k].constraint_sensitivity(x)
             a = Psi[:, nq:] @ G  # (n, m)
             b = rho @ Phi  # (nq, n)
             S -= wt * np.einsum("pi,jq->ijpq", a, b)
@@ -308,11 +303,10 @@ class OrbitLinearization:
         n, nu = self.n, self.nu
         j = fwd.blocks.index("22")
         S = np.zeros((n, nu, n, n))
-        loop = fwd.loop
         for k, t, wt in self._nodes(fwd, gain, block):
             y = fwd(t, k)
             x, Phi = y[:n], y[n + j * n * n : n + (j + 1) * n * n].reshape(n, n)
-            b = loop.output(x)[1] @ Phi  # (ν, n)
+            b = fwd.loops[k].output(x)[1] @ Phi  # (ν, n)
             S += wt * np.einsum("pk,lq->klpq", left(bwd(t, k)), b)
         dL0 = (-S / gain.eps).transpose(1, 0, 2, 3).reshape(n * nu, n, n)
         d_eps = -np.einsum("r,rab->ab", vec(gain.L0), dL0) / gain.eps

@@ -29,7 +29,7 @@ from math import factorial
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import OdeSolution, solve_ivp
 from scipy.optimize import brentq
 
 from ..hybrid import (
@@ -129,6 +129,19 @@ class PiecewisePolynomial:
             factors = np.array([[falling(a, b) for a in i[0]] for b in j[:, 0]], dtype=float)
             tables[order] = (factors, np.maximum(i - j, 0))
         return tables[order]
+
+    def between(self, lo: float, hi: float) -> PiecewisePolynomial:
+        """The pieces that overlap (lo, hi) (either may be ±inf), extrapolated beyond them:
+        for integrating up to knots lo and hi, so that a stage a rounding error past one
+        stays on the smooth piece instead of jumping to its neighbour."""
+        if not lo < hi:
+            raise ValueError(f"between: expected lo < hi, got {lo} and {hi}")
+        knots = self.knots
+        slack = 1e-9 * float(np.diff(knots).min())
+        first = max(int(np.searchsorted(knots, lo + slack, side="right")) - 1, 0)
+        last = int(np.searchsorted(knots, hi - slack, side="left"))
+        last = min(max(last, first + 1), len(knots) - 1)
+        return PiecewisePolynomial(knots[first : last + 1], self.coefficients[first:last])
 
     def select(self, columns: list[int]) -> PiecewisePolynomial:
         """The polynomial of some of the output columns."""
@@ -258,18 +271,64 @@ def exact_orbit(robot: Robot, step: CollocationResult, tol: float = 1e-11) -> Ex
     return ExactOrbit(ctrl, found, phase.t, phase.x, u)
 
 
-def dense_orbit(exact: ExactOrbit, tol: float = 1e-13):
-    """One step of the exact orbit re-integrated with dense output (DOP853, rtol = atol = tol)."""
+@dataclass(frozen=True)
+class DenseOrbit:
+    """One step of an orbit: the solver's times ``t``, states ``y`` (n × len(t)) and the
+    dense solution ``sol(t)``, as ``solve_ivp`` returns them."""
+
+    t: np.ndarray
+    y: np.ndarray
+    sol: OdeSolution
+
+    def when(self, c: np.ndarray, value: float) -> float:
+        """The time at which θ = c·q (increasing along the orbit) equals ``value``."""
+        nq = len(c)
+        theta = self.y[:nq].T @ c
+        if not theta[0] < value <= theta[-1]:
+            raise ValueError(f"θ = {value} is outside the orbit's ({theta[0]}, {theta[-1]}]")
+        k = int(np.searchsorted(theta, value))
+        # A value on a kink is a solver step's end (to rounding): bracket one step wider.
+        return brentq(
+            lambda t: self.sol(t)[:nq] @ c - value,
+            self.t[k - 1],
+            self.t[min(k + 1, len(self.t) - 1)],
+            xtol=1e-15,
+            rtol=1e-15,
+        )
+
+
+def dense_orbit(exact: ExactOrbit, tol: float = 1e-13) -> DenseOrbit:
+    """One step of the exact orbit re-integrated with dense output (DOP853, rtol = atol =
+    tol): stretch by stretch between the controller's kinks, each stretch of the loop
+    extended smoothly past its ends (``NumericSystem.stretch``) and stopped where θ reaches
+    the next kink, so no step straddles one (as in the simulator)."""
     num = numeric(exact.controller.system)
-    return solve_ivp(
-        lambda _t, x: num.F(x),
-        (0.0, exact.orbit.period),
-        exact.orbit.x0,
-        method="DOP853",
-        rtol=tol,
-        atol=tol,
-        dense_output=True,
-    )
+    breaks, T = num.breaks, exact.orbit.period
+    t, x = 0.0, np.asarray(exact.orbit.x0, dtype=float)
+    times, states, cuts, pieces = [np.zeros(1)], [x[:, None]], [0.0], []
+    while t < T:
+        system, event = num, None
+        if breaks is not None and num.can_stretch:
+            lo, hi = breaks.stretch(breaks.weights @ x)
+            system = num.stretch(lo, hi)
+            if np.isfinite(hi):
+
+                def event(_t, y, hi=hi):
+                    return breaks.weights @ y - hi
+
+                event.terminal, event.direction = True, 1
+        sol = solve_ivp(
+            lambda _t, y, system=system: system.F(y), (t, T), x, method="DOP853",
+            rtol=tol, atol=tol, dense_output=True, events=event,
+        )  # fmt: skip
+        if sol.status < 0:
+            raise RuntimeError(f"dense orbit: {sol.message}")
+        times.append(sol.t[1:])
+        states.append(sol.y[:, 1:])
+        cuts.extend(sol.sol.ts[1:])
+        pieces.extend(sol.sol.interpolants)
+        t, x = float(sol.t[-1]), sol.y[:, -1]
+    return DenseOrbit(np.concatenate(times), np.hstack(states), OdeSolution(cuts, pieces))
 
 
 def orbit_reference(exact: ExactOrbit, per_interval: int = 2) -> PiecewisePolynomial:
@@ -307,14 +366,7 @@ def orbit_reference(exact: ExactOrbit, per_interval: int = 2) -> PiecewisePolyno
     times = np.empty(len(targets))
     times[0], times[-1] = sol.t[0], sol.t[-1]
     for i, target in enumerate(targets[1:-1], start=1):
-        k = int(np.searchsorted(theta_t, target))
-        times[i] = brentq(
-            lambda t, target=target: sol.sol(t)[:nq] @ c - target,
-            sol.t[k - 1],
-            sol.t[k],
-            xtol=1e-15,
-            rtol=1e-15,
-        )
+        times[i] = sol.when(c, target)
     X = sol.sol(times).T
     F = np.array([num.F(x) for x in X])
     # d/dt q̈ = (∂F/∂x F)_q̈, with ∂F/∂x taken just before and just after each sample: on

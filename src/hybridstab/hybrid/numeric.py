@@ -9,6 +9,8 @@ The simulator and the Poincaré-map code use only this object.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import re
 
 import casadi as ca
@@ -74,6 +76,25 @@ class NumericSystem:
         self._fn = cached[1]
         self._s = self._fn["hs_s"]
         self._fall = self._fn.get("hs_fall")
+
+    @property
+    def can_stretch(self) -> bool:
+        """Whether :meth:`stretch` applies: phase constraints whose q_d has ``between``."""
+        vc = None if self.mech is None else self.mech.constraints
+        return vc is not None and hasattr(vc.reference, "between")
+
+    def stretch(self, lo: float, hi: float) -> NumericSystem:
+        """This loop on lo ≤ θ ≤ hi (two kinks of q_d, or ±inf), with q_d's pieces there
+        extended smoothly beyond: integrating up to a kink, no stage on its far side sees
+        the Jacobian jump. The compiled functions are shared."""
+        if not self.can_stretch:
+            raise ValueError(f"stretch: {self.system.name} has no piecewise phase constraints")
+        vc = self.mech.constraints
+        other = copy.copy(self)
+        other.mech = dataclasses.replace(
+            self.mech, constraints=dataclasses.replace(vc, reference=vc.reference.between(lo, hi))
+        )
+        return other
 
     @property
     def max_step_time(self) -> float:

@@ -56,11 +56,11 @@ def poincare_map(
     x = np.asarray(x, dtype=float).reshape(n)
     x_plus = num.Delta(x)
     if not variational:
-        hit = flow_to_guard(num, x_plus, lambda _t, y: num.F(y), rtol=rtol, atol=atol)
+        hit = flow_to_guard(num, x_plus, lambda _t, y, sys: sys.F(y), rtol=rtol, atol=atol)
         return MapValue(hit.y_minus.copy(), hit.T)
 
-    def rhs(_t: float, y: np.ndarray) -> np.ndarray:
-        F, J = num.FJ(y[:n])
+    def rhs(_t: float, y: np.ndarray, system: NumericSystem) -> np.ndarray:
+        F, J = system.FJ(y[:n])
         return np.concatenate((F, (J @ y[n:].reshape(n, n)).reshape(-1)))
 
     y0 = np.concatenate((x_plus, np.eye(n).reshape(-1)))

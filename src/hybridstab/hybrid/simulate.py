@@ -65,7 +65,7 @@ class GuardHit:
 def flow_to_guard(
     num: NumericSystem,
     y0: np.ndarray,
-    rhs: Callable[[float, np.ndarray], np.ndarray],
+    rhs: Callable[[float, np.ndarray, NumericSystem], np.ndarray],
     *,
     step: int = 0,
     t0: float = 0.0,
@@ -92,20 +92,29 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
     except KeyError:
         raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}") from None
 
+    breaks = num.breaks
+    pinned = breaks is not None and num.can_stretch
+    t_end = t0 + t_max
+    # The system of the current segment: with ``pinned``, the stretch of the flow between
+    # two breaks, extended smoothly past them (so no stage ever sees a kink).
+    current = {"system": num, "lo": -np.inf, "hi": np.inf}
+
     def checked(t: float, y: np.ndarray) -> np.ndarray:
         # SciPy's step-size control loops forever on NaN, so stop at the first one.
-        dy = rhs(t, y)
+        dy = rhs(t, y, current["system"])
         if not np.all(np.isfinite(dy)):
             raise IntegrationError("non-finite vector field", step=step, t=t, x=y[:n])
         return dy
 
-    breaks = num.breaks
-    t_end = t0 + t_max
-
     def start(t: float, y: np.ndarray, first_step: float | None = None):
-        """A solver from (t, y) whose last step ends on the next predicted break crossing."""
+        """A solver from (t, y): pinned to the stretch ahead of y, or whose last step ends on
+        the next predicted break crossing."""
         bound = t_end
-        if breaks is not None:
+        if pinned:
+            w = breaks.weights
+            lo, hi = breaks.stretch(w @ y[:n], ahead=w @ num.F(y[:n]) >= 0)
+            current.update(system=num.stretch(lo, hi), lo=lo, hi=hi)
+        elif breaks is not None:
             # No prediction (no break ahead, turning back) or one below the resolution of t:
             # predict again after a maximal step, so later breaks are still stepped onto.
             t_break = _next_break_time(breaks, num, t, y[:n])
@@ -147,24 +156,44 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
             )
         if solver.status != "finished":
             h_next = getattr(solver, "h_abs", None)
-        s_new = num.s(solver.y[:n])
+        t_new, y_new, dense = solver.t, solver.y, None
+        if pinned:
+            phase = breaks.weights @ y_new[:n]
+            edge = current["hi"] if phase > current["hi"] else current["lo"]
+            if not current["lo"] <= phase <= current["hi"]:
+                # The step left its stretch: cut it where the phase reaches the break (the
+                # dense output there is still that of the smooth extended flow).
+                dense = solver.dense_output()
+                t_new = brentq(
+                    lambda t, dense=dense, edge=edge: breaks.weights @ dense(t)[:n] - edge,
+                    solver.t_old, solver.t, xtol=1e-15, rtol=1e-15,
+                )  # fmt: skip
+                y_new = dense(t_new)
+        s_new = num.s(y_new[:n])
         if s_old > 0.0 >= s_new:
-            dense = solver.dense_output()
+            dense = dense or solver.dense_output()
 
             def s_of_t(t: float, dense=dense) -> float:
                 return num.s(dense(t)[:n])
 
-            t_hit = brentq(s_of_t, solver.t_old, solver.t, xtol=1e-15, rtol=1e-15)
+            t_hit = brentq(s_of_t, solver.t_old, t_new, xtol=1e-15, rtol=1e-15)
             y_hit = dense(t_hit)
             if num.s_sigma(y_hit[:n])[1] < 0.0:
                 ts.append(t_hit)
                 ys.append(y_hit)
                 return GuardHit(t_hit - t0, y_hit, np.array(ts), np.array(ys))
-        if num.fallen(solver.y[:n]):
-            raise FallError("fall condition fall(x) > 0", step=step, t=solver.t, x=solver.y[:n])
-        ts.append(solver.t)
-        ys.append(solver.y.copy())
+        if num.fallen(y_new[:n]):
+            raise FallError("fall condition fall(x) > 0", step=step, t=t_new, x=y_new[:n])
+        ts.append(t_new)
+        ys.append(y_new.copy())
         s_old = s_new
+        if t_new != solver.t:
+            if t_new >= t_end:
+                raise NoImpactError(
+                    f"no impact within max_step_time = {t_max:g}", step=step, t=t_new,
+                    x=y_new[:n],
+                )  # fmt: skip
+            solver = start(t_new, y_new.copy(), h_next)
 
 
 def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray) -> float:
@@ -225,8 +254,8 @@ def simulate(
     if x.shape != (num.n,):
         raise ValueError(f"x0: expected {num.n} states, got {x.size}")
 
-    def rhs(_t: float, y: np.ndarray) -> np.ndarray:
-        return num.F(y)
+    def rhs(_t: float, y: np.ndarray, system: NumericSystem) -> np.ndarray:
+        return system.F(y)
 
     records: list[Step] = []
     t0 = 0.0

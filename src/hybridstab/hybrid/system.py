@@ -73,6 +73,14 @@ class Breaks:
         object.__setattr__(self, "weights", w)
         object.__setattr__(self, "values", v)
 
+    def stretch(self, phase: float, ahead: bool = True) -> tuple[float, float]:
+        """The break values (lo, hi) around ``phase`` = w·x, ±inf past the first and last;
+        at a break (to rounding), the stretch the phase moves into (``ahead``: increasing)."""
+        values = self.values
+        slack = 1e-9 * (np.diff(values).min() if len(values) > 1 else 1.0)
+        k = int(np.searchsorted(values, phase + slack if ahead else phase - slack))
+        return (values[k - 1] if k > 0 else -np.inf, values[k] if k < len(values) else np.inf)
+
 
 @dataclass(frozen=True, eq=False)
 class HybridSystem:
