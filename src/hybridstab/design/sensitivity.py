@@ -140,11 +140,14 @@ class OrbitLinearization:
         self._kept.clear()
 
     # -- the forward and backward passes ---------------------------------------------------
-    def _jacobians(self, loop, x: np.ndarray, gain: ObserverGain | None):
-        """(F, J11, J22, Jp) at x on the orbit (J22 and Jp None without a gain); Jp is
-        the plant's ∂(f + g u*)/∂x at the fixed input, so Jp − J11 = −g ∂Γ/∂x is how an
-        estimation error e (x̂ = x − e) drives the plant."""
-        F, J11, u, _ = loop.feedback_jacobian(x)
+    def _jacobians(self, loop, x: np.ndarray, gain: ObserverGain | None, closed: bool = True):
+        """(F, J11, J22, Jp) at x on the orbit (J22 and Jp None without a gain, J11 None
+        unless ``closed``); Jp is the plant's ∂(f + g u*)/∂x at the fixed input, so
+        Jp − J11 = −g ∂Γ/∂x is how an estimation error e (x̂ = x − e) drives the plant."""
+        if closed:
+            F, J11, u, _ = loop.feedback_jacobian(x)
+        else:
+            (F, u), J11 = loop.feedback(x), None
         if gain is None:
             return F, J11, None, None
         _, Jp, _ = loop.plant(x, u, jacobian=True)
@@ -170,7 +173,7 @@ class OrbitLinearization:
         ]  # fmt: skip
 
         def rhs(_t: float, y: np.ndarray, k: int) -> np.ndarray:
-            F, J11, J22, Jp = self._jacobians(loops[k], y[:n], gain)
+            F, J11, J22, Jp = self._jacobians(loops[k], y[:n], gain, blocks != ["22"])
             out = [F]
             Phi = {
                 b: y[n + k * n * n : n + (k + 1) * n * n].reshape(n, n)
@@ -219,7 +222,9 @@ class OrbitLinearization:
 
         def rhs(t: float, y: np.ndarray, k: int) -> np.ndarray:
             x = fwd(t, k)[:n]
-            _, J11, J22, Jp = self._jacobians(fwd.loops[k], x, None if block == "11" else gain)
+            _, J11, J22, Jp = self._jacobians(
+                fwd.loops[k], x, None if block == "11" else gain, block != "22"
+            )
             if block == "12":
                 P11, P12, P22 = (y[i * n * n : (i + 1) * n * n].reshape(n, n) for i in range(3))
                 return -np.concatenate(
@@ -255,7 +260,9 @@ class OrbitLinearization:
         base, weights = leggauss(GL_NODES)
         for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
             x = fwd(a, k)[: self.n]
-            _, J11, J22, _ = self._jacobians(fwd.loops[k], x, None if block == "11" else gain)
+            _, J11, J22, _ = self._jacobians(
+                fwd.loops[k], x, None if block == "11" else gain, block != "22"
+            )
             J = {"11": [J11], "22": [J22], "12": [J11, J22]}[block]
             rate = max(float(np.abs(np.linalg.eigvals(j)).max()) for j in J)
             sub = max(1, int(np.ceil((b - a) * rate / STIFF_SPAN)))

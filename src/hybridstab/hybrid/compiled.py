@@ -58,15 +58,23 @@ class NativeFunction:
         # (cols, rows) in C order is (rows, cols) in column-major order, as CasADi wants.
         self._in = [np.zeros((c, r)) for r, c in self._in_shapes]
         self._out = [np.zeros((c, r)) for r, c in self._out_shapes]
+        # Views a call writes through / copies out of: flat and (rows, cols) inputs, 1-D
+        # column-vector outputs and (rows, cols) matrices.
+        self._in_flat = [b.reshape(-1) for b in self._in]
+        self._in_matrix = [b.T for b in self._in]
+        self._out_views = [
+            b[0] if c == 1 else b.T for b, (_, c) in zip(self._out, self._out_shapes, strict=True)
+        ]
         self._arg = (ctypes.c_void_p * n_arg)(*[b.ctypes.data for b in self._in])
         self._res = (ctypes.c_void_p * n_res)(*[b.ctypes.data for b in self._out])
         self._iw = np.zeros(n_iw, dtype=np.int64)
         self._w = np.zeros(n_w)
+        self._fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
         self._call = (
-            self._arg,
-            self._res,
-            self._iw.ctypes.data_as(ctypes.c_void_p),
-            self._w.ctypes.data_as(ctypes.c_void_p),
+            ctypes.addressof(self._arg),
+            ctypes.addressof(self._res),
+            self._iw.ctypes.data,
+            self._w.ctypes.data,
             0,
         )
 
@@ -74,22 +82,20 @@ class NativeFunction:
         """Evaluate; column-vector outputs come back 1-D, matrices as (rows, cols)."""
         if len(inputs) != len(self._in):
             raise ValueError(f"{self.name}: expected {len(self._in)} inputs, got {len(inputs)}")
-        for i, (value, buf) in enumerate(zip(inputs, self._in, strict=True)):
-            a = np.asarray(value, dtype=float)
-            if a.size != buf.size:
+        for i, value in enumerate(inputs):
+            matrix = self._in_matrix[i]
+            if getattr(value, "shape", None) == matrix.shape:
+                matrix[...] = value
+                continue
+            flat = np.ravel(value)
+            if flat.size != matrix.size:
                 raise ValueError(
-                    f"{self.name}: input {i} must have {buf.size} elements, got {a.size}"
+                    f"{self.name}: input {i} must have {matrix.size} elements, got {flat.size}"
                 )
-            if a.ndim == 2 and a.shape == buf.shape[::-1]:
-                buf[...] = a.T
-            else:
-                buf.reshape(-1)[:] = a.reshape(-1)
+            self._in_flat[i][:] = flat
         if self._fn(*self._call) != 0:
             raise FloatingPointError(f"compiled function {self.name} reported an error")
-        return tuple(
-            b[0].copy() if c == 1 else b.T.copy()
-            for b, (_, c) in zip(self._out, self._out_shapes, strict=True)
-        )
+        return tuple(v.copy() for v in self._out_views)
 
 
 class VMFunction:

@@ -22,6 +22,7 @@ with LAPACK and gets the exact Jacobians by implicit differentiation:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import casadi as ca
@@ -143,7 +144,7 @@ class Mechanics:
             if got != expected:
                 raise HybridSystemError(f"mechanics.{name}: expected shapes {expected}, got {got}")
 
-    @property
+    @cached_property
     def nq(self) -> int:
         return int(self.tau.size_in(0)[0])
 

@@ -15,10 +15,32 @@ import re
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
+from scipy.linalg.lapack import dgesv, dgetrf, dgetrs
 
 from .compiled import compile_functions
 from .system import HybridSystem
+
+
+def _lu(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """LU factors of a small square matrix (LAPACK dgetrf). SciPy's ``lu_factor`` and
+    ``lu_solve`` and NumPy's ``solve`` spend 10–20 µs on checks per call, against ~5 µs
+    here, and the integrators' right-hand sides make several per evaluation."""
+    lu, piv, info = dgetrf(A)
+    if info > 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return lu, piv
+
+
+def _lu_solve(factors: tuple[np.ndarray, np.ndarray], b: np.ndarray) -> np.ndarray:
+    return dgetrs(*factors, b)[0]
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    _, _, x, info = dgesv(A, b)
+    if info > 0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x
+
 
 #: Compiled functions by the identity of the symbolic pieces they came from.
 _COMPILED: dict[tuple[int, ...], tuple[tuple, dict]] = {}
@@ -117,13 +139,13 @@ class NumericSystem:
         jet = vc.reference.jet(float(vc.c @ x[:nq]))
         A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
         if not jacobian:
-            return np.linalg.solve(A, b)
-        lu = scipy.linalg.lu_factor(A, check_finite=False)
-        w = scipy.linalg.lu_solve(lu, b, check_finite=False)
+            return _solve(A, b)
+        lu = _lu(A)
+        w = _lu_solve(lu, b)
         dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
         # ∂(b − A w)/∂x at fixed w: −∂(τ − B u)/∂x on top, −H ∂ν/∂x below.
         R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
-        return w, scipy.linalg.lu_solve(lu, R_x, check_finite=False), lu, jet, nu_x
+        return w, _lu_solve(lu, R_x), lu, jet, nu_x
 
     def _mechanical_flow(self, x: np.ndarray, jacobian: bool):
         nq = self.mech.nq
@@ -134,23 +156,31 @@ class NumericSystem:
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
             if not jacobian:
-                return np.concatenate((x[nq:], np.linalg.solve(A, b)[:nq]))
-            lu = scipy.linalg.lu_factor(A, check_finite=False)
-            w = scipy.linalg.lu_solve(lu, b, check_finite=False)
+                return np.concatenate((x[nq:], _solve(A, b)[:nq]))
+            lu = _lu(A)
+            w = _lu_solve(lu, b)
             J = np.zeros((self.n, self.n))
             J[:nq, nq:] = np.eye(nq)
-            dw = scipy.linalg.lu_solve(lu, self._fn["hs_vc_x"](x, w)[0], check_finite=False)
+            dw = _lu_solve(lu, self._fn["hs_vc_x"](x, w)[0])
             J[nq:] = dw[:nq]
             return np.concatenate((x[nq:], w[:nq])), J
         M, h, Bu = self._fn["hs_flow"](x)
         if not jacobian:
-            return np.concatenate((x[nq:], np.linalg.solve(M, Bu - h)))
-        lu = scipy.linalg.lu_factor(M, check_finite=False)
-        qdd = scipy.linalg.lu_solve(lu, Bu - h, check_finite=False)
+            return np.concatenate((x[nq:], _solve(M, Bu - h)))
+        lu = _lu(M)
+        qdd = _lu_solve(lu, Bu - h)
         J = np.zeros((self.n, self.n))
         J[:nq, nq:] = np.eye(nq)
-        J[nq:] = -scipy.linalg.lu_solve(lu, self._fn["hs_flow_x"](x, qdd)[0], check_finite=False)
+        J[nq:] = -_lu_solve(lu, self._fn["hs_flow_x"](x, qdd)[0])
         return np.concatenate((x[nq:], qdd)), J
+
+    def feedback(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(F, u) of a phase-constrained loop: the vector field and the input u = Γ(x)."""
+        if self.mech is None or self.mech.constraints is None:
+            raise ValueError(f"feedback: {self.system.name} has no phase constraints")
+        nq = self.mech.nq
+        w = self._constrained_flow(x, False)
+        return np.concatenate((x[nq:], w[:nq])), w[nq:]
 
     def feedback_jacobian(self, x: np.ndarray):
         """(F, ∂F/∂x, u, ∂u/∂x) of a phase-constrained loop: the vector field, the input
@@ -178,7 +208,7 @@ class NumericSystem:
         vc = self.mech.constraints
         nq, m = self.mech.nq, vc.H.shape[0]
         _, w_x, lu, jet, nu_x = self._constrained_flow(x, True)
-        G = scipy.linalg.lu_solve(lu, np.eye(nq + m)[:, nq:], check_finite=False)[:nq]
+        G = _lu_solve(lu, np.eye(nq + m)[:, nq:])[:nq]
         N = np.eye(nq) - np.outer(jet[1], vc.c)
         return G, nu_x + N @ w_x[:nq]
 
@@ -188,14 +218,14 @@ class NumericSystem:
         nq = self.mech.nq
         M, bias, B = self._fn["hs_dyn"](x)
         if not jacobian:
-            return np.concatenate((x[nq:], np.linalg.solve(M, B @ u - bias)))
-        lu = scipy.linalg.lu_factor(M, check_finite=False)
-        qdd = scipy.linalg.lu_solve(lu, B @ u - bias, check_finite=False)
+            return np.concatenate((x[nq:], _solve(M, B @ u - bias)))
+        lu = _lu(M)
+        qdd = _lu_solve(lu, B @ u - bias)
         J = np.zeros((self.n, self.n))
         J[:nq, nq:] = np.eye(nq)
-        J[nq:] = -scipy.linalg.lu_solve(lu, self._fn["hs_dyn_x"](x, qdd, u)[0], check_finite=False)
+        J[nq:] = -_lu_solve(lu, self._fn["hs_dyn_x"](x, qdd, u)[0])
         g = np.zeros((self.n, B.shape[1]))
-        g[nq:] = scipy.linalg.lu_solve(lu, B, check_finite=False)
+        g[nq:] = _lu_solve(lu, B)
         return np.concatenate((x[nq:], qdd)), J, g
 
     def control(self, x: np.ndarray) -> np.ndarray:
@@ -206,7 +236,7 @@ class NumericSystem:
             return self._constrained_flow(x, False)[self.mech.nq :]
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
-            return np.linalg.solve(A, b)[self.mech.nq :]
+            return _solve(A, b)[self.mech.nq :]
         if self.mech.feedback is None:
             return np.zeros(self.mech.B.size_out(0)[1])
         return np.array(self.mech.feedback(x)).ravel()
@@ -227,7 +257,7 @@ class NumericSystem:
     def _impact_solution(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nq = self.mech.nq
         K, r = self._fn["hs_K"](x[:nq], x[nq:])
-        return K, np.linalg.solve(K, r)
+        return K, _solve(K, r)
 
     def Delta(self, x: np.ndarray) -> np.ndarray:
         if self.mech is None:
@@ -241,7 +271,7 @@ class NumericSystem:
             return self._fn["hs_D"](x)[0]
         nq = self.mech.nq
         K, z = self._impact_solution(x)
-        dz = np.linalg.solve(K, self._fn["hs_K_x"](x[:nq], x[nq:], z)[0])
+        dz = _solve(K, self._fn["hs_K_x"](x[:nq], x[nq:], z)[0])
         D = self.mech.Ez @ dz
         D[:, :nq] += self.mech.Eq
         return D

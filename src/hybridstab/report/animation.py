@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from ..gait.files import atomic_write  # noqa: E402
 from ..models.robot import Robot  # noqa: E402
@@ -86,7 +86,21 @@ def walk_gif(
         label.set_text(f"t = {times[j]:.2f} s")
         return [*lines, label]
 
-    anim = FuncAnimation(fig, draw, frames=len(times), blit=False)
-    atomic_write(out, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80))
+    # Each frame is rendered once (matplotlib's PillowWriter renders it twice: its draw and
+    # a savefig), then the frames are quantized and written by Pillow.
+    fig.set_dpi(80)
+    frames = []
+    for j in range(len(times)):
+        draw(j)
+        fig.canvas.draw()
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
     plt.close(fig)
+    atomic_write(
+        out,
+        lambda tmp: frames[0].save(
+            tmp, format="GIF", save_all=True, append_images=frames[1:],
+            duration=round(1000 / fps), loop=0,
+        ),
+    )  # fmt: skip
     return len(times)
