@@ -17,6 +17,8 @@ the humanoid); :meth:`NominalOrbit.invariance_error` measures what is left.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -65,6 +67,22 @@ def unvec(xi: np.ndarray, m: int) -> np.ndarray:
     return xi.reshape(m, -1, order="F")
 
 
+#: Nominal orbits kept by :meth:`NominalOrbit.from_gait` (the latest ones).
+NOMINALS_KEPT = 4
+_NOMINAL: dict[str, NominalOrbit] = {}
+
+
+def _content_key(gait: Gait, sensors: str | None) -> str:
+    """A digest of everything a nominal orbit is computed from."""
+    head = json.dumps([gait.meta, sensors, repr(gait.robot.desc)], sort_keys=True, default=str)
+    digest = hashlib.sha256(head.encode())
+    for name in sorted(gait.arrays):
+        a = np.ascontiguousarray(gait.arrays[name])
+        digest.update(f"{name}{a.dtype}{a.shape}".encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest()
+
+
 @dataclass(frozen=True, eq=False)
 class NominalOrbit:
     """A gait's exact orbit 𝒪 and q_d(θ) along it: what every controller of the family, and
@@ -81,11 +99,21 @@ class NominalOrbit:
 
     @classmethod
     def from_gait(cls, gait: Gait, sensors: str | None = None) -> NominalOrbit:
-        """The exact orbit of a saved gait (re-converged by Newton shooting from its x*)."""
+        """The exact orbit of a saved gait (re-converged by Newton shooting from its x*).
+
+        Kept per gait content and sensors for the process: the stages of one run each load
+        the gait and would re-converge the same orbit (2.5 s on the humanoid)."""
+        key = _content_key(gait, sensors)
+        if key in _NOMINAL:
+            return _NOMINAL[key]
         ctrl = gait.controller
         orbit = find_periodic_orbit(ctrl.system, gait.x_star, tol=1e-10)
         reference = orbit_reference(ExactOrbit(ctrl, orbit, None, None, None))
-        return cls(gait.robot, gait, orbit, reference, ctrl.c, ctrl.k0, ctrl.k1, sensors)
+        nominal = cls(gait.robot, gait, orbit, reference, ctrl.c, ctrl.k0, ctrl.k1, sensors)
+        while len(_NOMINAL) >= NOMINALS_KEPT:
+            del _NOMINAL[next(iter(_NOMINAL))]
+        _NOMINAL[key] = nominal
+        return nominal
 
     @property
     def x_star(self) -> np.ndarray:

@@ -136,13 +136,13 @@ def walk(
             )
             break
         X = record.x
-        normal, friction, torque = [], [], []
-        for yk in X:
-            qdd = aug.F(yk)[nq:n]
-            grf = np.array(inverse(yk[:nq], yk[nq:n], qdd)[1]).ravel()
-            normal.append(grf[iz] / weight)
-            friction.append(np.linalg.norm(grf[tangential]) / max(grf[iz], 1e-12))
-            torque.append(aug.control(yk))
+        # The input Γ(x̂) and the plant's q̈ at the solver's points, then the stance
+        # foot's reaction at all of them in one call of the mapped inverse dynamics.
+        torque = np.array([loop.feedback(yk[n:])[1] for yk in X])
+        qdd = np.array([loop.plant(yk[:n], uk)[nq:] for yk, uk in zip(X, torque, strict=True)])
+        grf = np.array(inverse.map(len(X))(X[:, :nq].T, X[:, nq:n].T, qdd.T)[1])
+        normal = grf[iz] / weight
+        friction = np.linalg.norm(grf[tangential], axis=0) / np.maximum(grf[iz], 1e-12)
         result.min_normal_force.append(float(min(normal)))
         result.max_friction_ratio.append(float(max(friction)))
         result.peak_torque.append(float(np.abs(torque).max()))

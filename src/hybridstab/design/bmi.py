@@ -114,8 +114,10 @@ class DesignState:
         )
 
 
-#: SDP solves per step, alternating W and Δc on the Taylor model.
-INNER_ITERATIONS = 6
+#: SDP solves per step, alternating W and Δc on the Taylor model. On the humanoid's
+#: observer design (ω = 20) 6, 3 and 2 gave the same first six iterates; 6 and 3 reached
+#: ρ(A22) 0.00176 and 0.00198 in 8 iterations (70 s and 52 s), 2 reached 0.00455 in 7.
+INNER_ITERATIONS = 3
 #: Smaller steps tried within one iteration when the true ρ does not fall.
 BACKTRACKS = 3
 
@@ -441,7 +443,8 @@ def bmi_design(
     return state
 
 
-#: The fraction of ``rho_max`` the Taylor model of A must stay below in :func:`kick_step`.
+#: The smallest fraction of ``rho_max`` the Taylor model of A is held below in
+#: :func:`kick_design` (before any trial has measured the model's error, and at most).
 KICK_MARGIN = 0.5
 
 
@@ -462,7 +465,8 @@ class KickIteration:
     solver_status: str
     seconds: dict = field(default_factory=dict)
     note: str = ""
-    trials: list = field(default_factory=list)  # [radius, predicted κ, true κ, true ρ]
+    # [radius, predicted κ, true κ, true ρ, the Taylor model's ρ]
+    trials: list = field(default_factory=list)
 
 
 def kick_step(
@@ -471,32 +475,53 @@ def kick_step(
     k: np.ndarray,
     dk: np.ndarray,
     radius: float,
-    rho_max: float,
+    bound: float,
     solver: str = "CLARABEL",
 ) -> tuple[np.ndarray, str, float]:
     """min ‖k + Σ Δc_j dk_j‖ over ‖Δc‖ ≤ ``radius`` while the Taylor model of A keeps
-    ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β = b (seed eq.
-    27 with the decay rate fixed): Δc, status, seconds. b = max(``KICK_MARGIN`` ·
-    ``rho_max``, 1.02 ρ(A)): the eigenvalues of a near-nilpotent A22 move much faster
-    than its Taylor model says (on the humanoid, steps the model kept at 0.0053 gave true
-    ρ up to 0.0136), so the model is held below the bound the true ρ must meet."""
-    bound = max(KICK_MARGIN * rho_max, 1.02 * spectral_radius(A))
-    R = lyapunov_factor(A, bound)
+    ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β = max(b,
+    1.02 ρ(A)) (seed eq. 27 with the decay rate fixed): Δc, status, seconds.
+
+    b = ``bound``; where ρ(A) is above it the step must also pull the model back below b,
+    and only where that is infeasible within the radius is b = 1.02 ρ(A) (the least
+    bound the unchanged A meets)."""
+    floor = 1.02 * spectral_radius(A)
+    R = lyapunov_factor(A, max(bound, floor))
     n, r = len(A), len(dA)
     Rinv = np.linalg.inv(R)
     M0 = Rinv @ A @ R
     Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, n * n)
-    dc = cp.Variable(r)
-    M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
-    lmi = cp.bmat([[bound * np.eye(n), M], [M.T, bound * np.eye(n)]])
-    problem = cp.Problem(
-        cp.Minimize(cp.norm(k + dk.T @ dc)),
-        [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
-    )
-    status, seconds = _solve(problem, solver)
-    if dc.value is None or status not in ("optimal", "optimal_inaccurate"):
-        return np.zeros(r), status, seconds
-    return np.asarray(dc.value).ravel(), status, seconds
+    seconds = 0.0
+    for b in [bound] + ([floor] if floor > bound else []):
+        dc = cp.Variable(r)
+        M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
+        lmi = cp.bmat([[b * np.eye(n), M], [M.T, b * np.eye(n)]])
+        problem = cp.Problem(
+            cp.Minimize(cp.norm(k + dk.T @ dc)),
+            [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
+        )
+        status, sec = _solve(problem, solver)
+        seconds += sec
+        if dc.value is not None and status in ("optimal", "optimal_inaccurate"):
+            return np.asarray(dc.value).ravel(), status, seconds
+    return np.zeros(r), status, seconds
+
+
+def model_bound(rho_max: float, trials: list[list[float]]) -> float:
+    """The bound on the Taylor model's ρ in :func:`kick_step`: ``rho_max`` divided by the
+    largest ratio of true to modelled ρ the trials so far have met (at least 1.02, at
+    most 1/``KICK_MARGIN``, which is also the ratio assumed before the first trial).
+
+    The eigenvalues of a near-nilpotent A22 move much faster than its Taylor model says:
+    on the humanoid, steps the model kept at 0.0053 gave true ρ up to 0.0136. A bound
+    that follows 1.02 ρ(A) instead lets accepted steps ratchet ρ up to ``rho_max``, where
+    every longer step fails: there that refinement crept from κ 2.257 to 1.314 in 13
+    iterations with ρ(A22) at 0.0052–0.0053 (0.636 after 16), against 0.1515 in 8 with
+    the model held below rho_max / 2 (measured ratios above 2). Where the model is exact
+    (an affine family) the ratio is 1 and the bound is nearly rho_max."""
+    ratios = [t[3] / t[4] for t in trials if len(t) > 4 and np.isfinite(t[3]) and t[4] > 0]
+    safety = max(ratios) if ratios else 1 / KICK_MARGIN
+    return rho_max / min(max(safety, 1.02), 1 / KICK_MARGIN)
 
 
 def kick_design(
@@ -559,10 +584,12 @@ def kick_design(
         for attempt in range(BACKTRACKS + 1):
             if attempt:
                 radius = 0.5 * min(radius, size)
-            dc, status, sdp = kick_step(A, dA_red, k, dk_red, radius, rho_max)
+            seen = [t for it in state.iterations for t in it.trials] + trials
+            dc, status, sdp = kick_step(A, dA_red, k, dk_red, radius, model_bound(rho_max, seen))
             seconds["sdp"] += sdp
             size = float(np.linalg.norm(dc))
             predicted = float(np.linalg.norm(k + dk_red.T @ dc))
+            modelled = spectral_radius(A + np.einsum("r,rab->ab", dc, dA_red))
             trial = state.p + S * (B @ dc)
             kick_trial = rho_trial = np.inf
             t0 = time.perf_counter()
@@ -576,7 +603,7 @@ def kick_design(
                 f"ρ(A22) {rho_trial:.3g} > {rho_max:g}" if rho_trial > rho_max
                 else f"κ did not fall ({kick_trial:.4g})"
             )  # fmt: skip
-            trials.append([radius, predicted, kick_trial, rho_trial])
+            trials.append([radius, predicted, kick_trial, rho_trial, modelled])
             if accepted or size == 0 or radius / 2 < min_radius:
                 break
         if accepted:

@@ -43,7 +43,7 @@ from numpy.polynomial.legendre import leggauss
 from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
-from ..control.constraints import NominalOrbit, selector, unvec, vec
+from ..control.constraints import ControlError, NominalOrbit, selector, unvec, vec
 from ..control.observer import ObserverGain
 from ..hybrid import numeric
 from ..hybrid.poincare import tangent_lift
@@ -105,7 +105,7 @@ class OrbitLinearization:
         robot = nominal.robot
         self.nq, self.n, self.m = robot.nq, robot.n, robot.m
         self.H0 = selector(robot)
-        base = numeric(nominal.closed_loop(self.H0))
+        base = self._base = numeric(nominal.closed_loop(self.H0))
         self.nu = base.system.nu
         x_star = nominal.x_star
         self.lift = tangent_lift(base, x_star)
@@ -131,8 +131,14 @@ class OrbitLinearization:
         return np.array([0.0, *(sol.when(nom.c, value) for value in inner), nom.period])
 
     def _loops(self, H: np.ndarray | None) -> list:
-        """The closed loop at H (H0 if None), one copy per piece with its stretch of q_d."""
-        loop = numeric(self.nominal.closed_loop(self.H0 if H is None else H))
+        """The closed loop at H (H0 if None), one copy per piece with its stretch of q_d
+        (numeric copies of the H0 loop: building a loop symbolically costs ~0.3 s)."""
+        loop = self._base
+        if H is not None:
+            H = np.array(H, dtype=float)  # a copy: kept passes must not change with the caller's
+            if H.shape != self.H0.shape:
+                raise ControlError(f"H: expected shape {self.H0.shape} (m × nq), got {H.shape}")
+            loop = loop.with_constraints(H=H)
         return [loop.stretch(lo, hi) for lo, hi in self.stretches]
 
     def forget(self) -> None:

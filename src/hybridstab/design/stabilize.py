@@ -149,8 +149,8 @@ def design_observer_transient(
     E = kick_directions(lin)
 
     def evaluate(p):
-        # The observer's own pass (~1 s on the humanoid) screens ρ(A22) before the kick's
-        # (~11 s): most rejected trials fail on ρ.
+        # The observer's own pass (0.5 s on the humanoid) screens ρ(A22) before the kick's
+        # (1.0 s): most rejected trials fail on ρ.
         gain = observer_gain(p, n)
         A22 = lin.observer(gain, sensitivities=False).A22
         if spectral_radius(A22) > rho_max:

@@ -108,14 +108,21 @@ class NumericSystem:
     def stretch(self, lo: float, hi: float) -> NumericSystem:
         """This loop on lo ≤ θ ≤ hi (two kinks of q_d, or ±inf), with q_d's pieces there
         extended smoothly beyond: integrating up to a kink, no stage on its far side sees
-        the Jacobian jump. The compiled functions are shared."""
+        the Jacobian jump."""
         if not self.can_stretch:
             raise ValueError(f"stretch: {self.system.name} has no piecewise phase constraints")
-        vc = self.mech.constraints
+        return self.with_constraints(reference=self.mech.constraints.reference.between(lo, hi))
+
+    def with_constraints(self, **changes) -> NumericSystem:
+        """This phase-constrained loop with some of its constraints' numbers changed (``H``,
+        ``reference``, …), sharing the compiled functions: the numeric layer assembles the
+        feedback from them, so nothing is rebuilt (``system`` keeps the original loop's
+        symbolic f, which the numeric methods of a mechanical system do not use)."""
+        vc = None if self.mech is None else self.mech.constraints
+        if vc is None:
+            raise ValueError(f"with_constraints: {self.system.name} has no phase constraints")
         other = copy.copy(self)
-        other.mech = dataclasses.replace(
-            self.mech, constraints=dataclasses.replace(vc, reference=vc.reference.between(lo, hi))
-        )
+        other.mech = dataclasses.replace(self.mech, constraints=dataclasses.replace(vc, **changes))
         return other
 
     @property
