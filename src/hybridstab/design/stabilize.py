@@ -48,7 +48,8 @@ def design_controller(
     The first trust region ``radius`` (in ξ, whose entries are O(1)) matters: on the
     humanoid's reference gait the spectral steps reached ρ(A11) 0.594 in 5 iterations
     from 0.6, but needed 9 iterations to 0.760 from 0.3, and from 1.0 were still at 1.008
-    after 5 (their long first steps left the region where the Taylor model holds)."""
+    after 5 (their long first steps left the region where the Taylor model holds); since
+    the passes integrate stretch by stretch of q_d they reach 0.368 in 6 from 0.6."""
     nominal: NominalOrbit = lin.nominal
     m = nominal.m
 
