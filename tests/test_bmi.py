@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from hybridstab.design.bmi import (
+    DesignState,
     bmi_design,
     certificate,
     kick_design,
@@ -125,6 +126,17 @@ def test_kick_design_shrinks_the_kick_and_keeps_rho_bounded():
         if it.accepted:  # exact Taylor model: the true kick is the predicted one
             assert it.kick_trial == pytest.approx(it.kick_predicted, rel=1e-5, abs=1e-8)
     assert spectral_radius(A) <= 0.5
+    # Resumed from its JSON after two iterations it retraces the same iterates.
+    options = dict(rho_max=0.5, target=0.05 * np.linalg.norm(k0), radius=0.2)
+    sensitivity = lambda p: (*evaluate(p)[:1], Ak, evaluate(p)[1], G)  # noqa: E731
+    head = kick_design(evaluate, sensitivity, np.zeros(12), np.ones_like, max_iter=2, **options)
+    saved = DesignState.from_json(json.loads(json.dumps(head.to_json())))
+    saved.finished = ""
+    resumed = kick_design(
+        evaluate, sensitivity, np.zeros(12), np.ones_like, max_iter=30, resume=saved, **options
+    )
+    assert resumed.rho == pytest.approx(state.rho, rel=1e-9)
+    assert len(resumed.iterations) == len(state.iterations)
     with pytest.raises(ValueError, match="stabilize first"):
         kick_design(
             evaluate, None, np.zeros(12), lambda p: np.ones_like(p), rho_max=0.1, target=0.1

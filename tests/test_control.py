@@ -16,6 +16,7 @@ from hybridstab.control import (
     unvec,
     vec,
 )
+from hybridstab.control.constraints import _content_key
 from hybridstab.gait.files import reference_gait
 from hybridstab.hybrid import numeric
 
@@ -23,6 +24,17 @@ from hybridstab.hybrid import numeric
 @pytest.fixture(scope="module")
 def nominal():
     return NominalOrbit.from_gait(reference_gait("rabbit"))
+
+
+def test_nominal_orbits_are_kept_by_content(nominal):
+    """A second load of the same gait gets the same nominal orbit; other content, not."""
+    import dataclasses
+
+    gait = reference_gait("rabbit")
+    assert NominalOrbit.from_gait(gait) is nominal
+    moved = dict(gait.arrays, x_star=gait.arrays["x_star"] * (1 + 1e-15))
+    assert _content_key(dataclasses.replace(gait, arrays=moved), None) != _content_key(gait, None)
+    assert _content_key(gait, "imu") != _content_key(gait, None)
 
 
 def perturbed_H(nominal, seed=0, size=0.2):

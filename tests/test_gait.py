@@ -155,7 +155,8 @@ def test_touchdown_margins_default_per_robot():
 
 def test_orbit_reference_is_accurate_between_samples(rabbit_step):
     """q_d(θ) and its θ-derivatives match a re-integration of the exact orbit by the
-    simulator (stepping onto the kinks, the other code path), at its solver's steps."""
+    simulator, at its solver's steps (its own cuts at the kinks, not the dense orbit's
+    solve_ivp events)."""
     from hybridstab.gait import orbit_reference
     from hybridstab.hybrid import numeric, simulate
 

@@ -138,3 +138,59 @@ def test_breaks_are_stepped_onto_not_across():
         dataclasses.replace(smooth, breaks=Breaks(np.ones(3), knots))
     with pytest.raises(HybridSystemError, match="strictly increasing"):
         Breaks(np.ones(2), knots[::-1])
+
+
+class _Ballistic:
+    """θ̈ = −1 from θ = 0, θ̇ = 1 (apex θ = 1/2 at t = 1, guard θ = −1 at t = 1 + √3),
+    stretchable, with breaks near and on the apex: the phase turns back across them."""
+
+    n, max_step_time, can_stretch = 2, 10.0, True
+
+    def __init__(self, values):
+        from hybridstab.hybrid import Breaks
+
+        self.breaks = Breaks(np.array([1.0, 0.0]), np.asarray(values))
+        self.stretches = []
+
+    def stretch(self, lo, hi):
+        self.stretches.append((lo, hi))
+        return self
+
+    def F(self, x):
+        return np.array([x[1], -1.0])
+
+    def s(self, x):
+        return float(x[0] + 1.0)
+
+    def s_sigma(self, x):
+        return self.s(x), -1.0
+
+    def fallen(self, x):
+        return False
+
+
+def test_stretches_survive_a_phase_that_turns_back_on_a_break():
+    """Breaks at the start, below the apex, on it and above it: after a cut on a break just
+    below the apex the next step turns back across it; the simulator must keep or cut each
+    step, never restart in place (it used to loop forever there, or raise from brentq), and
+    reach the guard at the exact time."""
+    from hybridstab.hybrid.simulate import flow_to_guard
+
+    for top in [*np.linspace(0.37, 0.43, 25), 0.5 - 1e-9, 0.5]:
+        num = _Ballistic([-0.5, 0.0, 0.25, top, 0.9])
+        calls = []
+
+        def rhs(_t, y, system, calls=calls, top=top):
+            calls.append(1)
+            if len(calls) > 20_000:
+                raise RuntimeError(f"no progress with a break at {top}")
+            return system.F(y)
+
+        hit = flow_to_guard(num, np.array([0.0, 1.0]), rhs)
+        duration = hit.T
+        assert duration == pytest.approx(1 + np.sqrt(3), abs=1e-10)
+        np.testing.assert_allclose(hit.y_minus, [-1.0, -np.sqrt(3)], atol=1e-10)
+        assert np.all(np.diff(hit.t) > 0)
+        # The breaks crossed once are cuts: θ lands on them to rounding.
+        for value in (-0.5, 0.25):
+            assert np.abs(hit.y[:, 0] - value).min() < 1e-12

@@ -73,14 +73,33 @@ _NOMINAL: dict[str, NominalOrbit] = {}
 
 
 def _content_key(gait: Gait, sensors: str | None) -> str:
-    """A digest of everything a nominal orbit is computed from."""
-    head = json.dumps([gait.meta, sensors, repr(gait.robot.desc)], sort_keys=True, default=str)
-    digest = hashlib.sha256(head.encode())
-    for name in sorted(gait.arrays):
-        a = np.ascontiguousarray(gait.arrays[name])
-        digest.update(f"{name}{a.dtype}{a.shape}".encode())
-        digest.update(a.tobytes())
+    """A digest of everything a nominal orbit is computed from: the gait's metadata and
+    arrays, the sensors and the robot's description, numbers to the bit."""
+    digest = hashlib.sha256(json.dumps([gait.meta, sensors], sort_keys=True).encode())
+    _update(digest, gait.arrays)
+    _update(digest, gait.robot.desc)
     return digest.hexdigest()
+
+
+def _update(digest, value) -> None:
+    """Feed ``value`` (dataclasses, mappings, sequences, arrays, numbers, strings) to it."""
+    if dataclasses.is_dataclass(value):
+        digest.update(type(value).__name__.encode())
+        value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        for key in sorted(value, key=str):
+            digest.update(f"<{key}>".encode())
+            _update(digest, value[key])
+    elif isinstance(value, list | tuple):
+        digest.update(f"[{len(value)}".encode())
+        for item in value:
+            _update(digest, item)
+    elif isinstance(value, np.ndarray | np.generic | float | int):
+        a = np.ascontiguousarray(value)
+        digest.update(f"{a.dtype}{a.shape}".encode())
+        digest.update(a.tobytes())
+    else:
+        digest.update(repr(value).encode())
 
 
 @dataclass(frozen=True, eq=False)

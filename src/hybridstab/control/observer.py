@@ -14,6 +14,7 @@ e = x − x̂, and :func:`to_error` maps between the two.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,7 +133,9 @@ class AugmentedLoop(NumericSystem):
     def stretch(self, lo: float, hi: float) -> AugmentedLoop:
         """This loop with the estimate's feedback on lo ≤ θ(x̂) ≤ hi, extended smoothly
         (see ``NumericSystem.stretch``)."""
-        return AugmentedLoop(self.loop.stretch(lo, hi), self.gain)
+        other = copy.copy(self)
+        other.loop = self.loop.stretch(lo, hi)
+        return other
 
     def F(self, y: np.ndarray) -> np.ndarray:
         n, loop = self.nx, self.loop

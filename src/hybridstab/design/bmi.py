@@ -524,6 +524,11 @@ def model_bound(rho_max: float, trials: list[list[float]]) -> float:
     return rho_max / min(max(safety, 1.02), 1 / KICK_MARGIN)
 
 
+def _trials(it: KickIteration | dict) -> list:
+    """An iteration's trials, whether it was run now or read back from JSON (resume)."""
+    return it["trials"] if isinstance(it, dict) else it.trials
+
+
 def kick_design(
     evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
@@ -584,7 +589,7 @@ def kick_design(
         for attempt in range(BACKTRACKS + 1):
             if attempt:
                 radius = 0.5 * min(radius, size)
-            seen = [t for it in state.iterations for t in it.trials] + trials
+            seen = [t for it in state.iterations for t in _trials(it)] + trials
             dc, status, sdp = kick_step(A, dA_red, k, dk_red, radius, model_bound(rho_max, seen))
             seconds["sdp"] += sdp
             size = float(np.linalg.norm(dc))

@@ -7,8 +7,16 @@ dense output by Brent's method (~1e-13 in time at the default tolerances) and ac
 impact if σ < 0 there (a crossing with σ ≥ 0, e.g. foot scuffing at mid-stance, is
 ignored). Then Δ is applied.
 
+Where f has kinks (``Breaks``: w·x crossing given values), a system that can stretch (a
+phase-constrained loop) is integrated one stretch between two breaks at a time, its
+q_d pieces extended smoothly past the stretch's ends, each step that leaves the stretch
+being cut where w·x reaches the break (Brent's method on the dense output); other systems
+aim their solver steps at the predicted crossings.
+
 Limits: a guard that is touched and left again within one solver step (grazing) is missed;
-solver steps are therefore capped at a tenth of ``system.max_step_time``.
+solver steps are therefore capped at a tenth of ``system.max_step_time``. A break crossed
+and crossed back within one step is missed alike (its stages use the extended piece, which
+errs by O(δθ³) on a C² q_d).
 """
 
 from __future__ import annotations
@@ -36,9 +44,9 @@ ATOL = 1e-12
 class Step:
     """One continuous phase followed by its impact.
 
-    ``t`` holds absolute times of the solver's accepted steps (first = start of the phase,
-    last = impact time) and ``x`` the states there (k×n); ``x_minus`` is the state at the
-    impact and ``x_plus = Δ(x_minus)``.
+    ``t`` holds absolute times of the solver's accepted steps and of the cuts where they
+    reach a break (first = start of the phase, last = impact time) and ``x`` the states
+    there (k×n); ``x_minus`` is the state at the impact and ``x_plus = Δ(x_minus)``.
     """
 
     index: int
@@ -75,8 +83,11 @@ def flow_to_guard(
 ) -> GuardHit:
     """Integrate ``rhs`` from ``y0`` until the state part ``y[:n]`` reaches the guard S.
 
-    ``y`` may carry more than the state (e.g. the variational matrix); only ``y[:n]`` is
-    used for the guard and the fall check. Raises the named ``SimulationError``s.
+    ``rhs(t, y, system)`` gets the system of the current segment: ``num`` itself, or for
+    a system that can stretch (``num.can_stretch``, with breaks) the stretch between two
+    breaks, which it must use in place of ``num``. ``y`` may carry more than the state (e.g.
+    the variational matrix); only ``y[:n]`` is used for the guard and the fall check.
+    Raises the named ``SimulationError``s.
     """
     # Every right-hand side solves tiny (≤ 40×40) systems: BLAS threads only add overhead,
     # and on a busy 2-core machine they made a 9-DOF Jacobian 2.8× slower.
@@ -101,18 +112,24 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
 
     def checked(t: float, y: np.ndarray) -> np.ndarray:
         # SciPy's step-size control loops forever on NaN, so stop at the first one.
-        dy = rhs(t, y, current["system"])
+        try:
+            dy = rhs(t, y, current["system"])
+        except np.linalg.LinAlgError as exc:
+            raise IntegrationError(f"vector field: {exc}", step=step, t=t, x=y[:n]) from None
         if not np.all(np.isfinite(dy)):
             raise IntegrationError("non-finite vector field", step=step, t=t, x=y[:n])
         return dy
 
-    def start(t: float, y: np.ndarray, first_step: float | None = None):
-        """A solver from (t, y): pinned to the stretch ahead of y, or whose last step ends on
-        the next predicted break crossing."""
+    def start(t: float, y: np.ndarray, first_step: float | None = None, ahead=None):
+        """A solver from (t, y): pinned to the stretch y's phase moves into (``ahead``:
+        increasing; by default the flow's direction), or whose last step ends on the next
+        predicted break crossing."""
         bound = t_end
         if pinned:
             w = breaks.weights
-            lo, hi = breaks.stretch(w @ y[:n], ahead=w @ num.F(y[:n]) >= 0)
+            if ahead is None:
+                ahead = w @ num.F(y[:n]) >= 0
+            lo, hi = breaks.stretch(w @ y[:n], ahead=ahead)
             current.update(system=num.stretch(lo, hi), lo=lo, hi=hi)
         elif breaks is not None:
             # No prediction (no break ahead, turning back) or one below the resolution of t:
@@ -156,19 +173,26 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
             )
         if solver.status != "finished":
             h_next = getattr(solver, "h_abs", None)
-        t_new, y_new, dense = solver.t, solver.y, None
+        t_new, y_new, dense, beyond = solver.t, solver.y, None, None
         if pinned:
             phase = breaks.weights @ y_new[:n]
-            edge = current["hi"] if phase > current["hi"] else current["lo"]
             if not current["lo"] <= phase <= current["hi"]:
-                # The step left its stretch: cut it where the phase reaches the break (the
-                # dense output there is still that of the smooth extended flow).
+                edge = current["hi"] if phase > current["hi"] else current["lo"]
+                beyond = bool(phase > edge)  # the next stretch: above the edge or below it
                 dense = solver.dense_output()
-                t_new = brentq(
-                    lambda t, dense=dense, edge=edge: breaks.weights @ dense(t)[:n] - edge,
-                    solver.t_old, solver.t, xtol=1e-15, rtol=1e-15,
-                )  # fmt: skip
-                y_new = dense(t_new)
+
+                def gap(t: float, dense=dense, edge=edge) -> float:
+                    return breaks.weights @ dense(t)[:n] - edge
+
+                start_gap = gap(solver.t_old)
+                if start_gap != 0.0 and (start_gap < 0.0) == beyond:
+                    # The step left its stretch: cut it where the phase reaches the break
+                    # (the dense output there is still that of the smooth extended flow).
+                    t_new = brentq(gap, solver.t_old, solver.t, xtol=1e-15, rtol=1e-15)
+                    y_new = dense(t_new)
+                # Otherwise the step began on the break (to rounding) and turned back across
+                # it at once: it is kept whole (q_d is C² there, so the few stages past the
+                # break on the extended piece err by O(δθ³)) and goes on beyond it.
         s_new = num.s(y_new[:n])
         if s_old > 0.0 >= s_new:
             dense = dense or solver.dense_output()
@@ -187,13 +211,8 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
         ts.append(t_new)
         ys.append(y_new.copy())
         s_old = s_new
-        if t_new != solver.t:
-            if t_new >= t_end:
-                raise NoImpactError(
-                    f"no impact within max_step_time = {t_max:g}", step=step, t=t_new,
-                    x=y_new[:n],
-                )  # fmt: skip
-            solver = start(t_new, y_new.copy(), h_next)
+        if beyond is not None:
+            solver = start(t_new, y_new.copy(), h_next, ahead=beyond)
 
 
 def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray) -> float:
