@@ -178,8 +178,10 @@ class OrbitLinearization:
             if on
         ]  # fmt: skip
 
-        def rhs(_t: float, y: np.ndarray, k: int) -> np.ndarray:
-            F, J11, J22, Jp = self._jacobians(loops[k], y[:n], gain, blocks != ["22"])
+        closed = blocks != ["22"]  # J11 is needed
+
+        def rhs(_t: float, y: np.ndarray, piece: int) -> np.ndarray:
+            F, J11, J22, Jp = self._jacobians(loops[piece], y[:n], gain, closed)
             out = [F]
             Phi = {
                 b: y[n + k * n * n : n + (k + 1) * n * n].reshape(n, n)
