@@ -76,12 +76,15 @@ def test_reproduce_writes_every_stage_and_the_summary(run):
 
 
 def test_reproduce_reuses_unchanged_stages_and_reruns_what_changed(run, capsys):
-    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    def stamps() -> dict[str, int]:  # the lock file records each command's PID
+        return {p.name: p.stat().st_mtime_ns for p in run.iterdir() if p.name != ".lock"}
+
+    before = stamps()
     args = ["reproduce", "--out", str(run), "--model", "rabbit", "--quick"]
     assert main([*args, "--omega", "20", "--transient"]) == 0
     err = capsys.readouterr().err
-    assert err.count("reused (inputs unchanged)") == 5
-    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
+    assert err.count("reused (inputs and outputs unchanged)") == 5
+    assert stamps() == before
     other = run.parent / "changed"
     shutil.copytree(run, other)
     assert main(["reproduce", "--out", str(other), "--model", "rabbit", "--quick",
@@ -135,9 +138,10 @@ def test_reproduce_bad_input_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "no reference gait for 'compass-gait'" in err and "\n" not in err
     assert main(["reproduce", "--out", str(tmp_path / "y"), "--steps", "0"]) == 2
-    assert "--steps: expected a positive number, got 0" in capsys.readouterr().err
+    assert "'--steps': 0 is not in the range 1<=x<=100000" in capsys.readouterr().err
     assert main(["reproduce", "--out", str(tmp_path / "z"), "--omega", "-1"]) == 2
-    assert "--omega: expected a positive number" in capsys.readouterr().err
+    assert "'--omega': -1.0 is not in the range 0<x<=1000" in capsys.readouterr().err
+    assert not (tmp_path / "z").exists()  # refused before anything was made
     (tmp_path / "design.json").write_text("{not json")
     with pytest.raises(ResultsError, match="design.json: not valid JSON"):
         load_stage(tmp_path, "design")

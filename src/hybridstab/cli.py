@@ -18,23 +18,59 @@ parameter, malformed value), 1 when a computation fails (no periodic orbit found
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
+import math
+import signal
 import sys
-import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import click
 import numpy as np
 
 from . import __version__, models
+from .control.constraints import ControlError
+from .design.runs import DesignPlan
 from .gait.collocation import GaitSpec
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
+from .models.base import ModelError
+from .storage import FileFormatError, FolderError, FolderLock, write_text
+
+#: Largest magnitude accepted for a model parameter: beyond it the dynamics only overflow.
+MAX_PARAMETER = 1e6
+#: Most walking steps one command may ask for.
+MAX_STEPS = 100_000
 
 
 class InputError(click.UsageError):
     """Bad input named by the user; reported as one line with exit status 2."""
+
+
+class Interrupted(BaseException):
+    """SIGINT: not a KeyboardInterrupt, which click would turn into a plain abort."""
+
+
+class Number(click.FloatRange):
+    """A finite float within the range (click's FloatRange lets NaN through)."""
+
+    name = "number"
+
+    def convert(self, value, param, ctx):
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"expected a finite number, got {value!r}", param, ctx)
+        return rv
+
+
+@contextlib.contextmanager
+def _run_folder(folder: Path, command: str, *, create: bool = False) -> Iterator[None]:
+    """Hold ``folder``'s lock for ``command``; without ``create`` the folder must exist."""
+    if not create and not folder.is_dir():
+        raise InputError(f"{command}: {folder}: no such folder")
+    with FolderLock(folder, command):
+        yield
 
 
 def _parse_sets(items: tuple[str, ...]) -> dict[str, float]:
@@ -49,6 +85,8 @@ def _parse_sets(items: tuple[str, ...]) -> dict[str, float]:
             value = float("nan")
         if not np.isfinite(value):
             raise InputError(f"--set {item!r}: expected a finite number after '=', got {raw!r}")
+        if abs(value) > MAX_PARAMETER:
+            raise InputError(f"--set {item!r}: expected a magnitude ≤ {MAX_PARAMETER:g}")
         values[name.strip()] = value
     return values
 
@@ -116,18 +154,21 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
 
 @cli.command()
 @click.argument("model_name", metavar="MODEL")
-@click.option("--speed", type=float, default=0.6, show_default=True, help="Walking speed (m/s).")
+@click.option("--speed", type=Number(0, 10, min_open=True), default=0.6, show_default=True,
+              help="Walking speed (m/s).")  # fmt: skip
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True)
 @click.option(
-    "--intervals", type=int, default=16, show_default=True, help="First collocation mesh."
-)
+    "--intervals", type=click.IntRange(4, 2000), default=16, show_default=True,
+    help="First collocation mesh.",
+)  # fmt: skip
 @click.option(
     "--refine/--no-refine",
     default=True,
     show_default=True,
     help="Refine the mesh 1.5× at a time until the CMT estimate changes by < --cmt-tol.",
 )
-@click.option("--cmt-tol", type=float, default=0.01, show_default=True)
+@click.option("--cmt-tol", type=Number(0, 1, min_open=True, max_open=True), default=0.01,
+              show_default=True)  # fmt: skip
 @click.option(
     "--cost",
     type=click.Choice(["cmt", "torque"]),
@@ -137,19 +178,20 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
 )
 @click.option(
     "--regularization",
-    type=float,
+    type=Number(0, 1e6),
     default=GaitSpec.regularization,
     show_default=True,
     help="Weight of the mean squared torque in the CMT cost.",
 )
 @click.option(
     "--smoothing",
-    type=float,
+    type=Number(0, 1e6),
     default=GaitSpec.smoothing,
     show_default=True,
     help="Weight of the mean squared torque rate in the CMT cost.",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Initial-guess seed.")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
+              help="Initial-guess seed.")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 def gait(
     model_name: str,
@@ -177,8 +219,6 @@ def gait(
     robot = _load_model(model_name)
     if not isinstance(robot, models.Robot):
         raise InputError(f"gait: {model_name} is a passive walker; use `hybridstab orbit`")
-    if not 0 < cmt_tol < 1:
-        raise InputError(f"gait: --cmt-tol: expected a fraction in (0, 1), got {cmt_tol}")
     try:
         spec = GaitSpec(
             speed=speed, intervals=intervals, cost=cost, regularization=regularization,
@@ -186,47 +226,50 @@ def gait(
         )  # fmt: skip
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    click.echo(
-        f"[1/3] optimizing one step of {robot.desc.name} at {speed} m/s (IPOPT) ...", err=True
-    )
-
-    def report(level: MeshLevel) -> None:
+    with _run_folder(out, "gait", create=True):  # checked before IPOPT runs
         click.echo(
-            f"      {level.intervals} intervals: {level.iterations} iterations, "
-            f"{level.seconds:.1f} s; estimated CMT {level.cmt_estimate:.4f}",
-            err=True,
+            f"[1/3] optimizing one step of {robot.desc.name} at {speed} m/s (IPOPT) ...", err=True
         )
 
-    try:
-        if refine:
-            step, mesh = design_refined(robot, spec, seed=seed, cmt_tol=cmt_tol, progress=report)
-        else:
-            step = design_step(robot, spec, seed=seed)
-            mesh = [MeshLevel.of(step)]
-            report(mesh[0])
-    except RuntimeError as exc:
-        raise click.ClickException(str(exc)) from None
-    click.echo(
-        "[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...", err=True
-    )
-    start = time.perf_counter()
-    try:
-        exact = exact_orbit(robot, step)
-    except (ShootingError, SimulationError) as exc:
-        raise click.ClickException(
-            f"the optimized gait is not close to a periodic orbit of its controller ({exc}); "
-            "try more --intervals or another --seed"
-        ) from None
-    click.echo(
-        f"      residual {exact.orbit.residual:.1e} after {exact.orbit.iterations} Newton "
-        f"steps, {time.perf_counter() - start:.1f} s",
-        err=True,
-    )
-    click.echo("[3/3] figures on the exact orbit ...", err=True)
-    start = time.perf_counter()
-    figures = orbit_figures(robot, exact)
-    click.echo(f"      {time.perf_counter() - start:.1f} s", err=True)
-    save_gait(out, robot, step, exact, figures, seed=seed, mesh=mesh)
+        def report(level: MeshLevel) -> None:
+            click.echo(
+                f"      {level.intervals} intervals: {level.iterations} iterations, "
+                f"{level.seconds:.1f} s; estimated CMT {level.cmt_estimate:.4f}",
+                err=True,
+            )
+
+        try:
+            if refine:
+                step, mesh = design_refined(
+                    robot, spec, seed=seed, cmt_tol=cmt_tol, progress=report
+                )
+            else:
+                step = design_step(robot, spec, seed=seed)
+                mesh = [MeshLevel.of(step)]
+                report(mesh[0])
+        except RuntimeError as exc:
+            raise click.ClickException(str(exc)) from None
+        click.echo(
+            "[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...", err=True
+        )
+        start = time.perf_counter()
+        try:
+            exact = exact_orbit(robot, step)
+        except (ShootingError, SimulationError) as exc:
+            raise click.ClickException(
+                f"the optimized gait is not close to a periodic orbit of its controller ({exc}); "
+                "try more --intervals or another --seed"
+            ) from None
+        click.echo(
+            f"      residual {exact.orbit.residual:.1e} after {exact.orbit.iterations} Newton "
+            f"steps, {time.perf_counter() - start:.1f} s",
+            err=True,
+        )
+        click.echo("[3/3] figures on the exact orbit ...", err=True)
+        start = time.perf_counter()
+        figures = orbit_figures(robot, exact)
+        click.echo(f"      {time.perf_counter() - start:.1f} s", err=True)
+        save_gait(out, robot, step, exact, figures, seed=seed, mesh=mesh)
     if as_json:
         click.echo(json.dumps(figures))
     else:
@@ -265,9 +308,10 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
         click.echo(f"[{time.perf_counter() - start:6.1f} s] {message} ...", err=True)
 
     try:
-        summary = run_analyze(
-            folder, sensors=sensors, fd=fd, sensitivities=sensitivities, progress=progress
-        )
+        with _run_folder(folder, "analyze"):
+            summary = run_analyze(
+                folder, sensors=sensors, fd=fd, sensitivities=sensitivities, progress=progress
+            )
     except StageError as exc:
         raise InputError(f"analyze: {exc}") from None
     if as_json:
@@ -288,114 +332,127 @@ def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
     click.echo(f"wrote {folder / 'analysis.json'} and {folder / 'analysis.npz'}", err=True)
 
 
+_PLAN = DesignPlan()
+_METHOD = click.Choice(["bmi", "spectral"])
+OMEGA = Number(0, 1000, min_open=True)
+KICK = Number(0, 100, min_open=True)
+
+
+def _iteration_line(part: str, it) -> str:
+    """One progress line per design iteration (``design`` and ``reproduce``)."""
+    flag = "accepted" if it.accepted else "rejected"
+    seconds = f"{sum(it.seconds.values()):.1f} s"
+    if part == "transient":
+        return (
+            f"transient  {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
+            f"predicted {it.kick_predicted:<11.6g} ρ(A22) {it.rho:.3g} r {it.radius:.3f} "
+            f"{flag}  {seconds} {it.note[:60]}"
+        )
+    cert = "" if it.certificate_min_eig is None else f" cert {it.certificate_min_eig:.1e}"
+    return (
+        f"{part:10} {it.index:3d}  ρ {it.rho:<11.6g} trial {it.rho_trial:<11.6g} "
+        f"predicted {it.rho_predicted:<11.6g} |Δc| {it.step_norm:.3f} r {it.radius:.3f} "
+        f"{flag}{cert}  {seconds} {it.note[:60]}"
+    )
+
+
+def _part_line(part: str, record: dict) -> str:
+    """One result line per finished design part."""
+    if part == "transient":
+        return (
+            f"transient  κ {record['kick_initial']:.6g} → {record['kick_final']:.6g} in "
+            f"{len(record['iterations'])} iterations, ρ(A22) {record['rho_final']:.3g} "
+            f"({record['finished']})"
+        )
+    if part == "separation":
+        return (
+            f"separation at the final (ξ, η): ‖A21‖/‖A‖ = {record['A21_relative_norm']:.1e}, "
+            f"eig error {record['eig_union_error']:.1e}"
+        )
+    return (
+        f"{part:10} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
+        f"{len(record['iterations'])} iterations ({record['finished']})"
+    )
+
+
 @cli.command()
 @click.argument("folder", type=click.Path(path_type=Path))
 @click.option("--controller/--no-controller", default=True, show_default=True)
 @click.option("--observer/--no-observer", default=True, show_default=True)
-@click.option(
-    "--method",
-    type=click.Choice(["bmi", "spectral"]),
-    default="bmi",
-    show_default=True,
-    help="BMI steps (seed §V) or direct spectral-radius steps.",
-)
-@click.option("--resume", is_flag=True, help="Continue from FOLDER/design.json.")
-@click.option("--max-iter", type=int, default=None, help="Iteration cap per design.")
-@click.option(
-    "--max-growth",
-    type=float,
-    default=None,
-    help="Reject stable steps whose max‖Aᵏ‖ exceeds this (robustness).",
-)
-@click.option(
-    "--omega",
-    type=float,
-    default=20.0,
-    show_default=True,
-    help="ω of the initial observer gain η0 (see control.default_gain).",
-)
-@click.option(
-    "--kick-target",
-    type=float,
-    default=None,
-    help="Then refine the observer's first-step kick κ to this target, ρ(A22) ≤ 0.0053 "
-    "(beyond the seed; reproduce uses 0.2).",
-)
+@click.option("--controller-method", type=_METHOD, default=None,
+              help=f"Controller steps: BMI (the paper's §V) or direct spectral-radius steps "
+                   f"[default: {_PLAN.controller_method}; resuming: the saved one].")  # fmt: skip
+@click.option("--observer-method", type=_METHOD, default=None,
+              help=f"Observer steps [default: {_PLAN.observer_method}; resuming: the saved "
+                   "one].")  # fmt: skip
+@click.option("--transient/--no-transient", default=_PLAN.transient, show_default=True,
+              help="Then refine the observer's first-step kick κ, ρ(A22) kept ≤ 0.0053 "
+                   "(beyond the paper).")  # fmt: skip
+@click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
+              help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
+@click.option("--resume", is_flag=True, help="Continue the unfinished parts of FOLDER/design.json.")
+@click.option("--max-iter", type=click.IntRange(1, 10_000), default=None,
+              help=f"Iteration cap of every part [default: controller "
+                   f"{_PLAN.max_iter_controller}, observer {_PLAN.max_iter_observer}, "
+                   f"transient {_PLAN.max_iter_transient}].")  # fmt: skip
+@click.option("--max-growth", type=Number(1, 1e12), default=None,
+              help="Reject stable steps whose max‖Aᵏ‖ exceeds this (robustness).")  # fmt: skip
+@click.option("--omega", type=OMEGA, default=None,
+              help=f"ω of the initial observer gain η0 (see control.default_gain) [default: "
+                   f"the saved one, else {_PLAN.omega:g}].")  # fmt: skip
 @click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
-def design(folder: Path, controller: bool, observer: bool, method: str, resume: bool,
-           max_iter: int | None, max_growth: float | None, omega: float,
-           kick_target: float | None, sensors: str | None) -> None:  # fmt: skip
+def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
+           observer_method: str | None, transient: bool, kick_target: float, resume: bool,
+           max_iter: int | None, max_growth: float | None, omega: float | None,
+           sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
-    FOLDER by the iterative BMI algorithm; checkpoint FOLDER/design.json and design.npz
-    after every iteration."""
-    from .design.runs import DesignFileError, DesignRun
-    from .design.stabilize import OBSERVER_TARGET
+    FOLDER, then refine the observer's transient, with the defaults of ``reproduce``;
+    checkpoint FOLDER/design.json and design.npz after every iteration.
+
+    Finished parts that this run does not redesign are kept when still valid (same gait;
+    for the observer, the same ω); a finished part that is replaced is named on stderr."""
+    from .design.runs import DesignFileError, DesignRun, run_plan
     from .gait.files import GaitFileError
-    from .models.description import DescriptionError
 
-    try:
-        run = DesignRun.open(folder, sensors=sensors, resume=resume, omega=omega, method=method)
-    except (GaitFileError, DescriptionError, DesignFileError) as exc:
-        raise InputError(str(exc)) from None
+    parts = tuple(p for p, on in (("controller", controller), ("observer", observer)) if on)
+    if not parts and not transient:
+        raise InputError("design: nothing to do (--no-controller, --no-observer, --no-transient)")
+    caps = {} if max_iter is None else dict.fromkeys(
+        ("max_iter_controller", "max_iter_observer", "max_iter_transient"), max_iter
+    )  # fmt: skip
+    with _run_folder(folder, "design"):
+        try:
+            run = DesignRun.open(
+                folder, sensors=sensors, resume=resume, omega=omega,
+                notify=lambda m: click.echo(f"design: {m}", err=True),
+            )  # fmt: skip
+        except (GaitFileError, ModelError, DesignFileError) as exc:
+            raise InputError(str(exc)) from None
 
-    def show(part: str, it) -> None:
-        flag = "accepted" if it.accepted else "rejected"
-        cert = "" if it.certificate_min_eig is None else f" cert {it.certificate_min_eig:.1e}"
-        click.echo(
-            f"{part:10} {it.index:3d}  ρ {it.rho:<11.6g} trial {it.rho_trial:<11.6g} "
-            f"predicted {it.rho_predicted:<11.6g} |Δc| {it.step_norm:.3f} r {it.radius:.3f} "
-            f"{flag}{cert}  {sum(it.seconds.values()):.1f} s {it.note[:60]}",
-            err=True,
-        )
+        def saved_method(part: str) -> str:
+            record = run.record.get(part)
+            return record["method"] if resume and record else _PLAN.method(part)
 
-    parts = [p for p, on in (("controller", controller), ("observer", observer)) if on]
-    if not parts and kick_target is None:
-        raise InputError("design: nothing to do (--no-controller and --no-observer)")
-    if kick_target is not None and not kick_target > 0:
-        raise InputError(f"design: --kick-target: expected a positive number, got {kick_target}")
-    for part in parts:
-        result = run.design(
-            part, max_iter=max_iter, max_growth=max_growth, progress=lambda it, p=part: show(p, it)
-        )
-        click.echo(
-            f"{part:10} ρ {result['rho_initial']:.6g} → {result['rho_final']:.6g} in "
-            f"{len(result['iterations'])} iterations ({result['finished']})"
-        )
-    if kick_target is not None:
-        A22 = run.lin.observer(run.gain(), sensitivities=False).A22
-        if np.abs(np.linalg.eigvals(A22)).max() > OBSERVER_TARGET:
-            raise InputError(
-                f"design: --kick-target needs an observer with ρ(A22) ≤ {OBSERVER_TARGET} first"
-            )
-
-        def show_kick(it) -> None:
-            flag = "accepted" if it.accepted else "rejected"
-            click.echo(
-                f"transient  {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
-                f"predicted {it.kick_predicted:<11.6g} ρ(A22) {it.rho:.3g} r {it.radius:.3f} "
-                f"{flag}  {sum(it.seconds.values()):.1f} s {it.note[:60]}",
-                err=True,
-            )
-
-        tr = run.design_transient(target=kick_target, max_iter=max_iter or 16, progress=show_kick)
-        click.echo(
-            f"transient  κ {tr['kick_initial']:.6g} → {tr['kick_final']:.6g} in "
-            f"{len(tr['iterations'])} iterations, ρ(A22) {tr['rho_final']:.3g} ({tr['finished']})"
-        )
-    sep = run.separation_check()
-    click.echo(
-        f"separation at the final (ξ, η): ‖A21‖/‖A‖ = {sep['A21_relative_norm']:.1e}, "
-        f"eig error {sep['eig_union_error']:.1e}"
-    )
+        plan = DesignPlan(
+            controller_method=controller_method or saved_method("controller"),
+            observer_method=observer_method or saved_method("observer"),
+            omega=run.record["omega"], transient=transient, kick_target=kick_target,
+            max_growth=max_growth, **caps,
+        )  # fmt: skip
+        run_plan(
+            run, plan, parts,
+            progress=lambda part, it: click.echo(_iteration_line(part, it), err=True),
+            done=lambda part, record: record is not None and click.echo(_part_line(part, record)),
+        )  # fmt: skip
     click.echo(f"wrote {folder / 'design.json'} and {folder / 'design.npz'}", err=True)
 
 
 @cli.command()
 @click.argument("folder", type=click.Path(path_type=Path))
-@click.option("--steps", type=int, default=100, show_default=True)
+@click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
 @click.option(
     "--velocity-error",
-    type=float,
+    type=Number(0, 10, max_open=True),
     default=0.9,
     show_default=True,
     help="Initial error of the velocity estimates, as a fraction.",
@@ -415,9 +472,11 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 
     click.echo(f"walking {steps} steps ...", err=True)
     try:
-        summary, result = run_simulate(
-            folder, steps=steps, velocity_error=velocity_error, initial=initial, sensors=sensors
-        )
+        with _run_folder(folder, "simulate"):
+            summary, result = run_simulate(
+                folder, steps=steps, velocity_error=velocity_error, initial=initial,
+                sensors=sensors, notify=lambda m: click.echo(f"simulate: {m}", err=True),
+            )  # fmt: skip
     except StageError as exc:
         raise InputError(f"simulate: {exc}") from None
     if as_json:
@@ -439,6 +498,22 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 
 
 @cli.command()
+@click.argument("folder", type=click.Path(path_type=Path))
+def report(folder: Path) -> None:
+    """Write the figures, walk.gif, summary.json and report.html of FOLDER from the stages
+    it holds (a gait at least); every file is checked before anything is written."""
+    from .report.stages import StageError
+    from .report.stages import report as run_report
+
+    try:
+        with _run_folder(folder, "report"):
+            run_report(folder)
+    except StageError as exc:
+        raise InputError(f"report: {exc}") from None
+    click.echo(f"report     {(folder / 'report.html').resolve()}")
+
+
+@cli.command()
 @click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
@@ -448,56 +523,36 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 @click.option("--model", "model_name", default="humanoid3d", show_default=True,
               help="A model with a shipped reference gait.")  # fmt: skip
 @click.option("--quick", is_flag=True, help="Reduced path: fewer iterations and steps (CI).")
-@click.option(
-    "--controller-method",
-    type=click.Choice(["bmi", "spectral"]),
-    default="spectral",
-    show_default=True,
-    help="Controller design steps (see `hybridstab design`).",
-)
-@click.option("--observer-method", type=click.Choice(["bmi", "spectral"]), default="bmi",
+@click.option("--controller-method", type=_METHOD, default=_PLAN.controller_method,
+              show_default=True, help="Controller design steps (see `hybridstab design`).")
+@click.option("--observer-method", type=_METHOD, default=_PLAN.observer_method,
               show_default=True, help="Observer design steps.")  # fmt: skip
-@click.option("--omega", type=float, default=20.0, show_default=True,
-              help="ω of the initial observer gain η0 (20: unstable, as the seed's start, "
+@click.option("--omega", type=OMEGA, default=_PLAN.omega, show_default=True,
+              help="ω of the initial observer gain η0 (20: unstable, as the paper's start, "
                    "designed by the BMI; 48: already stable).")  # fmt: skip
-@click.option(
-    "--transient/--no-transient",
-    default=True,
-    show_default=True,
-    help="Then refine the designed observer's first-step kick κ (beyond the seed).",
-)
-@click.option("--kick-target", type=float, default=0.2, show_default=True,
+@click.option("--transient/--no-transient", default=_PLAN.transient, show_default=True,
+              help="Then refine the designed observer's first-step kick κ (beyond the paper).")
+@click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
-@click.option("--steps", type=int, default=100, show_default=True)
-@click.option("--velocity-error", type=float, default=0.9, show_default=True)
+@click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
+@click.option("--velocity-error", type=Number(0, 10, max_open=True), default=0.9,
+              show_default=True)  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, kick_target: float,
               steps: int, velocity_error: float) -> None:  # fmt: skip
-    """The seed's experiment in one command: gait → analyze → design → simulate → report.
+    """The paper's experiment in one command: gait → analyze → design → simulate → report.
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
-    report.html into the run folder; stages whose inputs did not change are reused."""
-    from .design.runs import DesignFileError
-    from .gait.files import GaitFileError
-    from .models.description import DescriptionError
+    report.html into the run folder; stages whose inputs and outputs did not change are
+    reused."""
     from .report.reproduce import Options, Reproduction
     from .report.results import ResultsError
     from .report.stages import StageError
 
     folder = out if out is not None else Path("results") / model_name
-    if steps < 1:
-        raise InputError(f"reproduce: --steps: expected a positive number, got {steps}")
-    if not omega > 0:
-        raise InputError(f"reproduce: --omega: expected a positive number, got {omega}")
-    if not 0 <= velocity_error < 10:
-        raise InputError(
-            f"reproduce: --velocity-error: expected a fraction ≥ 0, got {velocity_error}"
-        )
-    if not kick_target > 0:
-        raise InputError(f"reproduce: --kick-target: expected a positive number, got {kick_target}")
-    options = Options(model=model_name, quick=quick, controller_method=controller_method,
-                      observer_method=observer_method, omega=omega, transient=transient,
-                      kick_target=kick_target, steps=steps,
+    plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
+                      omega=omega, transient=transient, kick_target=kick_target)  # fmt: skip
+    options = Options(model=model_name, quick=quick, design=plan, steps=steps,
                       velocity_error=velocity_error)  # fmt: skip
     start = time.perf_counter()
 
@@ -506,17 +561,17 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
 
     try:
         summary = Reproduction(folder, options, progress).run()
-    except (StageError, ResultsError, GaitFileError, DesignFileError, DescriptionError) as exc:
+    except (StageError, ResultsError) as exc:
         raise InputError(f"reproduce: {exc}") from None
     for part in ("controller", "observer"):
         p = summary.get(part)
         if p:
-            seed = p["seed"]
+            paper = p["seed"]
             click.echo(
                 f"{part:10} ρ {p['rho_initial']:.6g} → {p['rho_final']:.6g} in "
                 f"{p['iterations']} iterations (target {p['target']}: "
-                f"{'met' if p['met'] else 'not met'}; seed {seed['rho_initial']} → "
-                f"{seed['rho_final']} in {seed['iterations']})"
+                f"{'met' if p['met'] else 'not met'}; paper {paper['rho_initial']} → "
+                f"{paper['rho_final']} in {paper['iterations']})"
             )
     tr = summary.get("transient")
     if tr:
@@ -623,28 +678,26 @@ def model_export_urdf(name: str, file: Path) -> None:
     target = file.resolve()
     if not target.parent.is_dir():
         raise InputError(f"export-urdf: {file}: the folder {target.parent} does not exist")
-    tmp_name = None
     try:
-        with tempfile.NamedTemporaryFile(
-            "w", dir=target.parent, suffix=".tmp", delete=False
-        ) as tmp:
-            tmp_name = tmp.name
-            tmp.write(loaded.to_urdf())
-        os.replace(tmp_name, target)
+        write_text(target, loaded.to_urdf())
     except OSError as exc:
-        if tmp_name is not None and os.path.exists(tmp_name):
-            os.unlink(tmp_name)
         raise InputError(f"export-urdf: cannot write {file}: {exc.strerror or exc}") from None
     click.echo(f"wrote {file}")
 
 
+def _interrupt(signum, frame) -> None:
+    raise Interrupted
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``hybridstab`` console script."""
+    """Entry point of the ``hybridstab`` console script: every error is one line on stderr,
+    exit status 2 for bad input, 1 for a failed computation, 130 for SIGINT."""
+    previous = signal.signal(signal.SIGINT, _interrupt)
     try:
         cli.main(args=argv, prog_name="hybridstab", standalone_mode=False)
     except click.exceptions.Exit as exc:
         return exc.exit_code
-    except click.exceptions.Abort:
+    except click.exceptions.Abort:  # end of input at a prompt
         click.echo("hybridstab: aborted", err=True)
         return 1
     except click.exceptions.NoArgsIsHelpError as exc:
@@ -653,10 +706,27 @@ def main(argv: list[str] | None = None) -> int:
     except click.ClickException as exc:
         click.echo(f"hybridstab: error: {exc.format_message()}", err=True)
         return 2 if isinstance(exc, click.UsageError) else exc.exit_code
+    except (FileFormatError, FolderError, ModelError, ControlError) as exc:
+        click.echo(f"hybridstab: error: {_one_line(exc)}", err=True)
+        return 2
     except (ShootingError, SimulationError) as exc:
-        click.echo(f"hybridstab: failed: {exc}", err=True)
+        click.echo(f"hybridstab: failed: {_one_line(exc)}", err=True)
         return 1
+    except Interrupted:
+        click.echo("hybridstab: interrupted", err=True)
+        return 130
+    except Exception as exc:
+        if not type(exc).__module__.startswith("hybridstab."):
+            raise  # a bug elsewhere keeps its traceback
+        click.echo(f"hybridstab: failed: {type(exc).__name__}: {_one_line(exc)}", err=True)
+        return 1
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return 0
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 if __name__ == "__main__":

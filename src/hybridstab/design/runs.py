@@ -1,6 +1,7 @@
 """A design run folder: the gait, design.json and design.npz, checkpointed every iteration.
 
-``design.json`` (format ``hybridstab-design/1``) holds ``model``, ``omega`` (of η0) and one
+``design.json`` (format ``hybridstab-design/1``) holds ``model``, ``gait_sha256`` (the
+gait files it was designed for), ``omega`` (of η0) and one
 object per part, ``controller`` and ``observer``, each with ``method``, ``rho_initial``,
 ``rho_final``, ``finished`` (why it stopped; empty while running), ``iterations`` (one
 record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
@@ -23,15 +24,32 @@ stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
 
 from __future__ import annotations
 
-import json
-import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..control.constraints import NominalOrbit, selector, unvec, vec
 from ..control.observer import default_gain
-from ..gait.files import GaitFileError, load_gait, write_results
+from ..gait.files import GaitFileError, load_gait
+from ..storage import (
+    ANY_NUMBER,
+    BOOLEAN,
+    INTEGER,
+    NUMBER,
+    POSITIVE,
+    STRING,
+    ArraySpec,
+    FileFormatError,
+    nullable,
+    numbers,
+    obj,
+    read_json,
+    read_npz,
+    sha256_file,
+    write_results,
+)
 from .analysis import augmented_jacobian
 from .bmi import DesignState, certificate, spectral_radius
 from .sensitivity import OrbitLinearization
@@ -44,33 +62,158 @@ from .stabilize import (
 )
 
 FORMAT = "hybridstab-design/1"
+PARTS = ("controller", "observer")
+METHODS = ("bmi", "spectral")
 
 
-class DesignFileError(ValueError):
-    """design.json is missing, malformed or from another run (one line, names the field)."""
+@dataclass(frozen=True)
+class DesignPlan:
+    """What a design does, the defaults of both ``hybridstab design`` and ``reproduce``.
+
+    ``omega`` 20 gives the paper's kind of start, an unstable η0 that the observer design
+    must stabilize; the transient refinement then shrinks the designed observer's
+    first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
+    for the controller and BMI steps for the observer are the combination the main job's
+    acceptance figures are measured with (``docs``/the README)."""
+
+    controller_method: str = "spectral"
+    observer_method: str = "bmi"
+    omega: float = 20.0
+    transient: bool = True
+    kick_target: float = 0.2
+    max_iter_controller: int = 10
+    max_iter_observer: int = 25
+    max_iter_transient: int = 16
+    max_growth: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("controller_method", "observer_method"):
+            if getattr(self, name) not in METHODS:
+                raise ValueError(f"{name}: expected one of {METHODS}, got {getattr(self, name)!r}")
+        for name in ("omega", "kick_target"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a finite positive number, got {value}")
+        for name in ("max_iter_controller", "max_iter_observer", "max_iter_transient"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected a count ≥ 0, got {getattr(self, name)}")
+        if self.max_growth is not None and not (np.isfinite(self.max_growth)
+                                                and self.max_growth >= 1):  # fmt: skip
+            raise ValueError(f"max_growth: expected a finite number ≥ 1, got {self.max_growth}")
+
+    def method(self, part: str) -> str:
+        return self.controller_method if part == "controller" else self.observer_method
+
+    def max_iter(self, part: str) -> int:
+        return {"controller": self.max_iter_controller, "observer": self.max_iter_observer,
+                "transient": self.max_iter_transient}[part]  # fmt: skip
+
+    def capped(self, cap: int) -> DesignPlan:
+        """The plan with every part's iteration count capped at ``cap``."""
+        return replace(
+            self,
+            max_iter_controller=min(self.max_iter_controller, cap),
+            max_iter_observer=min(self.max_iter_observer, cap),
+            max_iter_transient=min(self.max_iter_transient, cap),
+        )
+
+
+class DesignFileError(FileFormatError):
+    """design.json/.npz is missing, malformed or from another run (one line, names the
+    field)."""
+
+
+_ITERATION = obj(
+    {"accepted": BOOLEAN, "seconds": {"type": "object", "additionalProperties": NUMBER}},
+    {"index": INTEGER, "rho": ANY_NUMBER, "transient_growth": nullable(ANY_NUMBER)},
+)
+_STATE = obj(
+    {"p": numbers(), "rho": NUMBER, "radius": POSITIVE, "iterations": {"type": "array"}},
+    {"finished": STRING, "rho_initial": NUMBER},
+)
+_PART = obj(
+    {
+        "method": {"enum": list(METHODS)},
+        "rho_initial": NUMBER,
+        "rho_final": NUMBER,
+        "finished": STRING,
+        "iterations": {"type": "array", "items": _ITERATION},
+        "state": _STATE,
+    },
+    {"certificate_min_eig_final": nullable(NUMBER)},
+)
+_TRANSIENT = obj(
+    {
+        "method": {"const": "kick"},
+        "kick_initial": NUMBER,
+        "kick_final": NUMBER,
+        "kick_target": POSITIVE,
+        "rho_max": POSITIVE,
+        "rho_final": nullable(NUMBER),
+        "finished": STRING,
+        "iterations": {"type": "array", "items": _ITERATION},
+        "state": _STATE,
+    },
+    {"certificate_min_eig_final": nullable(NUMBER)},
+)
+#: design.json: every field that resuming, the walk and the report read.
+SCHEMA = obj(
+    {"format": {"const": FORMAT}, "model": STRING, "omega": POSITIVE},
+    {
+        "gait_sha256": STRING,
+        "controller": _PART,
+        "observer": _PART,
+        "transient": _TRANSIENT,
+        "separation": {"type": "object", "additionalProperties": NUMBER},
+    },
+)
+
+
+def design_arrays(robot) -> dict[str, ArraySpec]:
+    """design.npz: ``xi`` (m·nq), ``eta`` (n·ν + 1), and optional final Jacobians and
+    Lyapunov matrices."""
+    return {
+        "xi": ArraySpec((robot.m * robot.nq,)),
+        "eta": ArraySpec(("eta",)),
+        "A11": ArraySpec(("n11", "n11")),
+        "A22": ArraySpec(("n22", "n22")),
+        "W_controller": ArraySpec(("n11", "n11")),
+        "W_observer": ArraySpec(("n22", "n22")),
+    }
+
+
+OPTIONAL_ARRAYS = ("A11", "A22", "W_controller", "W_observer")
+
+
+def gait_sha256(folder: Path) -> str:
+    """The fingerprint of a folder's gait (both files), which a design is valid for."""
+    return sha256_file(folder / "gait.json") + sha256_file(folder / "gait.npz")
+
+
+def _finished(record: dict, part: str) -> bool:
+    return bool(record.get(part, {}).get("finished"))
 
 
 class DesignRun:
     """The design of one gait folder (see the module docstring)."""
 
     def __init__(
-        self, folder: Path, nominal: NominalOrbit, record: dict, method: str, resume: bool
+        self,
+        folder: Path,
+        nominal: NominalOrbit,
+        record: dict,
+        resume: bool,
+        notify: Callable[[str], None] = lambda message: None,
+        arrays: dict[str, np.ndarray] | None = None,
     ) -> None:
         self.folder = folder
         self.nominal = nominal
         self.record = record
-        self.method = method
         self.resume = resume
+        self.notify = notify
         self.lin = OrbitLinearization(nominal)
         # Final Jacobians and certificates by array name, kept from an earlier design.npz.
-        self._arrays: dict[str, np.ndarray] = {}
-        npz = folder / "design.npz"
-        if ("controller" in record or "observer" in record) and npz.is_file():
-            try:
-                with np.load(npz, allow_pickle=False) as data:
-                    self._arrays = {k: data[k] for k in data.files if k not in ("xi", "eta")}
-            except (OSError, ValueError, zipfile.BadZipFile) as exc:
-                raise DesignFileError(f"{npz}: not a readable NPZ file ({exc})") from None
+        self._arrays = dict(arrays or {})
 
     @classmethod
     def open(
@@ -79,41 +222,64 @@ class DesignRun:
         *,
         sensors: str | None = None,
         resume: bool = False,
-        omega: float = 20.0,
-        method: str = "bmi",
+        omega: float | None = None,
+        notify: Callable[[str], None] = lambda message: None,
     ) -> DesignRun:
-        """A run on ``folder``. With ``resume`` the unfinished parts of design.json continue
-        (with the same ω and method); without, the parts designed now start afresh and the
-        other part of an existing design.json (same model and ω) is kept."""
+        """A run on ``folder``.
+
+        An existing design.json (checked field by field) is kept as far as it is valid:
+        all of it only for the same gait; the observer and its transient refinement only
+        for the same ``omega`` (None: the saved one, or ``DesignPlan.omega`` for a new
+        design). A finished part that is dropped is named through ``notify``. With
+        ``resume`` design.json must exist, and unfinished parts continue where their
+        checkpoint stopped."""
         folder = Path(folder)
         gait = load_gait(folder)
         if sensors is not None and sensors not in gait.robot.sensor_sets:
             raise GaitFileError(f"sensors: {gait.robot.desc.name} has no sensor set {sensors!r}")
-        record = {"format": FORMAT, "model": gait.robot.desc.name, "omega": omega}
-        path = folder / "design.json"
-        saved = None
+        robot = gait.robot
+        path, npz = folder / "design.json", folder / "design.npz"
+        fingerprint = gait_sha256(folder)
+        saved, arrays = None, {}
         if path.is_file():
             try:
-                saved = json.loads(path.read_text())
-            except json.JSONDecodeError as exc:
-                raise DesignFileError(f"{path}: not valid JSON ({exc})") from None
-            if not isinstance(saved, dict) or saved.get("format") != FORMAT:
-                raise DesignFileError(f"{path}: format: expected {FORMAT!r}")
-            if saved.get("model") != record["model"]:
+                saved = read_json(path, SCHEMA)
+                arrays = read_npz(npz, design_arrays(robot), optional=OPTIONAL_ARRAYS)
+            except FileFormatError as exc:
+                raise DesignFileError(str(exc)) from None
+            if saved["model"] != robot.desc.name:
                 raise DesignFileError(
-                    f"{path}: model: {saved.get('model')!r} is not the gait's {record['model']!r}"
+                    f"{path}: model: {saved['model']!r} is not the gait's {robot.desc.name!r}"
                 )
-            if saved.get("omega") != omega:
-                if resume:
-                    raise DesignFileError(
-                        f"{path}: omega: saved {saved.get('omega')}, asked {omega}"
-                    )
-                saved = None  # another η0: nothing to keep
+            _check_sizes(path, saved, robot)
         elif resume:
             raise DesignFileError(f"{path}: no such file to resume from")
-        if saved is not None:
-            record = saved
-        return cls(folder, NominalOrbit.from_gait(gait, sensors), record, method, resume)
+        if saved is not None and saved.get("gait_sha256", fingerprint) != fingerprint:
+            if resume:
+                raise DesignFileError(f"{path}: gait_sha256: design.json is for another gait")
+            done = [p for p in (*PARTS, "transient") if _finished(saved, p)]
+            if done:
+                notify(f"design.json was made for another gait: dropping {', '.join(done)}")
+            saved = None
+        if omega is None:
+            omega = saved["omega"] if saved is not None else DesignPlan.omega
+        record = saved or {"format": FORMAT, "model": robot.desc.name, "omega": omega}
+        record["gait_sha256"] = fingerprint
+        if record["omega"] != omega:
+            dropped = [p for p in ("observer", "transient") if _finished(record, p)]
+            if dropped:
+                notify(
+                    f"replacing the finished {' and '.join(dropped)} (designed from ω = "
+                    f"{record['omega']:g}; now ω = {omega:g}); the controller is kept"
+                )
+            for p in ("observer", "transient"):
+                record.pop(p, None)
+            for name in ("A22", "W_observer"):
+                arrays.pop(name, None)
+            record["omega"] = omega
+        arrays = {k: v for k, v in arrays.items() if k in OPTIONAL_ARRAYS}
+        nominal = NominalOrbit.from_gait(gait, sensors)
+        return cls(folder, nominal, record, resume, notify, arrays)
 
     # -- parameters -------------------------------------------------------------------------
     def H(self) -> np.ndarray:
@@ -137,21 +303,33 @@ class DesignRun:
         progress=lambda it: None,
         method: str | None = None,
     ) -> dict:
-        """Run (or continue) one part (with ``method``, default the run's); returns its
-        record."""
-        if part not in ("controller", "observer"):
-            raise ValueError(f"part: expected 'controller' or 'observer', got {part!r}")
-        if not self.resume:
-            self.record.pop("transient", None)  # it refines this (ξ, η): no longer valid
-        method = method or self.method
+        """Run (or continue) one part with ``method`` (None: the saved part's when resuming,
+        else ``DesignPlan``'s); returns its record. Resuming keeps a finished part whatever
+        the method asked; an unfinished one continues only with its own method. Without
+        resume the part is designed afresh, and a finished one it replaces is named through
+        ``notify``, as is the transient refinement that depended on it."""
+        if part not in PARTS:
+            raise ValueError(f"part: expected one of {PARTS}, got {part!r}")
         saved = self.record.get(part) if self.resume else None
-        if saved is not None and saved.get("method") != method:
-            raise DesignFileError(
-                f"{self.folder / 'design.json'}: {part}.method: saved {saved.get('method')!r}, "
-                f"asked {method!r}"
-            )
         if saved is not None and saved["finished"]:
             return saved
+        if saved is not None and method is not None and saved["method"] != method:
+            raise DesignFileError(
+                f"{self.folder / 'design.json'}: {part}.method: the unfinished design uses "
+                f"{saved['method']!r}, asked {method!r} (resume without a method, or start "
+                "afresh without --resume)"
+            )
+        if saved is None:
+            old = self.record.get(part)
+            if old is not None and old["finished"]:
+                self.notify(
+                    f"replacing the finished {part} design (ρ {old['rho_final']:.6g}, "
+                    f"{old['method']})"
+                )
+            if _finished(self.record, "transient"):
+                self.notify(f"dropping the finished transient refinement (it refined this {part})")
+            self.record.pop("transient", None)  # it refines this (ξ, η): no longer valid
+        method = method or (saved["method"] if saved else DesignPlan().method(part))
         resume = None if saved is None else DesignState.from_json(saved["state"])
         for stale in ("A11" if part == "controller" else "A22", f"W_{part}"):
             self._arrays.pop(stale, None)  # until this part finishes again
@@ -207,6 +385,11 @@ class DesignRun:
         if saved is not None and saved["finished"]:
             return saved
         if saved is None:
+            if _finished(self.record, "transient"):
+                old = self.record["transient"]
+                self.notify(
+                    f"replacing the finished transient refinement (κ {old['kick_final']:.4g})"
+                )
             self.record.pop("transient", None)
         resume = None if saved is None else DesignState.from_json(saved["state"])
         H, gain0 = self.H(), self.gain()
@@ -263,3 +446,56 @@ class DesignRun:
         arrays = {"xi": vec(self.H()), "eta": self.gain().eta}
         arrays |= self._arrays
         write_results(self.folder, "design", self.record, arrays)
+
+
+def _check_sizes(path: Path, record: dict, robot) -> None:
+    """Parameter vectors of design.json that fit the gait's robot."""
+    for part in PARTS + ("transient",):
+        if part not in record:
+            continue
+        p = record[part]["state"]["p"]
+        if part == "controller" and len(p) != robot.m * robot.nq:
+            raise DesignFileError(
+                f"{path}: controller.state.p: expected {robot.m * robot.nq} entries (vec H for "
+                f"{robot.desc.name}), got {len(p)}"
+            )
+        if part != "controller" and (len(p) < robot.n + 1 or (len(p) - 1) % robot.n):
+            raise DesignFileError(
+                f"{path}: {part}.state.p: expected n·ν + 1 entries (n = {robot.n}), got {len(p)}"
+            )
+
+
+def run_plan(
+    run: DesignRun,
+    plan: DesignPlan,
+    parts: tuple[str, ...] = PARTS,
+    progress: Callable[[str, object], None] = lambda part, it: None,
+    done: Callable[[str, dict], None] = lambda part, record: None,
+) -> dict:
+    """The design of ``plan`` on ``run``: the ``parts`` (controller, observer) in order,
+    then the transient refinement when ``plan.transient`` and the observer meets
+    ``OBSERVER_TARGET``, then the separation check at the final (ξ, η). ``progress(part,
+    iteration)`` follows every iteration and ``done(part, record)`` every finished part
+    (``done("transient", None)`` when the refinement is skipped). Returns design.json's
+    record."""
+    for part in parts:
+        record = run.design(
+            part, max_iter=plan.max_iter(part), max_growth=plan.max_growth,
+            method=plan.method(part), progress=lambda it, p=part: progress(p, it),
+        )  # fmt: skip
+        done(part, record)
+    if plan.transient:
+        rho = spectral_radius(run.lin.observer(run.gain(), sensitivities=False).A22)
+        if rho > OBSERVER_TARGET:
+            run.notify(
+                f"transient refinement skipped: ρ(A22) = {rho:.3g} is above {OBSERVER_TARGET}"
+            )
+            done("transient", None)
+        else:
+            record = run.design_transient(
+                target=plan.kick_target, max_iter=plan.max_iter_transient,
+                progress=lambda it: progress("transient", it),
+            )  # fmt: skip
+            done("transient", record)
+    done("separation", run.separation_check())
+    return run.record

@@ -26,15 +26,23 @@
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 
 from ..models import load as load_model
 from ..models.robot import Robot
+from ..storage import (
+    NUMBER,
+    POSITIVE,
+    ArraySpec,
+    FileFormatError,
+    numbers,
+    obj,
+    read_json,
+    read_npz,
+    write_results,
+)
 from .collocation import CollocationResult, MeshLevel
 from .orbit import ExactOrbit, GaitController, PiecewisePolynomial, build_controller
 
@@ -44,37 +52,41 @@ FORMAT = "hybridstab-gait/1"
 REFERENCE_DIR = Path(__file__).parent / "data"
 
 
-class GaitFileError(ValueError):
+class GaitFileError(FileFormatError):
     """A gait folder is missing, incomplete or malformed; the message names file and field."""
 
 
-def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_name)`` and move the file into ``path`` in one step (no torn files)."""
-    # The temporary keeps the suffix: writers such as Pillow pick the format from it.
-    name = str(path.parent / f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex}.tmp{path.suffix}")
-    # Mode 0o666 under the umask, as a plain open() would (mkstemp's would be 0600).
-    os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-    try:
-        write(name)
-        os.replace(name, path)
-    finally:
-        if os.path.exists(name):
-            os.unlink(name)
+FIGURES = ("speed", "cmt", "step_length", "period", "fixed_point_residual",
+           "energy_balance_error", "net_work", "impact_loss", "peak_torque",
+           "peak_normal_force_per_weight", "min_normal_force_per_weight", "max_friction_ratio",
+           "impact_normal_impulse", "impact_friction_ratio", "liftoff_velocity",
+           "min_theta_rate")  # fmt: skip
 
+#: gait.json: the fields that loading and the report read.
+SCHEMA = obj(
+    {
+        "format": {"const": FORMAT},
+        "model": {"type": "string", "minLength": 1},
+        "theta": {"type": "object", "additionalProperties": NUMBER, "minProperties": 1},
+        "controller": obj({"k0": POSITIVE, "k1": POSITIVE}),
+        "fixed_point": numbers(),
+    },
+    {
+        "target_speed": NUMBER,
+        "spec": obj({}, {"mu": POSITIVE}),
+        **dict.fromkeys(FIGURES, NUMBER),
+    },
+)
 
-def write_results(folder: Path, stem: str, meta: dict, arrays: dict[str, np.ndarray]) -> None:
-    """``folder/stem.npz`` (the arrays) and ``folder/stem.json`` (meta), each atomically;
-    the JSON last, so a reader that finds it finds its arrays."""
-
-    def write_npz(name: str) -> None:
-        with open(name, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    atomic_write(folder / f"{stem}.npz", write_npz)
-    atomic_write(
-        folder / f"{stem}.json",
-        lambda name: Path(name).write_text(json.dumps(meta, indent=2) + "\n"),
-    )
+#: gait.npz: n states, m inputs, K spline pieces (dimensions checked against the robot).
+ARRAYS = {
+    "spline_knots": ArraySpec(("knots",)),
+    "spline_coefficients": ArraySpec(("pieces", 6, "m")),
+    "x_star": ArraySpec(("n",)),
+    "orbit_t": ArraySpec(("samples",)),
+    "orbit_x": ArraySpec(("samples", "n")),
+    "orbit_u": ArraySpec(("samples", "m")),
+}
 
 
 def save_gait(
@@ -141,37 +153,42 @@ class Gait:
 
 
 def load_gait(folder: Path) -> Gait:
-    """Read a gait folder written by :func:`save_gait`; never executes code."""
+    """Read a gait folder written by :func:`save_gait`, checking every field and array it
+    uses against the format and the robot's dimensions; never executes code."""
     folder = Path(folder)
     json_path, npz_path = folder / "gait.json", folder / "gait.npz"
     for p in (json_path, npz_path):
         if not p.is_file():
             raise GaitFileError(f"{p}: no such file (is {folder} a gait folder?)")
     try:
-        meta = json.loads(json_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise GaitFileError(f"{json_path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise GaitFileError(f"{json_path}: format: expected {FORMAT!r}, got {meta.get('format')!r}")
-    for key in ("model", "theta", "controller", "fixed_point"):
-        if key not in meta:
-            raise GaitFileError(f"{json_path}: {key}: missing")
-    try:
-        with np.load(npz_path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (ValueError, OSError) as exc:
-        raise GaitFileError(f"{npz_path}: not a readable .npz without pickles ({exc})") from None
-    for key in ("spline_knots", "spline_coefficients", "x_star", "orbit_t", "orbit_x"):
-        if key not in arrays:
-            raise GaitFileError(f"{npz_path}: {key}: missing array")
-    robot = load_model(meta["model"])
-    if not isinstance(robot, Robot):
-        raise GaitFileError(f"{json_path}: model: expected a robot model, got {meta['model']!r}")
+        meta = read_json(json_path, SCHEMA)
+        try:
+            robot = load_model(meta["model"])
+        except ValueError as exc:
+            raise GaitFileError(f"{json_path}: model: {exc}") from None
+        if not isinstance(robot, Robot):
+            raise GaitFileError(f"{json_path}: model: expected a robot, got {meta['model']!r}")
+        if len(meta["fixed_point"]) != robot.n:
+            raise GaitFileError(
+                f"{json_path}: fixed_point: expected {robot.n} entries for {robot.desc.name}, "
+                f"got {len(meta['fixed_point'])}"
+            )
+        unknown = set(meta["theta"]) - set(robot.coordinates)
+        if unknown:
+            raise GaitFileError(f"{json_path}: theta: unknown coordinates {sorted(unknown)}")
+        arrays = read_npz(npz_path, ARRAYS, dims={"n": robot.n, "m": robot.m})
+    except FileFormatError as exc:
+        raise GaitFileError(str(exc)) from None
+    knots, coefficients = arrays["spline_knots"], arrays["spline_coefficients"]
+    if len(knots) != len(coefficients) + 1 or not np.all(np.diff(knots) > 0):
+        raise GaitFileError(
+            f"{npz_path}: spline_knots: expected {len(coefficients) + 1} increasing knots "
+            f"(one more than spline_coefficients' {len(coefficients)} pieces)"
+        )
+    if len(arrays["orbit_t"]) < 2 or not np.all(np.diff(arrays["orbit_t"]) >= 0):
+        raise GaitFileError(f"{npz_path}: orbit_t: expected at least 2 non-decreasing times")
     c = np.array([float(meta["theta"].get(n, 0.0)) for n in robot.coordinates])
-    unknown = set(meta["theta"]) - set(robot.coordinates)
-    if unknown:
-        raise GaitFileError(f"{json_path}: theta: unknown coordinates {sorted(unknown)}")
-    desired = PiecewisePolynomial(arrays["spline_knots"], arrays["spline_coefficients"])
+    desired = PiecewisePolynomial(knots, coefficients)
     ctrl_meta = meta["controller"]
     controller = build_controller(robot, c, desired, float(ctrl_meta["k0"]), float(ctrl_meta["k1"]))
     return Gait(folder, meta, robot, controller, arrays)

@@ -18,8 +18,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from ..gait.files import atomic_write  # noqa: E402
 from ..models.robot import Robot  # noqa: E402
+from ..storage import atomic_write  # noqa: E402
 
 
 def world_points(

@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from ..gait.files import atomic_write  # noqa: E402
+from ..storage import atomic_write  # noqa: E402
 
 #: The seed's design results (ACC 2017 §VI-B, §VI-C): ρ initial, final, iterations.
 SEED = {"controller": (4.0307, 0.7621, 4), "observer": (26.8856, 0.0053, 19)}

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from ..control import NominalOrbit
-from ..gait.files import atomic_write
 from ..gait.orbit import ExactOrbit, orbit_profile
+from ..storage import atomic_write
 from . import figures
 from .animation import walk_gif
 from .results import Results

@@ -19,30 +19,29 @@ import hashlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from ..gait.files import atomic_write
+from ..design.runs import DesignPlan
+from ..storage import (
+    NUMBER,
+    FileFormatError,
+    FolderLock,
+    ensure_writable,
+    obj,
+    read_json,
+    sha256_file,
+    write_json,
+)
 from . import stages
 from .html import write_report
 
 FORMAT = "hybridstab-stages/1"
-#: ω of the initial observer gain η0: the seed's kind of start, unstable (ρ(A22) = 18.6 on
-#: the humanoid). The BMI designs it to ρ(A22) ≈ 0.0015–0.0029 in 8 iterations; alone,
-#: that observer's first-step transient kicks the humanoid 0.38 off the orbit and its foot
-#: slips at step 3 of the 90% walk, so the transient refinement follows (κ 2.40 → 0.178 in
-#: 13 iterations, then the walk converges: section error 0.086 → 2.0e-9). At ω = 48
-#: (``--omega 48 --no-transient``, faster) η0 is already stable (1.3e-6, 0 design
-#: iterations), its kick κ is 0.36 and the walk converges too.
-OMEGA = 20.0
-#: Target of the observer's transient refinement, κ = ‖K E‖_F (``design.stabilize``): on
-#: the humanoid the BMI observer has κ 2.0–2.4 (its walk slips), the ω = 48 gain 0.36 (its
-#: walk converges).
-KICK_TARGET = 0.2
 QUICK_ITERATIONS = 2
 QUICK_TRANSIENT_ITERATIONS = 1
 QUICK_STEPS = 4
-#: Output files whose presence marks a stage as done.
+STAGES = ("gait", "analysis", "design", "simulation", "report")
+#: Output files whose presence and recorded SHA-256 mark a stage as done.
 OUTPUTS = {
     "gait": ("gait.json", "gait.npz"),
     "analysis": ("analysis.json", "analysis.npz"),
@@ -59,36 +58,45 @@ INPUTS = {
     "report": ("gait.json", "gait.npz", "analysis.npz", "design.json", "design.npz",
                "simulation.json", "simulation.npz"),
 }  # fmt: skip
+_ENTRY = obj(
+    {"key": {"type": "string"}, "state": {"enum": ["running", "done"]}},
+    {"seconds": NUMBER, "outputs": {"type": "object",
+                                    "additionalProperties": {"type": "string"}}},
+)  # fmt: skip
+#: stages.json: per stage the key of its inputs, its state, wall time and output hashes.
+SCHEMA = obj(
+    {
+        "format": {"const": FORMAT},
+        "stages": {"type": "object", "properties": dict.fromkeys(STAGES, _ENTRY),
+                   "additionalProperties": False},
+    }
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
 class Options:
-    """What ``reproduce`` does (the CLI's options)."""
+    """What ``reproduce`` does (the CLI's options); the design's defaults are
+    :class:`~hybridstab.design.runs.DesignPlan`'s, shared with ``hybridstab design``."""
 
     model: str = "humanoid3d"
     quick: bool = False
-    controller_method: str = "spectral"
-    observer_method: str = "bmi"
+    design: DesignPlan = field(default_factory=DesignPlan)
     steps: int = 100
     velocity_error: float = 0.9
-    omega: float = OMEGA
-    max_iter_controller: int = 10
-    max_iter_observer: int = 25
-    transient: bool = True
-    kick_target: float = KICK_TARGET
-    max_iter_transient: int = 16
     animate_steps: int = 6
 
     def effective(self) -> Options:
         """The options with ``quick``'s reductions applied."""
         if not self.quick:
             return self
+        plan = self.design.capped(QUICK_ITERATIONS)
+        plan = dataclasses.replace(
+            plan, max_iter_transient=min(plan.max_iter_transient, QUICK_TRANSIENT_ITERATIONS)
+        )
         return dataclasses.replace(
             self,
+            design=plan,
             steps=min(self.steps, QUICK_STEPS),
-            max_iter_controller=min(self.max_iter_controller, QUICK_ITERATIONS),
-            max_iter_observer=min(self.max_iter_observer, QUICK_ITERATIONS),
-            max_iter_transient=min(self.max_iter_transient, QUICK_TRANSIENT_ITERATIONS),
             animate_steps=min(self.animate_steps, QUICK_STEPS),
         )
 
@@ -96,9 +104,8 @@ class Options:
 def _key(folder: Path, files: tuple[str, ...], options: dict) -> str:
     digest = hashlib.sha256(json.dumps(options, sort_keys=True).encode())
     for name in files:
-        path = folder / name
         digest.update(name.encode())
-        digest.update(path.read_bytes() if path.is_file() else b"<absent>")
+        digest.update(sha256_file(folder / name).encode())
     return digest.hexdigest()
 
 
@@ -119,31 +126,21 @@ class Reproduction:
         self.manifest: dict = {"format": FORMAT, "stages": {}}
         if self.manifest_path.is_file():
             try:
-                saved = json.loads(self.manifest_path.read_text())
-            except json.JSONDecodeError:
-                saved = None  # a damaged manifest only costs re-running stages
-            if isinstance(saved, dict) and saved.get("format") == FORMAT:
-                self.manifest = saved
+                self.manifest = read_json(self.manifest_path, SCHEMA)
+            except FileFormatError as exc:
+                raise stages.StageError(
+                    f"{exc} (delete it to run every stage again)"
+                ) from None
 
     def _save(self) -> None:
-        text = json.dumps(self.manifest, indent=2) + "\n"
-        atomic_write(self.manifest_path, lambda tmp: Path(tmp).write_text(text))
+        write_json(self.manifest_path, self.manifest)
 
     def _stage_options(self, stage: str) -> dict:
         o = asdict(self.options)
         wanted = {
             "gait": ("model",),
-            "analysis": ("quick", "omega"),
-            "design": (
-                "controller_method",
-                "observer_method",
-                "omega",
-                "max_iter_controller",
-                "max_iter_observer",
-                "transient",
-                "kick_target",
-                "max_iter_transient",
-            ),  # fmt: skip
+            "analysis": ("quick",),
+            "design": (),
             "simulation": ("steps", "velocity_error"),
             "report": ("animate_steps",),
         }[stage]
@@ -151,15 +148,23 @@ class Reproduction:
         if stage == "gait":  # a new shipped reference gait is a new input
             source = stages.reference_folder(self.options.model)
             chosen["reference"] = _key(source, OUTPUTS["gait"], {})
+        if stage == "analysis":
+            chosen["omega"] = self.options.design.omega
+        if stage == "design":
+            chosen |= {k: v for k, v in o["design"].items()}
         return chosen
+
+    def _outputs(self, stage: str) -> dict[str, str]:
+        return {name: sha256_file(self.folder / name) for name in OUTPUTS[stage]}
 
     def _run_stage(self, stage: str, action: Callable[[bool], None]) -> None:
         key = _key(self.folder, INPUTS[stage], self._stage_options(stage))
         entry = self.manifest["stages"].get(stage, {})
-        done = all((self.folder / f).is_file() for f in OUTPUTS[stage])
-        if entry.get("key") == key and entry.get("state") == "done" and done:
-            self.progress(f"{stage}: reused (inputs unchanged)")
-            return
+        if entry.get("key") == key and entry.get("state") == "done":
+            if entry.get("outputs") == self._outputs(stage):
+                self.progress(f"{stage}: reused (inputs and outputs unchanged)")
+                return
+            self.progress(f"{stage}: its files changed since it ran; running it again")
         resume = entry.get("key") == key and entry.get("state") == "running"
         self.manifest["stages"][stage] = {"key": key, "state": "running"}
         self._save()
@@ -169,6 +174,7 @@ class Reproduction:
             "key": key,
             "state": "done",
             "seconds": time.perf_counter() - start,
+            "outputs": self._outputs(stage),
         }
         self._save()
 
@@ -188,66 +194,58 @@ class Reproduction:
         self.progress("analysis: A11, A22 and the augmented Jacobian at (ξ0, η0)")
         stages.analyze(
             self.folder, fd=False, sensitivities=not self.options.quick,
-            omega=self.options.omega, progress=lambda m: self.progress(f"analysis: {m}"),
+            omega=self.options.design.omega, progress=lambda m: self.progress(f"analysis: {m}"),
         )  # fmt: skip
 
     def _design(self, resume: bool) -> None:
-        from ..design.runs import DesignFileError, DesignRun
-        from ..design.stabilize import OBSERVER_TARGET
+        from ..design.runs import DesignFileError, DesignRun, run_plan
 
-        o = self.options
+        plan = self.options.design
         if not resume:  # new inputs: neither part of an earlier design.json is valid
+            if (self.folder / "design.json").is_file():
+                self.progress("design: designing afresh (replacing the earlier design.json)")
             for name in ("design.json", "design.npz"):
                 (self.folder / name).unlink(missing_ok=True)
         try:
             run = DesignRun.open(
                 self.folder, resume=resume and (self.folder / "design.json").is_file(),
-                omega=o.omega,
+                omega=plan.omega, notify=lambda m: self.progress(f"design: {m}"),
             )  # fmt: skip
         except DesignFileError as exc:
             raise stages.StageError(str(exc)) from None
-        plan = (
-            ("controller", o.max_iter_controller, o.controller_method),
-            ("observer", o.max_iter_observer, o.observer_method),
-        )
-        for part, cap, method in plan:
 
-            def show(it, part=part) -> None:
-                flag = "accepted" if it.accepted else "rejected"
-                self.progress(
-                    f"design: {part} iteration {it.index}: ρ {it.rho:.6g} ({flag}, "
-                    f"{sum(it.seconds.values()):.1f} s)"
-                )
-
-            record = run.design(part, max_iter=cap, progress=show, method=method)
-            self.progress(
-                f"design: {part} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
-                f"{len(record['iterations'])} iterations ({record['finished']})"
-            )
-        observer = run.record["observer"]
-        if o.transient and observer["rho_final"] > OBSERVER_TARGET:
-            self.progress(f"design: observer transient skipped (ρ(A22) is above {OBSERVER_TARGET})")
-        elif o.transient:
-
-            def show_kick(it) -> None:
-                flag = "accepted" if it.accepted else "rejected"
+        def show(part: str, it) -> None:
+            flag = "accepted" if it.accepted else "rejected"
+            seconds = sum(it.seconds.values())
+            if part == "transient":
                 self.progress(
                     f"design: observer transient iteration {it.index}: κ {it.kick:.4g}, "
-                    f"ρ(A22) {it.rho:.3g} ({flag}, {sum(it.seconds.values()):.1f} s)"
+                    f"ρ(A22) {it.rho:.3g} ({flag}, {seconds:.1f} s)"
+                )
+            else:
+                self.progress(
+                    f"design: {part} iteration {it.index}: ρ {it.rho:.6g} ({flag}, {seconds:.1f} s)"
                 )
 
-            record = run.design_transient(
-                target=o.kick_target, max_iter=o.max_iter_transient, progress=show_kick
-            )
-            self.progress(
-                f"design: observer transient κ {record['kick_initial']:.4g} → "
-                f"{record['kick_final']:.4g} in {len(record['iterations'])} iterations, "
-                f"ρ(A22) {record['rho_final']:.3g} ({record['finished']})"
-            )
-        sep = run.separation_check()
-        self.progress(
-            f"design: separation at the final (ξ, η): ‖A21‖/‖A‖ = {sep['A21_relative_norm']:.1e}"
-        )
+        def done(part: str, record: dict | None) -> None:
+            if part == "separation":
+                self.progress(
+                    "design: separation at the final (ξ, η): ‖A21‖/‖A‖ = "
+                    f"{record['A21_relative_norm']:.1e}"
+                )
+            elif part == "transient" and record is not None:
+                self.progress(
+                    f"design: observer transient κ {record['kick_initial']:.4g} → "
+                    f"{record['kick_final']:.4g} in {len(record['iterations'])} iterations, "
+                    f"ρ(A22) {record['rho_final']:.3g} ({record['finished']})"
+                )
+            elif record is not None:
+                self.progress(
+                    f"design: {part} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} "
+                    f"in {len(record['iterations'])} iterations ({record['finished']})"
+                )
+
+        run_plan(run, plan, progress=show, done=done)
 
     def _simulation(self, resume: bool) -> None:
         o = self.options
@@ -274,13 +272,16 @@ class Reproduction:
         write_report(self.folder, self.timings(), animate_steps=self.options.animate_steps)
 
     def run(self) -> dict:
-        """Run (or reuse) every stage; returns summary.json's content."""
-        self.folder.mkdir(parents=True, exist_ok=True)
-        for stage in ("gait", "analysis", "design", "simulation", "report"):
-            self._run_stage(stage, getattr(self, f"_{stage}"))
-        summary = json.loads((self.folder / "summary.json").read_text())
-        if summary.get("timings") != self.timings():  # the report stage's own time
-            summary["timings"] = self.timings()
-            text = json.dumps(summary, indent=2) + "\n"
-            atomic_write(self.folder / "summary.json", lambda tmp: Path(tmp).write_text(text))
+        """Run (or reuse) every stage, holding the folder's lock; returns summary.json's
+        content."""
+        ensure_writable(self.folder)
+        with FolderLock(self.folder, "reproduce"):
+            for stage in STAGES:
+                self._run_stage(stage, getattr(self, f"_{stage}"))
+            summary = stages.read_summary(self.folder)
+            if summary.get("timings") != self.timings():  # the report stage's own time
+                summary["timings"] = self.timings()
+                write_json(self.folder / "summary.json", summary)
+                self.manifest["stages"]["report"]["outputs"] = self._outputs("report")
+                self._save()
         return summary

@@ -3,24 +3,93 @@
 A folder holds, stage by stage, ``gait.json``/``gait.npz`` (``hybridstab gait``),
 ``analysis.json``/``analysis.npz`` (``hybridstab analyze``), ``design.json``/``design.npz``
 (``hybridstab design``) and ``simulation.json``/``simulation.npz`` (``hybridstab
-simulate``). :class:`Results` loads whichever are there; a missing stage is ``None`` and a
-malformed file raises :class:`ResultsError` naming the file.
+simulate``). :class:`Results` loads whichever are there, each checked field by field and
+array by array against its format and the gait's robot; a missing stage is ``None`` and a
+malformed file raises :class:`ResultsError` naming the file and the field.
 """
 
 from __future__ import annotations
 
-import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..design.runs import OPTIONAL_ARRAYS, design_arrays
+from ..design.runs import SCHEMA as DESIGN_SCHEMA
 from ..gait.files import Gait, load_gait
+from ..storage import (
+    BOOLEAN,
+    INTEGER,
+    NONNEG,
+    NUMBER,
+    STRING,
+    ArraySpec,
+    FileFormatError,
+    nullable,
+    numbers,
+    obj,
+    read_json,
+    read_npz,
+)
 
 
-class ResultsError(ValueError):
+class ResultsError(FileFormatError):
     """A stage's file is unreadable (one line: which file, what is wrong)."""
+
+
+_SPECTRUM = obj({"spectral_radius": NUMBER, "shape": numbers(2)})
+#: analysis.json: the fields the report reads.
+ANALYSIS_SCHEMA = obj(
+    {
+        "format": {"const": "hybridstab-analysis/1"},
+        "model": STRING,
+        "A11": _SPECTRUM,
+        "A22": _SPECTRUM,
+        "A": _SPECTRUM,
+        "A21_relative_norm": NUMBER,
+        "eig_union_error": NUMBER,
+    },
+    {"fd_check": obj({"relative_error": NUMBER})},
+)
+ANALYSIS_ARRAYS = {
+    "A11": ArraySpec(("n11", "n11")),
+    "A22": ArraySpec(("n22", "n22")),
+    "A": ArraySpec(("na", "na")),
+}
+#: simulation.json: the fields the report and summary read.
+SIMULATION_SCHEMA = obj(
+    {
+        "format": {"const": "hybridstab-simulation/1"},
+        "model": STRING,
+        "velocity_error": NONNEG,
+        "requested_steps": {"type": "integer", "minimum": 1},
+        "seconds": NONNEG,
+        "simulation": obj(
+            {
+                "steps": INTEGER,
+                "fell": BOOLEAN,
+                "fall": STRING,
+                "section_error": numbers(),
+                "estimation_error": numbers(),
+            },
+            {
+                "initial_estimation_error": NONNEG,
+                "max_friction_ratio": {"type": "array", "items": nullable(NUMBER)},
+                "peak_torque": {"type": "array", "items": nullable(NUMBER)},
+            },
+        ),
+    }
+)
+SIMULATION_ARRAYS = {
+    "t": ArraySpec(("samples",)),
+    "x": ArraySpec(("samples", "n")),
+    "x_hat": ArraySpec(("samples", "n")),
+    "u": ArraySpec(("samples", "m")),
+    "path_t": ArraySpec(("path",)),
+    "path_x": ArraySpec(("path", "n")),
+    "path_step": ArraySpec(("path",), kind="i"),
+}
 
 
 @dataclass
@@ -31,26 +100,25 @@ class Stage:
     arrays: dict[str, np.ndarray]
 
 
-def load_stage(folder: Path, stem: str) -> Stage | None:
-    """``folder/stem.json`` and ``folder/stem.npz``, or None when the JSON is absent."""
-    path = folder / f"{stem}.json"
+def load_stage(
+    folder: Path,
+    stem: str,
+    schema: dict | None = None,
+    arrays: dict[str, ArraySpec] | None = None,
+    dims: dict[str, int] | None = None,
+    optional: tuple[str, ...] = (),
+) -> Stage | None:
+    """``folder/stem.json`` and ``folder/stem.npz`` checked against ``schema`` and
+    ``arrays`` (with the robot's ``dims``), or None when the JSON is absent."""
+    path, npz = folder / f"{stem}.json", folder / f"{stem}.npz"
     if not path.is_file():
         return None
     try:
-        meta = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ResultsError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise ResultsError(f"{path}: expected a JSON object")
-    arrays: dict[str, np.ndarray] = {}
-    npz = folder / f"{stem}.npz"
-    if npz.is_file():
-        try:
-            with np.load(npz, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile) as exc:
-            raise ResultsError(f"{npz}: not a readable NPZ file ({exc})") from None
-    return Stage(meta, arrays)
+        meta = read_json(path, schema)
+        data = read_npz(npz, arrays or {}, dims, optional) if (arrays or npz.is_file()) else {}
+    except FileFormatError as exc:
+        raise ResultsError(str(exc)) from None
+    return Stage(meta, data)
 
 
 @dataclass
@@ -66,10 +134,29 @@ class Results:
     @classmethod
     def load(cls, folder: Path) -> Results:
         folder = Path(folder)
-        return cls(
-            folder,
-            load_gait(folder),
-            load_stage(folder, "analysis"),
-            load_stage(folder, "design"),
-            load_stage(folder, "simulation"),
-        )
+        gait = load_gait(folder)
+        robot = gait.robot
+        dims = {"n": robot.n, "m": robot.m}
+        stages = {
+            "analysis": load_stage(folder, "analysis", ANALYSIS_SCHEMA, ANALYSIS_ARRAYS),
+            "design": load_stage(folder, "design", DESIGN_SCHEMA, design_arrays(robot),
+                                 optional=OPTIONAL_ARRAYS),  # fmt: skip
+            "simulation": load_stage(folder, "simulation", SIMULATION_SCHEMA,
+                                     SIMULATION_ARRAYS, dims),  # fmt: skip
+        }
+        for name, stage in stages.items():
+            if stage is not None and stage.meta["model"] != robot.desc.name:
+                raise ResultsError(
+                    f"{folder / f'{name}.json'}: model: {stage.meta['model']!r} is not the "
+                    f"gait's {robot.desc.name!r}"
+                )
+        sim = stages["simulation"]
+        if sim is not None:
+            record = sim.meta["simulation"]
+            for key in ("section_error", "estimation_error"):
+                if len(record[key]) != record["steps"]:
+                    raise ResultsError(
+                        f"{folder / 'simulation.json'}: simulation.{key}: expected "
+                        f"{record['steps']} entries (one per step), got {len(record[key])}"
+                    )
+        return cls(folder, gait, **stages)

@@ -8,24 +8,36 @@ raises :class:`StageError` (one line) on bad input.
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from ..control import NominalOrbit, ObserverGain, default_gain, selector, unvec
+from ..control.constraints import ControlError
 from ..control.walk import Walk, walk
-from ..gait.files import REFERENCE_DIR, GaitFileError, load_gait, write_results
+from ..design.runs import design_arrays
+from ..gait.files import REFERENCE_DIR, GaitFileError, load_gait
 from ..models.description import DescriptionError
+from ..storage import FileFormatError, obj, read_json, read_npz, write_results
 
 Progress = Callable[[str], None]
 
 
 class StageError(ValueError):
     """A stage cannot run on this folder (one line: which file or option, what is wrong)."""
+
+
+#: Where a failed walk keeps the last walk that did not fall, instead of losing it.
+KEPT_WALK = "simulation-last-success"
+#: summary.json as read back: its format and the timings ``reproduce`` completes.
+SUMMARY_SCHEMA = obj(
+    {"format": {"const": "hybridstab-summary/1"}},
+    {"timings": {"type": "object", "additionalProperties": {"type": "number"}}},
+)
 
 
 def reference_folder(model: str) -> Path:
@@ -95,16 +107,33 @@ def designed_parameters(folder: Path, robot) -> tuple[np.ndarray, ObserverGain]:
             f"{path}: no such file (run `hybridstab design {folder}` or pass --initial)"
         )
     try:
-        with np.load(path, allow_pickle=False) as data:
-            xi, eta = data["xi"], data["eta"]
-    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
-        raise StageError(f"{path}: expected arrays xi and eta ({exc})") from None
-    if xi.size != robot.m * robot.nq:
-        raise StageError(f"{path}: xi: expected {robot.m * robot.nq} entries, got {xi.size}")
-    try:
-        return unvec(xi, robot.m), ObserverGain.from_eta(eta, robot.n)
-    except ValueError as exc:
+        data = read_npz(path, design_arrays(robot), optional=("A11", "A22", "W_controller",
+                                                             "W_observer"))  # fmt: skip
+        return unvec(data["xi"], robot.m), ObserverGain.from_eta(data["eta"], robot.n)
+    except FileFormatError as exc:
+        raise StageError(str(exc)) from None
+    except ControlError as exc:
         raise StageError(f"{path}: eta: {exc}") from None
+
+
+def read_summary(folder: Path) -> dict:
+    """``folder/summary.json`` (the report stage's), checked."""
+    try:
+        return read_json(Path(folder) / "summary.json", SUMMARY_SCHEMA)
+    except FileFormatError as exc:
+        raise StageError(str(exc)) from None
+
+
+def report(folder: Path, timings: dict[str, float] | None = None, animate_steps: int = 6) -> dict:
+    """Figures, ``summary.json`` and ``report.html`` from whatever stages ``folder`` holds
+    (every file checked first); returns the summary."""
+    from .html import write_report
+    from .results import ResultsError
+
+    try:
+        return write_report(Path(folder), timings or {}, animate_steps=animate_steps)
+    except (ResultsError, GaitFileError, DescriptionError) as exc:
+        raise StageError(str(exc)) from None
 
 
 def simulate(
@@ -115,6 +144,7 @@ def simulate(
     initial: bool = False,
     sensors: str | None = None,
     progress: Callable[[Walk], None] = lambda walk: None,
+    notify: Callable[[str], None] = lambda message: None,
 ) -> tuple[dict, Walk]:
     """The observer-based walk with the designed (ξ, η) (or ξ0, η0 with ``initial``);
     writes simulation.json/.npz."""
@@ -140,5 +170,26 @@ def simulate(
         "simulation": result.summary(),
         "seconds": time.perf_counter() - start,
     }
+    _keep_last_success(folder, result.fell, notify)
     write_results(folder, "simulation", summary, result.arrays())
     return summary, result
+
+
+def _keep_last_success(folder: Path, fell: bool, notify: Callable[[str], None]) -> None:
+    """Before a walk that fell replaces one that did not, move the latter to
+    ``KEPT_WALK.json``/``.npz`` and say so; nothing else is touched."""
+    path = folder / "simulation.json"
+    if not fell or not path.is_file():
+        return
+    try:
+        previous = read_json(path)
+    except FileFormatError:
+        return  # not a walk worth keeping
+    if previous.get("simulation", {}).get("fell", True):
+        return
+    for suffix in (".npz", ".json"):  # the JSON last, as write_results writes it
+        if (folder / f"simulation{suffix}").is_file():
+            os.replace(folder / f"simulation{suffix}", folder / f"{KEPT_WALK}{suffix}")
+    notify(
+        f"the walk fell; the previous walk, which did not, is kept as {folder / KEPT_WALK}.json"
+    )
