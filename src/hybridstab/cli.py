@@ -470,9 +470,9 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
     from .report.stages import StageError
     from .report.stages import simulate as run_simulate
 
-    click.echo(f"walking {steps} steps ...", err=True)
     try:
         with _run_folder(folder, "simulate"):
+            click.echo(f"walking {steps} steps ...", err=True)
             summary, result = run_simulate(
                 folder, steps=steps, velocity_error=velocity_error, initial=initial,
                 sensors=sensors, notify=lambda m: click.echo(f"simulate: {m}", err=True),

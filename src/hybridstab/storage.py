@@ -307,9 +307,10 @@ def read_npz(
     if not path.is_file():
         raise FileFormatError(f"{path}: no such file")
     try:
-        with np.load(path, allow_pickle=False) as data:
-            if not isinstance(data, np.lib.npyio.NpzFile):
-                raise FileFormatError(f"{path}: expected an NPZ archive, got a single array")
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise FileFormatError(f"{path}: expected an NPZ archive, got a single array")
+        with data:
             arrays = {k: data[k] for k in data.files}
     except FileFormatError:
         raise

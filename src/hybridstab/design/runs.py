@@ -24,6 +24,7 @@ stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -477,7 +478,9 @@ def run_plan(
     ``OBSERVER_TARGET``, then the separation check at the final (ξ, η). ``progress(part,
     iteration)`` follows every iteration and ``done(part, record)`` every finished part
     (``done("transient", None)`` when the refinement is skipped). Returns design.json's
-    record."""
+    record. When every part was already finished and the separation check is on record,
+    nothing is recomputed or rewritten."""
+    before = json.dumps(run.record, sort_keys=True)
     for part in parts:
         record = run.design(
             part, max_iter=plan.max_iter(part), max_growth=plan.max_growth,
@@ -497,5 +500,6 @@ def run_plan(
                 progress=lambda it: progress("transient", it),
             )  # fmt: skip
             done("transient", record)
-    done("separation", run.separation_check())
+    unchanged = "separation" in run.record and json.dumps(run.record, sort_keys=True) == before
+    done("separation", run.record["separation"] if unchanged else run.separation_check())
     return run.record
