@@ -192,6 +192,9 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
 )
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True,
               help="Initial-guess seed.")  # fmt: skip
+@click.option("--reference", is_flag=True,
+              help="Copy the shipped reference gait of MODEL (the one `reproduce` uses) "
+                   "instead of designing one.")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 def gait(
     model_name: str,
@@ -204,17 +207,32 @@ def gait(
     regularization: float,
     smoothing: float,
     seed: int,
+    reference: bool,
     as_json: bool,
 ) -> None:
     """Design a periodic gait for MODEL and write OUT/gait.json and OUT/gait.npz.
 
     Trajectory optimization (IPOPT) with mesh refinement, then the exact orbit of a
     virtual-constraint controller by Newton shooting; every reported figure is computed on
-    that orbit.
+    that orbit. With --reference, the shipped reference gait is copied instead.
     """
     from .gait import design_refined, design_step, exact_orbit, orbit_figures
     from .gait.collocation import MeshLevel
-    from .gait.files import save_gait
+    from .gait.files import FIGURES, load_gait, save_gait
+
+    if reference:
+        from .report.stages import StageError, copy_reference_gait
+
+        try:
+            with _run_folder(out, "gait", create=True):
+                copy_reference_gait(model_name, out)
+        except StageError as exc:
+            raise InputError(f"gait: {exc}") from None
+        meta = load_gait(out).meta
+        figures = {k: meta[k] for k in FIGURES if k in meta}
+        _print_figures(figures, as_json)
+        click.echo(f"copied the reference gait of {model_name} to {out}", err=True)
+        return
 
     robot = _load_model(model_name)
     if not isinstance(robot, models.Robot):
@@ -270,12 +288,16 @@ def gait(
         figures = orbit_figures(robot, exact)
         click.echo(f"      {time.perf_counter() - start:.1f} s", err=True)
         save_gait(out, robot, step, exact, figures, seed=seed, mesh=mesh)
+    _print_figures(figures, as_json)
+    click.echo(f"wrote {out / 'gait.json'} and {out / 'gait.npz'}", err=True)
+
+
+def _print_figures(figures: dict[str, float], as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(figures))
     else:
         for key, value in figures.items():
             click.echo(f"{key:30} {value:.6g}")
-    click.echo(f"wrote {out / 'gait.json'} and {out / 'gait.npz'}", err=True)
 
 
 @cli.command()

@@ -442,6 +442,10 @@ def load_file(path: str | Path) -> Description:
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise DescriptionError(f"{p}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise DescriptionError(f"{p}: not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise DescriptionError(f"{p}: not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise DescriptionError(f"{p}: cannot read ({exc.strerror or exc})") from None
     return parse(data, str(p))
