@@ -1,6 +1,7 @@
 """Gait design: the collocation NLP converges and cannot create energy."""
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,9 +134,12 @@ def test_gait_cli_errors(capsys):
     assert main(["gait", "compass-gait", "--out", "x"]) == 2
     assert "passive walker" in capsys.readouterr().err
     assert main(["gait", "rabbit", "--out", "x", "--speed", "-1"]) == 2
-    assert "invalid speed" in capsys.readouterr().err
+    assert "'--speed': -1.0 is not in the range 0<x<=10" in capsys.readouterr().err
     assert main(["gait", "rabbit", "--out", "x", "--regularization", "-1"]) == 2
-    assert "invalid regularization" in capsys.readouterr().err
+    assert "'--regularization': -1.0 is not in the range" in capsys.readouterr().err
+    assert main(["gait", "rabbit", "--out", "x", "--speed", "0.01"]) == 2
+    assert "speed = 0.01 m/s is infeasible for rabbit" in capsys.readouterr().err
+    assert not Path("x").exists()
 
 
 def test_touchdown_margins_default_per_robot():
@@ -206,3 +210,76 @@ def test_humanoid_gait_from_scratch(tmp_path):
     assert fig["fixed_point_residual"] <= 1e-10 and fig["energy_balance_error"] <= 0.01
     assert fig["min_normal_force_per_weight"] > 0 and fig["peak_normal_force_per_weight"] <= 2
     assert fig["max_friction_ratio"] < 0.6 and fig["min_theta_rate"] > 0
+
+
+def test_when_finds_values_on_a_step_end_whichever_way_rounding_goes():
+    """On a kink dense_orbit's events end a solver step, and there its state and its dense
+    output may disagree by rounding, either way round (RABBIT: θ 1e-17 below the knot in y,
+    3e-18 above it in sol, and brentq got no sign change)."""
+    from scipy.integrate import solve_ivp
+
+    from hybridstab.gait.orbit import DenseOrbit
+
+    sol = solve_ivp(lambda _t, y: [y[1], 0.5], (0.0, 2.0), [0.0, 1.0], dense_output=True)
+    c = np.array([1.0])
+    k = len(sol.t) // 2
+    for end in (k, len(sol.t) - 1):
+        y = sol.y.copy()
+        dense = sol.sol(sol.t[end])[0]
+        # The dense θ one ulp above the value (mid-orbit) or below it (last step), the
+        # solver's θ one ulp on the other side.
+        value = np.nextafter(dense, -np.inf) if end == k else np.nextafter(dense, np.inf)
+        y[0, end] = np.nextafter(value, -np.inf) if end == k else value
+        orbit = DenseOrbit(sol.t, y, sol.sol)
+        assert orbit.when(c, value) == pytest.approx(sol.t[end], abs=1e-12)
+    inner = 0.5 * (sol.y[0, k] + sol.y[0, k + 1])  # an ordinary value: the root itself
+    t = DenseOrbit(sol.t, sol.y, sol.sol).when(c, inner)
+    assert sol.sol(t)[0] == pytest.approx(inner, abs=1e-14)
+
+
+def test_fresh_default_rabbit_gait_gives_its_orbit_reference():
+    """`gait rabbit --speed 0.6` then `analyze`: orbit_reference raised "f(a) and f(b)
+    must have different signs" locating the orbit at a controller knot."""
+    from hybridstab.gait import design_refined, orbit_reference
+
+    robot = models.load("rabbit")
+    step, _ = design_refined(robot, GaitSpec(speed=0.6))
+    exact = exact_orbit(robot, step)
+    ref = orbit_reference(exact)
+    nq = robot.nq
+    theta = exact.x[:, :nq] @ exact.controller.c
+    assert np.abs(ref(theta) - exact.x[:, :nq]).max() < 1e-9
+
+
+def test_infeasible_or_non_finite_specs_are_refused_before_solving(capsys, tmp_path):
+    from hybridstab.cli import main
+    from hybridstab.gait.collocation import InfeasibleSpecError
+
+    rabbit = models.load("rabbit")
+    # Steps last at most 3 s and are at least 0.2 × 0.36 m long: speed ≥ 0.024 m/s.
+    with pytest.raises(InfeasibleSpecError, match=r"speed = 0.01 m/s is infeasible for rabbit"):
+        design_step(rabbit, GaitSpec(speed=0.01))
+    with pytest.raises(ValueError, match=r"speed must be ≥ 0.024 m/s"):
+        GaitSpec(speed=0.01, step_length_guess=0.36)
+    GaitSpec(speed=0.03, step_length_guess=0.36)
+    for bad in (np.inf, np.nan):
+        with pytest.raises(ValueError, match="invalid speed"):
+            GaitSpec(speed=bad)
+    with pytest.raises(ValueError, match="invalid mu"):
+        GaitSpec(mu=np.inf)
+    assert main(["gait", "rabbit", "--out", str(tmp_path), "--speed", "0.01"]) == 2  # bad input, refused before IPOPT
+    err = capsys.readouterr().err
+    assert "speed must be ≥ 0.024 m/s" in err and "Opti" not in err
+
+
+def test_ipopt_failures_give_their_status_in_one_line():
+    rabbit = models.load("rabbit")
+    with pytest.raises(RuntimeError) as exc:  # too weak to walk at all
+        design_step(rabbit, GaitSpec(intervals=4, torque_limit=0.5))
+    message = str(exc.value)
+    assert message.startswith("IPOPT failed: Infeasible_Problem_Detected after ")
+    assert "most violated at its last iterate: " in message
+    assert "\n" not in message and "Opti" not in message
+    with pytest.raises(RuntimeError, match=r"^IPOPT did not run: .*Invalid options") as exc:
+        design_step(rabbit, GaitSpec(intervals=4), ipopt={"max_iter": -1})
+    assert "\n" not in str(exc.value)

@@ -1,5 +1,7 @@
 """Event location and failure reporting, on systems with closed-form solutions."""
 
+from importlib import import_module
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -194,3 +196,73 @@ def test_stretches_survive_a_phase_that_turns_back_on_a_break():
         # The breaks crossed once are cuts: θ lands on them to rounding.
         for value in (-0.5, 0.25):
             assert np.abs(hit.y[:, 0] - value).min() < 1e-12
+
+
+def fast_oscillator(omega=300.0):
+    """p̈ = −ω² p with a clock c: the guard is c = 1, after ~50 periods (~20 000 DOP853
+    evaluations at the default tolerances)."""
+    x = ca.SX.sym("x", 3)
+    return HybridSystem.from_expressions(
+        x,
+        f=ca.vertcat(x[1], -(omega**2) * x[0], 1.0),
+        Delta=ca.vertcat(1.0, 0.0, 0.0),
+        s=1.0 - x[2],
+        sigma=-1.0 + 0 * x[0],
+        name="oscillator",
+    )
+
+
+def test_a_phase_stops_after_its_evaluation_budget():
+    from hybridstab.hybrid import numeric
+    from hybridstab.hybrid.simulate import MAX_EVALUATIONS, flow_to_guard
+
+    num = numeric(fast_oscillator())
+    calls = []
+
+    def rhs(_t, y, system):
+        calls.append(1)
+        return system.F(y)
+
+    y0 = np.array([1.0, 0.0, 0.0])
+    hit = flow_to_guard(num, y0, rhs)  # within the default budget
+    assert abs(hit.T - 1.0) < 1e-12
+    assert 5_000 < len(calls) < MAX_EVALUATIONS
+    with pytest.raises(IntegrationError, match=r"2000 vector-field evaluations in one phase "):
+        flow_to_guard(num, y0, rhs, step=3, max_evaluations=2000)
+
+
+def test_stuck_integration_is_bounded_and_named(monkeypatch, capsys):
+    """`orbit compass-gait --set a=1e10` ran for more than 300 s: after the impact of such
+    legs the solver's steps shrink to ~1e-19 s without ever failing. The cap (lowered here
+    to keep the test short) ends the phase with a one-line error and exit status 1."""
+    from hybridstab.cli import main
+
+    monkeypatch.setattr(import_module("hybridstab.hybrid.simulate"), "MAX_EVALUATIONS", 20_000)
+    assert main(["orbit", "compass-gait", "--set", "a=1e4"]) == 1
+    err = capsys.readouterr().err
+    assert "integrator DOP853 gave up: 20000 vector-field evaluations in one phase" in err
+    assert err.count("\n") == 1
+
+
+def test_the_budget_is_generous_for_real_phases(monkeypatch):
+    """A RABBIT gait's Poincaré map, plain and variational, takes a few thousand
+    evaluations: at least 25 times fewer than the cap."""
+    from hybridstab.gait.files import reference_gait
+    from hybridstab.hybrid import poincare_map
+    from hybridstab.hybrid.simulate import MAX_EVALUATIONS, flow_to_guard
+
+    calls = []
+
+    def counting(num, y0, rhs, **options):
+        def counted(t, y, system):
+            calls.append(1)
+            return rhs(t, y, system)
+
+        return flow_to_guard(num, y0, counted, **options)
+
+    monkeypatch.setattr(import_module("hybridstab.hybrid.poincare"), "flow_to_guard", counting)
+    gait = reference_gait("rabbit")
+    for variational in (False, True):
+        calls.clear()
+        poincare_map(gait.controller.system, gait.x_star, variational=variational)
+        assert 1_000 < len(calls) <= MAX_EVALUATIONS / 25

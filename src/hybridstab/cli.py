@@ -33,7 +33,7 @@ import numpy as np
 from . import __version__, models
 from .control.constraints import ControlError
 from .design.runs import DesignPlan
-from .gait.collocation import GaitSpec
+from .gait.collocation import GaitSpec, InfeasibleSpecError, period_bounds, step_length_guess
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 from .models.base import ModelError
 from .storage import FileFormatError, FolderError, FolderLock, write_text
@@ -242,6 +242,7 @@ def gait(
             speed=speed, intervals=intervals, cost=cost, regularization=regularization,
             smoothing=smoothing,
         )  # fmt: skip
+        period_bounds(spec, step_length_guess(robot, spec), f" for {robot.desc.name}")
     except ValueError as exc:
         raise InputError(str(exc)) from None
     with _run_folder(out, "gait", create=True):  # checked before IPOPT runs
@@ -265,6 +266,8 @@ def gait(
                 step = design_step(robot, spec, seed=seed)
                 mesh = [MeshLevel.of(step)]
                 report(mesh[0])
+        except InfeasibleSpecError as exc:
+            raise InputError(str(exc)) from None
         except RuntimeError as exc:
             raise click.ClickException(str(exc)) from None
         click.echo(

@@ -233,6 +233,11 @@ def parse_json_text(path: Path, raw: bytes, schema: Mapping | None = None) -> di
     if not isinstance(data, dict):
         raise FileFormatError(f"{path}: (top level): expected an object, got {_describe(data)}")
     if schema is not None:
+        # The format first: a file of another kind is named as such, not by its first field.
+        fmt = schema.get("properties", {}).get("format")
+        if fmt is not None and "const" in fmt and data.get("format") != fmt["const"]:
+            got = _describe(data["format"]) if "format" in data else "no format"
+            raise FileFormatError(f"{path}: format: expected {fmt['const']!r}, got {got}")
         error = jsonschema.exceptions.best_match(_Validator(schema).iter_errors(data))
         if error is not None:
             raise FileFormatError(f"{path}: {_message(error)}")

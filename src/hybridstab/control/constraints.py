@@ -126,6 +126,8 @@ class NominalOrbit:
         if key in _NOMINAL:
             return _NOMINAL[key]
         ctrl = gait.controller
+        # The design converged x* to 1e-11: a saved x* within 1e-10 is kept as it is, one
+        # further off re-converged (to the integration's floor where 1e-10 is out of reach).
         orbit = find_periodic_orbit(ctrl.system, gait.x_star, tol=1e-10)
         reference = orbit_reference(ExactOrbit(ctrl, orbit, None, None, None))
         nominal = cls(gait.robot, gait, orbit, reference, ctrl.c, ctrl.k0, ctrl.k1, sensors)

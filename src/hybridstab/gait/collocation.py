@@ -61,6 +61,7 @@ the exact periodic orbit of the closed loop (see :mod:`hybridstab.gait.orbit`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -77,6 +78,34 @@ GRAVITY_INDEX = 2  # world z
 ROBOT_DEFAULTS: dict[str, dict[str, float]] = {
     "five_link_3d": {"touchdown_speed": 0.2, "liftoff_speed": 0.02},
 }
+
+#: Bounds of the step period T (s): at most MAX_PERIOD, and at least MIN_STEP_FRACTION × the
+#: step-length guess / speed, i.e. a step at least that fraction of the guess long.
+MAX_PERIOD = 3.0
+MIN_STEP_FRACTION = 0.2
+
+
+class InfeasibleSpecError(ValueError, RuntimeError):
+    """A :class:`GaitSpec` that no step can meet, refused before solving: bad input (a
+    ``ValueError``) and a failed design (a ``RuntimeError``, which the design's callers
+    catch)."""
+
+
+def period_bounds(spec: GaitSpec, step_length_guess: float, what: str = "") -> tuple[float, float]:
+    """(T_min, T_max) of the step NLP for ``spec`` and a step-length guess (m); raises
+    :class:`InfeasibleSpecError`, naming ``speed`` and its feasible range, when T_min > T_max
+    (``what`` names the robot in the message)."""
+    shortest = MIN_STEP_FRACTION * step_length_guess
+    low = shortest / spec.speed
+    if low > MAX_PERIOD:
+        raise InfeasibleSpecError(
+            f"gait spec: speed = {spec.speed:g} m/s is infeasible{what}: a step lasts at most "
+            f"{MAX_PERIOD:g} s and is at least {MIN_STEP_FRACTION:g} × step_length_guess "
+            f"({step_length_guess:.4g} m) = {shortest:.4g} m long, so speed must be ≥ "
+            f"{shortest / MAX_PERIOD:.4g} m/s "
+            f"(or step_length_guess ≤ {spec.speed * MAX_PERIOD / MIN_STEP_FRACTION:.4g} m)"
+        )
+    return low, MAX_PERIOD
 
 
 @dataclass(frozen=True)
@@ -98,22 +127,35 @@ class GaitSpec:
     tol: float = 1e-8
 
     def __post_init__(self) -> None:
+        def number(value, low: float, strict: bool = False, optional: bool = False) -> bool:
+            if value is None:
+                return optional
+            # inf passes the comparisons (and nan fails them): a step at inf m/s is no gait.
+            try:
+                finite = math.isfinite(value)
+            except TypeError:
+                return False
+            return finite and (value > low if strict else value >= low)
+
         checks = {
-            "speed": self.speed > 0,
+            "speed": number(self.speed, 0, strict=True),
             "intervals": self.intervals >= 4,
-            "step_length_guess": self.step_length_guess is None or self.step_length_guess > 0,
-            "mu": self.mu > 0,
-            "clearance": self.clearance >= 0,
-            "torque_limit": self.torque_limit > 0,
+            "step_length_guess": number(self.step_length_guess, 0, strict=True, optional=True),
+            "mu": number(self.mu, 0, strict=True),
+            "clearance": number(self.clearance, 0),
+            "torque_limit": number(self.torque_limit, 0, strict=True),
             "cost": self.cost in ("cmt", "torque"),
-            "regularization": self.regularization >= 0,
-            "smoothing": self.smoothing >= 0,
-            "touchdown_speed": self.touchdown_speed is None or self.touchdown_speed >= 0,
-            "liftoff_speed": self.liftoff_speed is None or self.liftoff_speed >= 0,
+            "regularization": number(self.regularization, 0),
+            "smoothing": number(self.smoothing, 0),
+            "touchdown_speed": number(self.touchdown_speed, 0, optional=True),
+            "liftoff_speed": number(self.liftoff_speed, 0, optional=True),
+            "tol": number(self.tol, 0, strict=True),
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"gait spec: invalid {name} = {getattr(self, name)!r}")
+        if self.step_length_guess is not None:  # else the robot's guess decides, at design
+            period_bounds(self, self.step_length_guess)
 
 
 def resolve_spec(robot: Robot, spec: GaitSpec) -> GaitSpec:
@@ -223,8 +265,11 @@ def design_step(
     """Solve the step NLP for ``robot``; raises ``RuntimeError`` when IPOPT fails.
 
     ``ipopt`` adds or overrides IPOPT options (e.g. ``{"mu_init": 1e-3}``). The result's
-    ``spec`` has the robot's margins filled in (:func:`resolve_spec`)."""
+    ``spec`` has the robot's margins filled in (:func:`resolve_spec`). A speed the period
+    bounds exclude raises :class:`InfeasibleSpecError` before solving; an IPOPT failure's
+    message gives its return status, iterations and its most violated constraints."""
     spec = resolve_spec(robot, spec)
+    T_min, T_max = period_bounds(spec, step_length_guess(robot, spec), f" for {robot.desc.name}")
     fns = robot.trajectory_functions
     N, nq, m = spec.intervals, robot.nq, robot.m
     n_pts = 2 * N + 1
@@ -238,6 +283,14 @@ def design_step(
     ne = robot.tree.ne
 
     opti = ca.Opti()
+    groups: list[tuple[str, int, int]] = []  # (what, first row, end row) of opti.g
+
+    def constrain(what: str, *constraints) -> None:
+        first = opti.ng
+        for constraint in constraints:
+            opti.subject_to(constraint)
+        groups.append((what, first, opti.ng))
+
     T = opti.variable()
     Q = opti.variable(nq, n_pts)
     DQ = opti.variable(nq, n_pts)
@@ -250,47 +303,54 @@ def design_step(
 
     # Dynamics and reaction forces at every point (one mapped call).
     tau, grf = fns["inverse_dynamics"].map(n_pts)(Q, DQ, DDQ)
-    opti.subject_to(ca.vec(tau - ca.mtimes(ca.DM(robot.input_matrix(np.zeros(nq))), U)) == 0)
+    constrain("dynamics", ca.vec(tau - ca.mtimes(ca.DM(robot.input_matrix(np.zeros(nq))), U)) == 0)
     fn_z = grf[iz, :]
-    opti.subject_to(fn_z >= 0)
+    constrain("stance normal force ≥ 0", fn_z >= 0)
     tangential = [k for k in range(len(axes)) if k != iz]
     ft2 = sum(grf[k, :] ** 2 for k in tangential)
-    opti.subject_to(ca.vec(ft2 - spec.mu**2 * fn_z**2) <= 0)
+    constrain("stance friction cone (mu)", ca.vec(ft2 - spec.mu**2 * fn_z**2) <= 0)
 
     # Hermite–Simpson, separated form.
     for k in range(N):
         a, mid, b = 2 * k, 2 * k + 1, 2 * k + 2
         for X, dX in ((Q, DQ), (DQ, DDQ)):
-            opti.subject_to(X[:, b] - X[:, a] - h / 6 * (dX[:, a] + 4 * dX[:, mid] + dX[:, b]) == 0)
-            opti.subject_to(
-                X[:, mid] - (X[:, a] + X[:, b]) / 2 - h / 8 * (dX[:, a] - dX[:, b]) == 0
+            constrain(
+                "Hermite–Simpson collocation",
+                X[:, b] - X[:, a] - h / 6 * (dX[:, a] + 4 * dX[:, mid] + dX[:, b]) == 0,
+                X[:, mid] - (X[:, a] + X[:, b]) / 2 - h / 8 * (dX[:, a] - dX[:, b]) == 0,
             )
 
     # Impact with relabelling: x(0) = Δ(x(T)).
     K, r = fns["kkt"](ca.vertcat(Q[:, -1], DQ[:, -1]))
-    opti.subject_to(ca.mtimes(K, Z) - r == 0)
+    constrain("impact", ca.mtimes(K, Z) - r == 0)
     x0 = ca.mtimes(ca.DM(Eq), Q[:, -1]) + ca.mtimes(ca.DM(Ez), Z)
-    opti.subject_to(ca.vertcat(Q[:, 0], DQ[:, 0]) - x0 == 0)
+    constrain("periodicity x(0) = Δ(x(T))", ca.vertcat(Q[:, 0], DQ[:, 0]) - x0 == 0)
     impulse = Z[ne:]
-    opti.subject_to(impulse[iz] >= 0)
-    opti.subject_to(sum(impulse[k] ** 2 for k in tangential) - spec.mu**2 * impulse[iz] ** 2 <= 0)
+    constrain("impact normal impulse ≥ 0", impulse[iz] >= 0)
+    constrain(
+        "impact friction cone (mu)",
+        sum(impulse[k] ** 2 for k in tangential) - spec.mu**2 * impulse[iz] ** 2 <= 0,
+    )
 
     # Swing foot: lands v·T ahead, clears the ground in between; the old stance foot lifts.
     feet = fns["swing_foot"].map(N + 1)
     pos, vel = feet(Q[:, ::2], DQ[:, ::2])
-    opti.subject_to(pos[2, -1] == 0)
-    opti.subject_to(pos[0, -1] == spec.speed * T)
+    constrain("swing foot on the ground at impact", pos[2, -1] == 0)
+    constrain("step length = speed × T", pos[0, -1] == spec.speed * T)
     clearance = spec.clearance * np.sin(np.pi * np.arange(1, N) / N)
-    opti.subject_to(pos[2, 1:-1] - ca.DM(clearance).T >= 0)
-    opti.subject_to(vel[2, 0] >= spec.liftoff_speed)
+    constrain("swing-foot clearance", pos[2, 1:-1] - ca.DM(clearance).T >= 0)
+    constrain("liftoff_speed", vel[2, 0] >= spec.liftoff_speed)
     if spec.touchdown_speed:
-        opti.subject_to(vel[2, -1] <= -spec.touchdown_speed)
+        constrain("touchdown_speed", vel[2, -1] <= -spec.touchdown_speed)
 
     # Bounds.
     lo, hi = joint_bounds(robot)
-    opti.subject_to(opti.bounded(np.tile(lo[:, None], n_pts), Q, np.tile(hi[:, None], n_pts)))
-    opti.subject_to(opti.bounded(-spec.torque_limit, ca.vec(U), spec.torque_limit))
-    opti.subject_to(opti.bounded(0.2 * step_length_guess(robot, spec) / spec.speed, T, 3.0))
+    constrain(
+        "joint-angle bounds",
+        opti.bounded(np.tile(lo[:, None], n_pts), Q, np.tile(hi[:, None], n_pts)),
+    )
+    constrain("torque_limit", opti.bounded(-spec.torque_limit, ca.vec(U), spec.torque_limit))
+    constrain("step-period bounds", opti.bounded(T_min, T, T_max))
 
     # Cost: Simpson weights shared with the dynamics.
     w = np.zeros(n_pts)
@@ -303,12 +363,11 @@ def design_step(
     # actuator work the cost counts, so the optimizer cannot feed on discretization error.
     E = robot.functions["energy"].map(N + 1)(Q[:, ::2], DQ[:, ::2])
     p_total = ca.sum1(power)
-    opti.subject_to(
-        E[1:] - E[:-1] - h / 6 * (p_total[0:-1:2] + 4 * p_total[1::2] + p_total[2::2]) == 0
+    constrain(
+        "energy consistency",
+        E[1:] - E[:-1] - h / 6 * (p_total[0:-1:2] + 4 * p_total[1::2] + p_total[2::2]) == 0,
     )
-    opti.subject_to(ca.vec(power - (Pp - Pm)) == 0)
-    opti.subject_to(ca.vec(Pp) >= 0)
-    opti.subject_to(ca.vec(Pm) >= 0)
+    constrain("power slacks", ca.vec(power - (Pp - Pm)) == 0, ca.vec(Pp) >= 0, ca.vec(Pm) >= 0)
     d = spec.speed * T
     work_abs = h * ca.mtimes(ca.sum1(Pp + Pm), w)
     torque_sq = h * ca.mtimes(ca.sum1(U**2), w) / (T * (weight * leg) ** 2)
@@ -345,14 +404,9 @@ def design_step(
     )
     start = time.perf_counter()
     try:
-        sol = opti.solve()
-        solved = sol
+        solved = opti.solve()
     except RuntimeError as exc:
-        status = opti.stats().get("return_status", "unknown")
-        raise RuntimeError(
-            f"IPOPT failed: {status} after {opti.stats().get('iter_count', '?')} iterations "
-            f"({exc}); try more --intervals, another --seed, or a smaller speed"
-        ) from None
+        raise RuntimeError(_failure(opti, exc, groups)) from None
     elapsed = time.perf_counter() - start
     stats = opti.stats()
     val = solved.value
@@ -382,6 +436,36 @@ def design_step(
             "seconds": elapsed,
         },
     )
+
+
+def _failure(opti: ca.Opti, exc: RuntimeError, groups: list[tuple[str, int, int]]) -> str:
+    """One line on why ``opti.solve()`` raised ``exc``: IPOPT's return status, iterations and
+    the constraint groups most violated at its last iterate; or, when IPOPT never ran,
+    CasADi's reason."""
+    try:
+        stats = opti.stats()
+    except RuntimeError:  # refused before IPOPT ran (an ill-posed problem): no stats exist
+        reason = str(exc).strip().splitlines()[-1]
+        return f"IPOPT did not run: {reason}"
+    status = stats.get("return_status", "unknown")
+    message = f"IPOPT failed: {status} after {stats.get('iter_count', '?')} iterations"
+    try:
+        g = np.asarray(opti.debug.value(opti.g), dtype=float).ravel()
+        lbg = np.asarray(opti.debug.value(opti.lbg), dtype=float).ravel()
+        ubg = np.asarray(opti.debug.value(opti.ubg), dtype=float).ravel()
+    except RuntimeError:
+        g = None
+    if g is not None and g.size == lbg.size == ubg.size:
+        violation = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
+        worst: dict[str, float] = {}
+        for what, first, end in groups:
+            if end > first:
+                worst[what] = max(worst.get(what, 0.0), float(violation[first:end].max()))
+        top = sorted(((v, w) for w, v in worst.items() if v > 1e-6), reverse=True)[:3]
+        if top:
+            listed = ", ".join(f"{what} by {v:.2g}" for v, what in top)
+            message += f"; most violated at its last iterate: {listed}"
+    return message + "; try more --intervals, another --seed, or a smaller speed"
 
 
 def resample(step: CollocationResult, intervals: int) -> dict[str, np.ndarray | float]:

@@ -281,20 +281,28 @@ class DenseOrbit:
     sol: OdeSolution
 
     def when(self, c: np.ndarray, value: float) -> float:
-        """The time at which θ = c·q (increasing along the orbit) equals ``value``."""
+        """The time at which θ = c·q (increasing along the orbit) equals ``value``; t[0] or
+        t[-1] when ``value`` is within rounding of θ there."""
         nq = len(c)
         theta = self.y[:nq].T @ c
         if not theta[0] < value <= theta[-1]:
             raise ValueError(f"θ = {value} is outside the orbit's ({theta[0]}, {theta[-1]}]")
-        k = int(np.searchsorted(theta, value))
-        # A value on a kink is a solver step's end (to rounding): bracket one step wider.
-        return brentq(
-            lambda t: self.sol(t)[:nq] @ c - value,
-            self.t[k - 1],
-            self.t[min(k + 1, len(self.t) - 1)],
-            xtol=1e-15,
-            rtol=1e-15,
-        )
+
+        def gap(t: float) -> float:
+            return self.sol(t)[:nq] @ c - value
+
+        k = int(np.searchsorted(theta, value))  # theta[k - 1] < value <= theta[k]
+        # A value on a kink is a solver step's end, where dense_orbit's events cut; there
+        # the dense output and the solver's state differ by rounding, either way (on RABBIT
+        # θ was 1e-17 below the knot in y and 3e-18 above it in sol): bracket one step wider
+        # on both sides.
+        lo, hi = self.t[max(k - 2, 0)], self.t[min(k + 1, len(self.t) - 1)]
+        gap_lo, gap_hi = gap(lo), gap(hi)
+        if gap_lo > 0.0:  # value within rounding of θ(t[0])
+            return float(lo)
+        if gap_hi < 0.0:  # value within rounding of θ(t[-1])
+            return float(hi)
+        return brentq(gap, lo, hi, xtol=1e-15, rtol=1e-15)
 
 
 def dense_orbit(exact: ExactOrbit, tol: float = 1e-13) -> DenseOrbit:

@@ -64,9 +64,11 @@ def poincare_map(
         return np.concatenate((F, (J @ y[n:].reshape(n, n)).reshape(-1)))
 
     y0 = np.concatenate((x_plus, np.eye(n).reshape(-1)))
-    # The state keeps the tight tolerances (P and the impact time agree with the plain map to
-    # integration accuracy, 7e-13 on RABBIT); Φ needs less and costs the most steps: at 1e-9
+    # The state keeps the tight tolerances; Φ needs less and costs the most steps: at 1e-9
     # the humanoid's ∂P/∂x changes by 4e-9 relative against Φ at 1e-12, in 0.6× the time.
+    # The solver's error norm is one RMS over all n + n² entries, though, so the state's P
+    # is less accurate than the plain map's (2e-10 against 4e-12 on the humanoid): where P
+    # itself matters (Newton shooting's residuals), take it from the plain map.
     tol_phi = max(variational_tol, rtol)
     hit = flow_to_guard(
         num,
@@ -159,6 +161,21 @@ class PeriodicOrbit:
     iterations: int
 
 
+#: How far above the tolerance scale rtol·‖x‖ + atol·√n the noise of the computed P may
+#: reach before a residual that no Newton step decreases counts as a failure rather than as
+#: the integration's accuracy floor. Step-size choices make P̃ a piecewise-smooth,
+#: slightly jumpy function of x; on the long-legged compass gait (a = 2) those jumps reach
+#: 9× that scale, on the robots' loops they stay below it.
+NOISE_ALLOWANCE = 100.0
+
+
+def accuracy_floor(x: np.ndarray, P: np.ndarray, rtol: float, atol: float) -> float:
+    """The smallest ‖P(x) − x‖ the integration at (rtol, atol) can be trusted to resolve:
+    :data:`NOISE_ALLOWANCE` × (rtol·max(‖x‖, ‖P‖) + atol·√n)."""
+    scale = rtol * max(np.linalg.norm(x), np.linalg.norm(P)) + atol * np.sqrt(x.size)
+    return float(NOISE_ALLOWANCE * scale)
+
+
 def find_periodic_orbit(
     system: HybridSystem | NumericSystem,
     x_guess: np.ndarray,
@@ -171,30 +188,56 @@ def find_periodic_orbit(
     """Newton shooting for P(x) = x with unknown period, from a pre-impact guess.
 
     Solves (∂P/∂x − I) dx = −(P(x) − x) with a backtracking line search on ‖P(x) − x‖.
-    The variational Jacobian is computed at the guess and then kept up to date by Broyden's
-    rank-one updates from the plain map evaluations (each ~8× cheaper on the humanoid); it is
-    recomputed wherever the updated one fails to give a decrease, or gives a weak one (the
-    residual falls by less than half). ``∂P/∂x − I`` is
-    invertible unless the orbit has a Floquet multiplier at 1 (its range lies in T S, so
-    the extra direction maps to −1). Stops when the residual ‖P(x) − x‖ ≤ ``tol`` or
-    stagnates at integration accuracy.
+    Residuals (and the period) always come from the plain map at (rtol, atol); the
+    variational equation supplies only ∂P/∂x. It is computed at the guess and then kept up
+    to date by Broyden's rank-one updates from the plain map evaluations; it is recomputed
+    wherever the updated one fails to give a decrease, or gives a weak one (the residual
+    falls by less than half). ``∂P/∂x − I`` is invertible unless the orbit has a Floquet
+    multiplier at 1 (its range lies in T S, so the extra direction maps to −1).
+
+    Returns once ‖P(x) − x‖ ≤ ``tol``, or, when no step along the exact Newton direction
+    decreases it (or ``max_iter`` steps are spent), once it is within the integration's
+    accuracy floor (:func:`accuracy_floor`); otherwise raises :class:`ShootingError` with the
+    residual reached, ``tol`` and the floor.
     """
     num = numeric(system)
-    x = np.asarray(x_guess, dtype=float).reshape(num.n)
+    n = num.n
+    x = np.asarray(x_guess, dtype=float).reshape(n)
 
-    def variational(x: np.ndarray) -> tuple[MapValue, np.ndarray]:
+    # The variational run's own P is less accurate (see poincare_map): on a fresh humanoid
+    # gait it was 2e-10 off where the plain map's residual was 6e-13, and Newton steps
+    # chasing that difference stalled at 1e-10.
+    def plain(x: np.ndarray) -> MapValue:
+        return poincare_map(system, x, rtol=rtol, atol=atol)
+
+    def newton_matrix(x: np.ndarray) -> np.ndarray:
         mv = poincare_map(system, x, variational=True, rtol=rtol, atol=atol)
-        return mv, mv.jacobian - np.eye(num.n)
+        return mv.jacobian - np.eye(n)
 
-    mv, A = variational(x)
+    def found() -> PeriodicOrbit:
+        return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)
+
+    def accuracy() -> str:
+        return (
+            f"asked ≤ {tol:g}; the integration's accuracy floor is ≈ "
+            f"{accuracy_floor(x, mv.P, rtol, atol):.1e} (rtol = {rtol:g}, atol = {atol:g})"
+        )
+
+    mv = plain(x)
     r = mv.P - x
     res = float(np.linalg.norm(r))
-    exact = True  # whether A is the variational Jacobian at x (not a Broyden update)
     steps = 0
+    if res <= tol:
+        return found()
+    A = newton_matrix(x)
+    exact = True  # whether A is the variational Jacobian at x (not a Broyden update)
     while res > tol:
         if steps == max_iter:
+            if res <= accuracy_floor(x, mv.P, rtol, atol):
+                return found()
             raise ShootingError(
-                f"Newton shooting: ‖P(x) − x‖ = {res:.3e} > {tol:g} after {max_iter} iterations"
+                f"Newton shooting: ‖P(x) − x‖ = {res:.3e} after {max_iter} iterations; "
+                + accuracy()
             )
         try:
             dx = np.linalg.solve(A, -r)
@@ -203,7 +246,7 @@ def find_periodic_orbit(
         lam = 1.0
         while True:
             try:
-                trial = poincare_map(system, x + lam * dx, rtol=rtol, atol=atol)
+                trial = plain(x + lam * dx)
                 trial_r = trial.P - (x + lam * dx)
                 trial_res = float(np.linalg.norm(trial_r))
             except RuntimeError:  # the trial state fell or missed the guard
@@ -212,28 +255,27 @@ def find_periodic_orbit(
                 break
             lam /= 2
             if lam < 1e-4 or (not exact and lam < 0.1):
-                if not exact:
-                    break
-                if np.linalg.norm(dx) <= 1e-12 * (1 + np.linalg.norm(x)):
-                    return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)  # at noise
-                raise ShootingError(
-                    f"Newton shooting: no decrease of ‖P(x) − x‖ = {res:.3e} at step {steps}"
-                )
-        if trial_res >= res:  # the Broyden Jacobian misled: recompute it here
-            mv, A = variational(x)
-            r = mv.P - x
-            res = float(np.linalg.norm(r))
-            exact = True
-            continue
+                break
+        if trial_res >= res:
+            if not exact:  # the Broyden Jacobian misled: recompute it here
+                A, exact = newton_matrix(x), True
+                continue
+            # No decrease along the exact Newton direction: x is as periodic as the
+            # integration can tell if the residual is down to its noise.
+            if res <= accuracy_floor(x, mv.P, rtol, atol):
+                return found()
+            raise ShootingError(
+                f"Newton shooting: ‖P(x) − x‖ = {res:.3e} at step {steps} does not decrease "
+                "along the Newton direction; " + accuracy()
+            )
         step_x = lam * dx
         weak = not exact and trial_res > 0.5 * res
         x = x + step_x
         if weak:  # the updated Jacobian has drifted: recompute it at the new point
-            mv, A = variational(x)
-            r = mv.P - x
-            res, exact = float(np.linalg.norm(r)), True
+            A, exact = newton_matrix(x), True
         else:
             A += np.outer(trial_r - r - A @ step_x, step_x) / (step_x @ step_x)
-            mv, r, res, exact = trial, trial_r, trial_res, False
+            exact = False
+        mv, r, res = trial, trial_r, trial_res
         steps += 1
-    return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)
+    return found()

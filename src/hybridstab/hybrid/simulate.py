@@ -39,6 +39,15 @@ METHODS = {"DOP853": DOP853, "RK45": RK45, "LSODA": LSODA, "Radau": Radau}
 RTOL = 1e-12
 ATOL = 1e-12
 
+#: Most vector-field evaluations one phase may take before :class:`IntegrationError`. Bad
+#: parameters can shrink the solver's steps to ~1e-19 s without it ever failing (the compass
+#: gait with a = 1e10 took a million evaluations for 2e-12 s). Real phases take far fewer
+#: (~12 per DOP853 step): the humanoid's designed 100-step walk at most 3 000 per step, the
+#: robots' Poincaré maps 1 600–5 200 (plain or variational, at 1e-12 or 1e-13), a walk's
+#: phase that diverged 7 600. The cap leaves them a margin of 25 or more and still ends a
+#: stuck phase within seconds (15–120 µs per evaluation).
+MAX_EVALUATIONS = 200_000
+
 
 @dataclass(frozen=True)
 class Step:
@@ -80,6 +89,7 @@ def flow_to_guard(
     method: str = "DOP853",
     rtol: float | np.ndarray = RTOL,
     atol: float | np.ndarray = ATOL,
+    max_evaluations: int | None = None,
 ) -> GuardHit:
     """Integrate ``rhs`` from ``y0`` until the state part ``y[:n]`` reaches the guard S.
 
@@ -87,15 +97,18 @@ def flow_to_guard(
     a system that can stretch (``num.can_stretch``, with breaks) the stretch between two
     breaks, which it must use in place of ``num``. ``y`` may carry more than the state (e.g.
     the variational matrix); only ``y[:n]`` is used for the guard and the fall check.
-    Raises the named ``SimulationError``s.
+    Raises the named ``SimulationError``s; :class:`IntegrationError` too once the phase has
+    taken more than ``max_evaluations`` (default :data:`MAX_EVALUATIONS`) evaluations of
+    ``rhs``.
     """
+    cap = MAX_EVALUATIONS if max_evaluations is None else max_evaluations
     # Every right-hand side solves tiny (≤ 40×40) systems: BLAS threads only add overhead,
     # and on a busy 2-core machine they made a 9-DOF Jacobian 2.8× slower.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol)
+        return _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol, cap)
 
 
-def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
+def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol, cap) -> GuardHit:
     n = num.n
     t_max = num.max_step_time
     try:
@@ -110,7 +123,19 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol) -> GuardHit:
     # two breaks, extended smoothly past them (so no stage ever sees a kink).
     current = {"system": num, "lo": -np.inf, "hi": np.inf}
 
+    evaluations = 0
+
     def checked(t: float, y: np.ndarray) -> np.ndarray:
+        nonlocal evaluations
+        evaluations += 1
+        if evaluations > cap:
+            raise IntegrationError(
+                f"integrator {method} gave up: {cap} vector-field evaluations in one phase "
+                f"covered {t - t0:.3g} s without reaching the guard",
+                step=step,
+                t=t,
+                x=y[:n],
+            )
         # SciPy's step-size control loops forever on NaN, so stop at the first one.
         try:
             dy = rhs(t, y, current["system"])
