@@ -267,7 +267,7 @@ def test_infeasible_or_non_finite_specs_are_refused_before_solving(capsys, tmp_p
             GaitSpec(speed=bad)
     with pytest.raises(ValueError, match="invalid mu"):
         GaitSpec(mu=np.inf)
-    assert main(["gait", "rabbit", "--out", str(tmp_path), "--speed", "0.01"]) == 2  # bad input, refused before IPOPT
+    assert main(["gait", "rabbit", "--out", str(tmp_path), "--speed", "0.01"]) == 2
     err = capsys.readouterr().err
     assert "speed must be ≥ 0.024 m/s" in err and "Opti" not in err
 
