@@ -717,7 +717,10 @@ def _interrupt(signum, frame) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hybridstab`` console script: every error is one line on stderr,
     exit status 2 for bad input, 1 for a failed computation, 130 for SIGINT."""
-    previous = signal.signal(signal.SIGINT, _interrupt)
+    # An inherited SIG_IGN (a background job of a script) stays ignored.
+    ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    previous = signal.getsignal(signal.SIGINT) if ignored else signal.signal(signal.SIGINT,
+                                                                              _interrupt)
     try:
         cli.main(args=argv, prog_name="hybridstab", standalone_mode=False)
     except click.exceptions.Exit as exc:
