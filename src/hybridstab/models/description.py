@@ -96,6 +96,9 @@ class Joint:
     origin: np.ndarray
     axis: np.ndarray
     actuated: bool
+    lower: float | None = None  # position limits (rad or m), where the robot has them
+    upper: float | None = None
+    effort: float | None = None  # torque or force limit (N·m or N)
 
 
 @dataclass(frozen=True)
@@ -156,7 +159,8 @@ KEYS = {
     "": {"model", "link", "joint", "contact", "relabel", "sensors"},
     "model": {"name", "summary", "source", "base", "base_link", "gravity"},
     "link": {"name", "mass", "com", "inertia"},
-    "joint": {"name", "type", "parent", "child", "origin", "axis", "actuated"},
+    "joint": {"name", "type", "parent", "child", "origin", "axis", "actuated", "lower", "upper",
+              "effort"},
     "contact": {"name", "link", "point"},
     "sensors": {"links"},
 }
@@ -314,6 +318,12 @@ def parse(data: dict, path: str = "<memory>") -> Description:
         actuated = item.get("actuated", False)
         if not isinstance(actuated, bool):
             raise r.fail(f"{where}.actuated", "true or false", actuated)
+        limits = {k: r.number(item, k, where) for k in ("lower", "upper", "effort") if k in item}
+        if "lower" in limits and "upper" in limits and not limits["lower"] < limits["upper"]:
+            raise r.fail(f"{where}.upper", f"a number above lower = {limits['lower']}",
+                         limits["upper"])  # fmt: skip
+        if limits.get("effort", 1.0) <= 0:
+            raise r.fail(f"{where}.effort", "a positive number", limits["effort"])
         joints.append(
             Joint(
                 r.string(item, "name", where),
@@ -323,6 +333,7 @@ def parse(data: dict, path: str = "<memory>") -> Description:
                 r.vector(item, "origin", where),
                 axis,
                 actuated,
+                **limits,
             )
         )
     _unique(r, [j.name for j in joints], "joint")
@@ -432,6 +443,46 @@ def _parse_relabel(r: _Reader, table: Any, coords: tuple[str, ...]) -> dict[str,
                 f"an involution: relabel.{src} should be '{'-' if sign < 0 else ''}{name}'",
             )
     return out
+
+
+def to_data(desc: Description) -> dict:
+    """``desc`` as the TOML file's tables (plain lists, floats and strings): what
+    :func:`parse` reads back to an identical description."""
+
+    def vec(v) -> list:
+        return [float(x) for x in np.asarray(v).ravel()]
+
+    def joint(j: Joint) -> dict:
+        item = {"name": j.name, "type": j.type, "parent": j.parent, "child": j.child,
+                "origin": vec(j.origin), "axis": vec(j.axis), "actuated": j.actuated}  # fmt: skip
+        return item | {k: float(getattr(j, k)) for k in ("lower", "upper", "effort")
+                       if getattr(j, k) is not None}  # fmt: skip
+
+    return {
+        "model": {"name": desc.name, "summary": desc.summary, "source": desc.source,
+                  "base": desc.base, "base_link": desc.base_link,
+                  "gravity": float(desc.gravity)},  # fmt: skip
+        "link": [
+            {"name": k.name, "mass": float(k.mass), "com": vec(k.com),
+             "inertia": [vec(row) for row in k.inertia]}  # fmt: skip
+            for k in desc.links
+        ],
+        "joint": [joint(j) for j in desc.joints],
+        "contact": [{"name": c.name, "link": c.link, "point": vec(c.point)} for c in desc.contacts],
+        "relabel": {
+            target: ("-" if sign < 0 else "") + source
+            for target, (sign, source) in desc.relabel.items()
+        },
+        "sensors": {name: {"links": list(links)} for name, links in desc.sensors.items()},
+    }
+
+
+def to_toml(desc: Description, header: str = "") -> str:
+    """The TOML text of ``desc`` (``header`` lines become comments at the top)."""
+    import tomli_w
+
+    comments = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    return comments + ("\n" if comments else "") + tomli_w.dumps(to_data(desc))
 
 
 def load_file(path: str | Path) -> Description:
