@@ -216,13 +216,10 @@ def gait(
     virtual-constraint controller by Newton shooting; every reported figure is computed on
     that orbit. With --reference, the shipped reference gait is copied instead.
     """
-    from .gait import design_refined, design_step, exact_orbit, orbit_figures
-    from .gait.collocation import MeshLevel
-    from .gait.files import FIGURES, load_gait, save_gait
+    from .gait.files import FIGURES, load_gait
+    from .report.stages import StageError, copy_reference_gait, design_gait
 
     if reference:
-        from .report.stages import StageError, copy_reference_gait
-
         try:
             with _run_folder(out, "gait", create=True):
                 copy_reference_gait(model_name, out)
@@ -246,51 +243,15 @@ def gait(
     except ValueError as exc:
         raise InputError(str(exc)) from None
     with _run_folder(out, "gait", create=True):  # checked before IPOPT runs
-        click.echo(
-            f"[1/3] optimizing one step of {robot.desc.name} at {speed} m/s (IPOPT) ...", err=True
-        )
-
-        def report(level: MeshLevel) -> None:
-            click.echo(
-                f"      {level.intervals} intervals: {level.iterations} iterations, "
-                f"{level.seconds:.1f} s; estimated CMT {level.cmt_estimate:.4f}",
-                err=True,
-            )
-
         try:
-            if refine:
-                step, mesh = design_refined(
-                    robot, spec, seed=seed, cmt_tol=cmt_tol, progress=report
-                )
-            else:
-                step = design_step(robot, spec, seed=seed)
-                mesh = [MeshLevel.of(step)]
-                report(mesh[0])
+            figures = design_gait(
+                out, robot, spec, seed=seed, refine=refine, cmt_tol=cmt_tol,
+                progress=lambda m: click.echo(m, err=True),
+            )  # fmt: skip
         except InfeasibleSpecError as exc:
             raise InputError(str(exc)) from None
-        except RuntimeError as exc:
+        except StageError as exc:
             raise click.ClickException(str(exc)) from None
-        click.echo(
-            "[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...", err=True
-        )
-        start = time.perf_counter()
-        try:
-            exact = exact_orbit(robot, step)
-        except (ShootingError, SimulationError) as exc:
-            raise click.ClickException(
-                f"the optimized gait is not close to a periodic orbit of its controller ({exc}); "
-                "try more --intervals or another --seed"
-            ) from None
-        click.echo(
-            f"      residual {exact.orbit.residual:.1e} after {exact.orbit.iterations} Newton "
-            f"steps, {time.perf_counter() - start:.1f} s",
-            err=True,
-        )
-        click.echo("[3/3] figures on the exact orbit ...", err=True)
-        start = time.perf_counter()
-        figures = orbit_figures(robot, exact)
-        click.echo(f"      {time.perf_counter() - start:.1f} s", err=True)
-        save_gait(out, robot, step, exact, figures, seed=seed, mesh=mesh)
     _print_figures(figures, as_json)
     click.echo(f"wrote {out / 'gait.json'} and {out / 'gait.npz'}", err=True)
 
@@ -546,7 +507,8 @@ def report(folder: Path) -> None:
     help="Run folder (default: results/MODEL); finished stages in it are reused.",
 )
 @click.option("--model", "model_name", default="humanoid3d", show_default=True,
-              help="A model with a shipped reference gait.")  # fmt: skip
+              help="A model with a shipped reference gait, or a robot file (.toml, .urdf) "
+                   "whose gait is designed first.")  # fmt: skip
 @click.option("--quick", is_flag=True, help="Reduced path: fewer iterations and steps (CI).")
 @click.option("--controller-method", type=_METHOD, default=_PLAN.controller_method,
               show_default=True, help="Controller design steps (see `hybridstab design`).")
@@ -574,7 +536,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     from .report.results import ResultsError
     from .report.stages import StageError
 
-    folder = out if out is not None else Path("results") / model_name
+    folder = out if out is not None else Path("results") / Path(model_name).stem
     plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
                       omega=omega, transient=transient, kick_target=kick_target)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
@@ -625,7 +587,7 @@ def _complex(re: float, im: float) -> str:
 
 @cli.group()
 def model() -> None:
-    """Inspect and export the shipped models."""
+    """Inspect, export and import robot models."""
 
 
 def _load_model(name: str) -> models.PassiveWalker | models.Robot:
@@ -708,6 +670,53 @@ def model_export_urdf(name: str, file: Path) -> None:
     except OSError as exc:
         raise InputError(f"export-urdf: cannot write {file}: {exc.strerror or exc}") from None
     click.echo(f"wrote {file}")
+
+
+@model.command("import")
+@click.argument("urdf", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--stance-foot", default=None, metavar="FRAME[:x,y,z]",
+              help="Link or frame of the stance foot, with an offset in its frame "
+                   "[default: the lowest leaf at y > 0].")  # fmt: skip
+@click.option("--swing-foot", default=None, metavar="FRAME[:x,y,z]",
+              help="Link or frame of the swing foot [default: the lowest leaf at y < 0].")
+@click.option("--imu", "imus", multiple=True, metavar="LINK",
+              help="A link whose IMU (yaw, roll, pitch) the sensor set has; repeat "
+                   "[default: the base and the legs' massive links].")  # fmt: skip
+@click.option("--base", type=click.Choice(["floating", "planar"]), default=None,
+              help="Base coordinates [default: the URDF's base chain, else floating].")
+@click.option("--name", default=None, help="Model name [default: the URDF robot's].")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="The robot file (.toml) to write.")  # fmt: skip
+def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
+                 imus: tuple[str, ...], base: str | None, name: str | None,
+                 out: Path) -> None:  # fmt: skip
+    """Import a biped's URDF as a robot file: the legs to the two feet become the model's
+    joints (named by role), other joints are frozen, the impact's mirror relabelling and
+    an IMU sensor set are inferred (see hybridstab.models.importer)."""
+    from .models.description import to_toml
+    from .models.importer import import_urdf
+
+    if out.suffix.lower() != ".toml":
+        raise InputError(f"model import: --out {out}: expected a file name ending in .toml")
+    imported = import_urdf(urdf, stance_foot=stance_foot, swing_foot=swing_foot,
+                           imu=imus or None, base=base, name=name)  # fmt: skip
+    desc = imported.description
+    renamed = ", ".join(
+        f"{new} = {'-' if imported.signs[new] < 0 else ''}{old}"
+        for new, old in imported.renamed.items()
+    )
+    header = (f"Imported by `hybridstab model import` from {urdf.name}.\n"
+              f"Coordinates from the URDF's joints: {renamed}.\n"
+              f"Frozen at zero (not on a leg): {', '.join(imported.frozen) or 'none'}.")
+    target = out.resolve()
+    if not target.parent.is_dir():
+        raise InputError(f"model import: {out}: the folder {target.parent} does not exist")
+    write_text(target, to_toml(desc, header))
+    click.echo(f"joints     {renamed}")
+    click.echo(f"frozen     {', '.join(imported.frozen) or 'none'}")
+    click.echo(f"robot      {desc.name}: {len(desc.coordinates)} coordinates, "
+               f"{len(desc.actuated)} actuated, {desc.total_mass:.4g} kg")  # fmt: skip
+    click.echo(f"wrote {out}")
 
 
 def _interrupt(signum, frame) -> None:

@@ -248,9 +248,24 @@ def joint_bounds(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
             lo, hi = -0.15, 0.15
         else:  # torso roll, pitch
             lo, hi = -0.6, 0.6
+        joint = next((j for j in robot.desc.joints if j.name == name), None)
+        if joint is not None:  # the robot's own limits, where its file has them
+            lo = lo if joint.lower is None else max(lo, joint.lower)
+            hi = hi if joint.upper is None else min(hi, joint.upper)
+            if not lo < hi:
+                raise InfeasibleSpecError(
+                    f"{robot.desc.name}: {name}: its limits [{joint.lower}, {joint.upper}] leave "
+                    "no range for the gait's bounds (knees bend positive, hips ±1.2 rad)"
+                )
         lower.append(lo)
         upper.append(hi)
     return np.array(lower), np.array(upper)
+
+
+def torque_bounds(robot: Robot, spec: GaitSpec) -> np.ndarray:
+    """Per actuator: the spec's torque limit, or the joint's effort limit where lower."""
+    efforts = {j.name: j.effort for j in robot.desc.joints if j.effort is not None}
+    return np.array([min(spec.torque_limit, efforts.get(n, np.inf)) for n in robot.desc.actuated])
 
 
 def design_step(
@@ -349,7 +364,8 @@ def design_step(
         "joint-angle bounds",
         opti.bounded(np.tile(lo[:, None], n_pts), Q, np.tile(hi[:, None], n_pts)),
     )
-    constrain("torque_limit", opti.bounded(-spec.torque_limit, ca.vec(U), spec.torque_limit))
+    tau_max = np.tile(torque_bounds(robot, spec)[:, None], n_pts)
+    constrain("torque_limit", opti.bounded(-tau_max, U, tau_max))
     constrain("step-period bounds", opti.bounded(T_min, T, T_max))
 
     # Cost: Simpson weights shared with the dynamics.

@@ -15,7 +15,10 @@
 * ``theta``: the phasing variable θ = Σ c_i q_i as ``{coordinate: c_i}``;
 * ``controller``: ``kind`` (``"io-linearization, C2 piecewise quintic in theta"``), gains ``k0``,
   ``k1``, ``outputs`` (the actuated coordinates);
-* ``spec``: the :class:`~.collocation.GaitSpec` used; ``seed``; ``fixed_point`` (x* on S).
+* ``spec``: the :class:`~.collocation.GaitSpec` used; ``seed``; ``fixed_point`` (x* on S);
+* ``robot``: the robot's description (the tables of its TOML file, see
+  :mod:`hybridstab.models.description`), so that a folder carries its robot and needs no
+  name registry; absent in the shipped reference gaits, whose ``model`` is a shipped name.
 
 ``gait.npz`` arrays: ``spline_knots`` (K+1,), ``spline_coefficients`` (K, 6, m) in powers of
 (θ − θ_k); ``orbit_t``, ``orbit_x``, ``orbit_u`` (the exact orbit at the simulator's steps);
@@ -30,7 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..models import ROBOTS, ModelError
 from ..models import load as load_model
+from ..models.description import DescriptionError, parse, to_data
 from ..models.robot import Robot
 from ..storage import (
     NUMBER,
@@ -72,6 +77,7 @@ SCHEMA = obj(
         "fixed_point": numbers(),
     },
     {
+        "robot": {"type": "object"},
         "target_speed": NUMBER,
         "spec": obj({}, {"mu": POSITIVE}),
         **dict.fromkeys(FIGURES, NUMBER),
@@ -121,6 +127,7 @@ def save_gait(
         "spec": dataclasses.asdict(step.spec),
         "seed": seed,
         "fixed_point": exact.orbit.x_star.tolist(),
+        "robot": to_data(robot.desc),
     }
     arrays = {
         "spline_knots": ctrl.desired.knots,
@@ -162,12 +169,7 @@ def load_gait(folder: Path) -> Gait:
             raise GaitFileError(f"{p}: no such file (is {folder} a gait folder?)")
     try:
         meta = read_json(json_path, SCHEMA)
-        try:
-            robot = load_model(meta["model"])
-        except ValueError as exc:
-            raise GaitFileError(f"{json_path}: model: {exc}") from None
-        if not isinstance(robot, Robot):
-            raise GaitFileError(f"{json_path}: model: expected a robot, got {meta['model']!r}")
+        robot = _robot(json_path, meta)
         if len(meta["fixed_point"]) != robot.n:
             raise GaitFileError(
                 f"{json_path}: fixed_point: expected {robot.n} entries for {robot.desc.name}, "
@@ -192,6 +194,33 @@ def load_gait(folder: Path) -> Gait:
     ctrl_meta = meta["controller"]
     controller = build_controller(robot, c, desired, float(ctrl_meta["k0"]), float(ctrl_meta["k1"]))
     return Gait(folder, meta, robot, controller, arrays)
+
+
+def _robot(json_path: Path, meta: dict) -> Robot:
+    """The gait's robot: the embedded description, else the shipped robot ``model``."""
+    if "robot" in meta:
+        try:
+            desc = parse(meta["robot"], f"{json_path}: robot")
+        except DescriptionError as exc:
+            raise GaitFileError(str(exc)) from None
+        if desc.name != meta["model"]:
+            raise GaitFileError(
+                f"{json_path}: robot.model.name: {desc.name!r} is not the gait's model "
+                f"{meta['model']!r}"
+            )
+        return Robot(desc)
+    if meta["model"] not in ROBOTS:
+        raise GaitFileError(
+            f"{json_path}: robot: missing (the gait of a robot that is not shipped must carry "
+            f"its description; shipped robots: {', '.join(ROBOTS)})"
+        )
+    try:
+        robot = load_model(meta["model"])
+    except ModelError as exc:
+        raise GaitFileError(f"{json_path}: model: {exc}") from None
+    if not isinstance(robot, Robot):
+        raise GaitFileError(f"{json_path}: model: expected a robot, got {meta['model']!r}")
+    return robot
 
 
 def reference_models() -> list[str]:

@@ -12,12 +12,15 @@ Rigid-body robots (``Robot``, from TOML descriptions in ``models/data``; see
 * ``five_link_3d`` — the 3D five-link biped of Chevallereau, Grizzle & Shih (2009).
 * ``rabbit`` — planar five-link RABBIT (Chevallereau et al. 2003).
 
-Names may be written with ``-`` or ``_``. Other robots: ``Robot(load_file(path))``.
+Names may be written with ``-`` or ``_``. Other robots: a path to a robot file
+(``*.toml``, see :mod:`.description`; ``*.urdf``, imported by :mod:`.importer` with its
+feet found automatically) wherever a name is accepted.
 """
 
 from __future__ import annotations
 
 from importlib import resources
+from pathlib import Path
 
 from . import compass_gait, simplest_walker
 from .base import ModelError, ModelSpec, Parameter, PassiveWalker
@@ -55,8 +58,30 @@ def robot_description(name: str) -> Description:
     raise ModelError(f"unknown model {name!r} (models: {', '.join(names())})")
 
 
+def is_robot_file(name: str) -> bool:
+    """Whether ``name`` names a robot file rather than a shipped model."""
+    return Path(name).suffix.lower() in (".toml", ".urdf") or "/" in name
+
+
+def robot_file(path: str | Path) -> Description:
+    """The description in a ``.toml`` robot file, or imported from a ``.urdf``."""
+    path = Path(path)
+    if path.suffix.lower() == ".urdf":
+        from .importer import import_urdf
+
+        return import_urdf(path).description
+    if path.suffix.lower() != ".toml":
+        raise ModelError(f"{path}: expected a robot file ending in .toml or .urdf")
+    return load_file(path)
+
+
 def load(name: str, **parameters: float) -> PassiveWalker | Robot:
-    """Build shipped model ``name``; passive walkers take parameter overrides."""
+    """Build shipped model ``name``, or the robot of a ``.toml``/``.urdf`` file; passive
+    walkers take parameter overrides."""
+    if is_robot_file(name):
+        if parameters:
+            raise ModelError(f"{name}: a robot file takes no parameters (got {sorted(parameters)})")
+        return Robot(robot_file(name))
     if _key(name) in MODELS:
         model = spec(name)
         return model.build(**model.resolve(parameters))
@@ -77,7 +102,9 @@ __all__ = [
     "PassiveWalker",
     "Robot",
     "load",
+    "is_robot_file",
     "load_file",
+    "robot_file",
     "names",
     "robot_description",
     "spec",

@@ -39,6 +39,7 @@ unpairable or asymmetric legs.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,11 +61,13 @@ _ROLES = {  # per axis kind, the roles of the 1st, 2nd, ... such joint along a l
 
 @dataclass(frozen=True)
 class Imported:
-    """An imported robot: its description, the URDF name of each joint and the URDF
-    joints that were frozen (not on a leg)."""
+    """An imported robot: its description, the URDF name of each joint, the sign relating
+    each coordinate to the URDF joint's (q = sign · q_URDF: axes point along +x, +y or +z)
+    and the URDF joints that were frozen (not on a leg)."""
 
     description: Description
     renamed: dict[str, str] = field(default_factory=dict)
+    signs: dict[str, float] = field(default_factory=dict)
     frozen: tuple[str, ...] = ()
 
 
@@ -133,15 +136,16 @@ def _axis_kind(axis: np.ndarray, joint_type: str) -> str:
 def import_urdf(
     path: str | Path,
     *,
-    stance_foot: str,
-    swing_foot: str,
+    stance_foot: str | None = None,
+    swing_foot: str | None = None,
     imu: tuple[str, ...] | None = None,
     base: str | None = None,
     name: str | None = None,
     symmetry_tol: float = 1e-6,
 ) -> Imported:
     """The robot of the URDF at ``path`` (see the module docstring). ``stance_foot`` and
-    ``swing_foot`` are ``FRAME`` or ``FRAME:x,y,z`` (an offset in that link's frame);
+    ``swing_foot`` are ``FRAME`` or ``FRAME:x,y,z`` (an offset in that link's frame; both
+    None: the two lowest leaves of the tree at q = 0, the left one (y > 0) in stance);
     ``imu`` names the links of the sensor set; ``base`` is ``"floating"`` or ``"planar"``
     (default: what a recognised base chain says, else floating). Raises
     :class:`DescriptionError` naming the element at fault."""
@@ -182,6 +186,10 @@ def import_urdf(
             pose[joint.child] = pose[current] @ np.asarray(joint.origin, float)
             order.append(joint.child)
 
+    if (stance_foot is None) != (swing_foot is None):
+        raise _fail(path, "feet", "give both the stance and the swing foot, or neither")
+    if stance_foot is None:
+        stance_foot, swing_foot = _lowest_leaves(path, base_link, children, pose)
     feet = {}
     for role, spec in (("stance_foot", stance_foot), ("swing_foot", swing_foot)):
         try:
@@ -205,7 +213,7 @@ def import_urdf(
     body_of = {member: key for key, b in bodies.items() for member in b.poses}
     R = {b: pose[b][:3, :3] for b in bodies}  # body orientation at q = 0 (base frame)
 
-    data_links, data_joints, renamed = [], [], {}
+    data_links, data_joints, renamed, signs = [], [], {}, {}
     data_links.append(_link_data(bodies[base_link], R[base_link]))
     roles: dict[str, dict[str, object]] = {}
     for role, prefix in (("stance_foot", "stance"), ("swing_foot", "swing")):
@@ -217,13 +225,17 @@ def import_urdf(
             R_child = R[joint.child]
             axis = R_child @ np.asarray(joint.axis, float)
             axis = axis / np.linalg.norm(axis)
+            # Axes along +x, +y, +z: positive pitch then swings a foot backwards and bends a
+            # knee as the gait layer's bounds and phase variable expect.
+            sign = -1.0 if axis[int(np.argmax(np.abs(axis)))] < 0 else 1.0
+            axis = sign * axis
             kind = _axis_kind(axis, "prismatic" if joint.type == "prismatic" else "revolute")
             k = count.get(kind, 0)
             count[kind] = k + 1
             options = _ROLES[kind]
             label = options[k] if k < len(options) else f"{options[-1]}{k + 1}"
             new = f"{prefix}_{label}"
-            renamed[new] = joint.name
+            renamed[new], signs[new] = joint.name, sign
             item = {
                 "name": new,
                 "type": "prismatic" if joint.type == "prismatic" else "revolute",
@@ -233,7 +245,7 @@ def import_urdf(
                 "axis": axis.tolist(),
                 "actuated": True,
             }
-            item |= _limits(joint)
+            item |= _limits(joint, sign)
             data_joints.append(item)
             body = bodies[joint.child]
             if body.mass <= 0 and not any(
@@ -275,7 +287,7 @@ def import_urdf(
         "sensors": {f"imu{per_link * len(sensor_links)}": {"links": sensor_links}},
     }
     description = parse(data, f"{path} (imported)")
-    return Imported(description, renamed, frozen)
+    return Imported(description, renamed, signs, frozen)
 
 
 def _strip_base(root: str, links: dict, children: dict) -> tuple[str, str | None]:
@@ -300,6 +312,33 @@ def _strip_base(root: str, links: dict, children: dict) -> tuple[str, str | None
         if ok:
             return current, kind
     return root, None
+
+
+def _lowest_leaves(path: Path, base_link: str, children: dict, pose: dict) -> tuple[str, str]:
+    leaves = sorted((pose[n][2, 3], n) for n in pose if not children[n] and n != base_link)
+    if len(leaves) < 2:
+        raise _fail(path, "feet", "fewer than two leaf links to stand on")
+    (z0, a), (z1, b) = leaves[:2]
+    # Left (or stance) by the side of the body, else by the name (a planar robot's feet
+    # both lie at y = 0).
+    ya = pose[a][1, 3] if abs(pose[a][1, 3] - pose[b][1, 3]) > 1e-9 else _side(a)
+    yb = pose[b][1, 3] if abs(pose[a][1, 3] - pose[b][1, 3]) > 1e-9 else _side(b)
+    tied = len(leaves) > 2 and leaves[2][0] - z1 < 1e-9
+    if tied or ya * yb >= 0 or abs(z0 - z1) > 1e-6 * max(1.0, abs(z0)):
+        lowest = [n for _, n in leaves[:3]]
+        raise _fail(path, "feet", f"cannot tell the feet from the leaves {lowest}"
+                    "; name them (hybridstab model import --stance-foot FRAME --swing-foot FRAME)")
+    return (a, b) if ya > 0 else (b, a)
+
+
+_LEFT = re.compile(r"(^|_)(l|left|stance)(_|$)|^left|^L[A-Z]", re.IGNORECASE)
+_RIGHT = re.compile(r"(^|_)(r|right|swing)(_|$)|^right|^R[A-Z]", re.IGNORECASE)
+
+
+def _side(name: str) -> float:
+    """+1 for a left (or stance) name, −1 for a right (or swing) one, 0 when unknown."""
+    left, right = bool(_LEFT.search(name)), bool(_RIGHT.search(name))
+    return 0.0 if left == right else (1.0 if left else -1.0)
 
 
 def _path_to(link: str, base_link: str, parent_joint: dict) -> list:
@@ -344,16 +383,16 @@ def _link_data(body: _Body, R: np.ndarray) -> dict:
             "inertia": inertia.tolist()}  # fmt: skip
 
 
-def _limits(joint) -> dict:
+def _limits(joint, sign: float) -> dict:
     limit = joint.limit
     if limit is None:
         return {}
     out = {}
     if joint.type != "continuous":
-        for key in ("lower", "upper"):
-            value = getattr(limit, key)
+        ends = (limit.lower, limit.upper) if sign > 0 else (limit.upper, limit.lower)
+        for key, value in zip(("lower", "upper"), ends, strict=True):
             if value is not None and abs(value) < NO_POSITION_LIMIT:
-                out[key] = float(value)
+                out[key] = float(sign * value)
         if "lower" in out and "upper" in out and not out["lower"] < out["upper"]:
             out = {}  # a degenerate range says nothing
     if limit.effort is not None and 0 < limit.effort < NO_EFFORT_LIMIT:

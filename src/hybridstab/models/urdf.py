@@ -3,7 +3,9 @@
 The base chain (prismatic x, y, z, revolute yaw, roll, pitch; or x, z, pitch for planar
 models) becomes massless virtual links rooted at a fixed ``world`` link, so any URDF
 consumer (Pinocchio, Drake, RViz) sees exactly our extended coordinates q_e in our order.
-Joint limits are set wide (±100): the model itself has none.
+Joint limits are the description's where it has them, else wide placeholders (±100 rad,
+effort 1e6) that :mod:`.importer` reads as none. Each contact point is a massless frame
+``<contact>_point`` on a fixed joint, so an importer finds the feet.
 """
 
 from __future__ import annotations
@@ -19,14 +21,17 @@ def _vec(v: np.ndarray) -> str:
     return " ".join(repr(float(x)) for x in v)
 
 
-def _joint(name: str, kind: str, parent: str, child: str, origin, axis) -> list[str]:
+def _joint(name: str, kind: str, parent: str, child: str, origin, axis, joint=None) -> list[str]:
+    lower = -100.0 if joint is None or joint.lower is None else joint.lower
+    upper = 100.0 if joint is None or joint.upper is None else joint.upper
+    effort = 1e6 if joint is None or joint.effort is None else joint.effort
     return [
         f"  <joint name={quoteattr(name)} type={quoteattr(kind)}>",
         f"    <parent link={quoteattr(parent)}/>",
         f"    <child link={quoteattr(child)}/>",
         f'    <origin xyz="{_vec(origin)}" rpy="0 0 0"/>',
         f'    <axis xyz="{_vec(axis)}"/>',
-        '    <limit lower="-100" upper="100" effort="1e6" velocity="1e6"/>',
+        f'    <limit lower="{lower!r}" upper="{upper!r}" effort="{effort!r}" velocity="1e6"/>',
         "  </joint>",
     ]
 
@@ -71,6 +76,16 @@ def to_urdf(desc: Description) -> str:
             ]
         lines.append("  </link>")
     for j in desc.joints:
-        lines += _joint(j.name, j.type, j.parent, j.child, j.origin, j.axis)
+        lines += _joint(j.name, j.type, j.parent, j.child, j.origin, j.axis, j)
+    for c in desc.contacts:  # contact points as massless frames on fixed joints
+        frame = f"{c.name}_point"
+        lines += [
+            f"  <link name={quoteattr(frame)}/>",
+            f"  <joint name={quoteattr(frame + '_fixed')} type=\"fixed\">",
+            f"    <parent link={quoteattr(c.link)}/>",
+            f"    <child link={quoteattr(frame)}/>",
+            f'    <origin xyz="{_vec(c.point)}" rpy="0 0 0"/>',
+            "  </joint>",
+        ]
     lines.append("</robot>")
     return "\n".join(lines) + "\n"

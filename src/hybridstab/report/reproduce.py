@@ -118,7 +118,7 @@ class Reproduction:
         options: Options,
         progress: Callable[[str], None] = lambda message: None,
     ) -> None:
-        stages.reference_folder(options.model)  # fail before any work on a bad model
+        self.robot_file = stages.check_model(options.model)  # fail before any work
         self.folder = Path(folder)
         self.options = options.effective()
         self.progress = progress
@@ -145,7 +145,9 @@ class Reproduction:
             "report": ("animate_steps",),
         }[stage]
         chosen = {k: o[k] for k in wanted}
-        if stage == "gait":  # a new shipped reference gait is a new input
+        if stage == "gait" and self.robot_file is not None:  # the file's content, not its name
+            chosen["robot_file"] = sha256_file(self.robot_file)
+        elif stage == "gait":  # a new shipped reference gait is a new input
             source = stages.reference_folder(self.options.model)
             chosen["reference"] = _key(source, OUTPUTS["gait"], {})
         if stage == "analysis":
@@ -187,8 +189,21 @@ class Reproduction:
 
     # -- the stages ----------------------------------------------------------------------------
     def _gait(self, resume: bool) -> None:
-        self.progress(f"gait: the shipped reference gait of {self.options.model}")
-        stages.copy_reference_gait(self.options.model, self.folder)
+        if self.robot_file is None:
+            self.progress(f"gait: the shipped reference gait of {self.options.model}")
+            stages.copy_reference_gait(self.options.model, self.folder)
+            return
+        from ..gait.collocation import GaitSpec, InfeasibleSpecError
+        from ..models import Robot, robot_file
+
+        self.progress(f"gait: no reference gait ships for {self.robot_file}; designing one")
+        try:
+            stages.design_gait(
+                self.folder, Robot(robot_file(self.robot_file)), GaitSpec(),
+                progress=lambda m: self.progress(f"gait: {m.strip()}"),
+            )  # fmt: skip
+        except InfeasibleSpecError as exc:
+            raise stages.StageError(str(exc)) from None
 
     def _analysis(self, resume: bool) -> None:
         self.progress("analysis: A11, A22 and the augmented Jacobian at (ξ0, η0)")

@@ -49,12 +49,85 @@ def reference_folder(model: str) -> Path:
     return source
 
 
+def check_model(model: str) -> Path | None:
+    """The robot file ``model`` names (checked to load), or None for a shipped model with
+    a reference gait; raises :class:`StageError` otherwise."""
+    from .. import models
+
+    if not models.is_robot_file(model):
+        reference_folder(model)
+        return None
+    try:
+        models.robot_file(model)
+    except (DescriptionError, models.ModelError) as exc:
+        raise StageError(str(exc)) from None
+    return Path(model)
+
+
 def copy_reference_gait(model: str, folder: Path) -> None:
     """Put the shipped reference gait of ``model`` into ``folder`` (gait.json, gait.npz)."""
     source = reference_folder(model)
     folder.mkdir(parents=True, exist_ok=True)
     for name in ("gait.npz", "gait.json"):  # the JSON last, as write_results does
         shutil.copyfile(source / name, folder / name)
+
+
+def design_gait(
+    folder: Path,
+    robot,
+    spec,
+    *,
+    seed: int = 0,
+    refine: bool = True,
+    cmt_tol: float = 0.01,
+    progress: Progress = lambda message: None,
+) -> dict[str, float]:
+    """Optimize one step of ``robot`` (IPOPT, mesh refinement unless ``refine`` is off),
+    find the exact orbit of its virtual-constraint controller (Newton shooting), compute
+    the figures on that orbit and write gait.json/.npz into ``folder``; returns the figures.
+    Raises ``InfeasibleSpecError`` for a spec no step can meet and :class:`StageError`
+    (one line) when IPOPT or the shooting fails."""
+    from ..gait import design_refined, design_step, exact_orbit, orbit_figures
+    from ..gait.collocation import InfeasibleSpecError, MeshLevel
+    from ..gait.files import save_gait
+    from ..hybrid import ShootingError, SimulationError
+
+    progress(f"[1/3] optimizing one step of {robot.desc.name} at {spec.speed} m/s (IPOPT) ...")
+
+    def report(level: MeshLevel) -> None:
+        progress(
+            f"      {level.intervals} intervals: {level.iterations} iterations, "
+            f"{level.seconds:.1f} s; estimated CMT {level.cmt_estimate:.4f}"
+        )
+
+    try:
+        if refine:
+            step, mesh = design_refined(robot, spec, seed=seed, cmt_tol=cmt_tol, progress=report)
+        else:
+            step = design_step(robot, spec, seed=seed)
+            mesh = [MeshLevel.of(step)]
+            report(mesh[0])
+    except InfeasibleSpecError:
+        raise
+    except RuntimeError as exc:
+        raise StageError(str(exc)) from None
+    progress("[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...")
+    start = time.perf_counter()
+    try:
+        exact = exact_orbit(robot, step)
+    except (ShootingError, SimulationError) as exc:
+        raise StageError(
+            f"the optimized gait is not close to a periodic orbit of its controller ({exc}); "
+            "try more --intervals or another --seed"
+        ) from None
+    progress(
+        f"      residual {exact.orbit.residual:.1e} after {exact.orbit.iterations} Newton "
+        f"steps, {time.perf_counter() - start:.1f} s"
+    )
+    progress("[3/3] figures on the exact orbit ...")
+    figures = orbit_figures(robot, exact)
+    save_gait(folder, robot, step, exact, figures, seed=seed, mesh=mesh)
+    return figures
 
 
 def _open_gait(folder: Path, sensors: str | None):
