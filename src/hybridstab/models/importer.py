@@ -42,6 +42,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 
@@ -116,6 +117,12 @@ def _load(path: Path):
 
     if not path.is_file():
         raise DescriptionError(f"{path}: no such file")
+    try:  # strictly first: yourdfpy's recovering parser would accept broken XML
+        ElementTree.parse(path)
+    except ElementTree.ParseError as exc:
+        raise DescriptionError(f"{path}: not well-formed XML ({exc})") from None
+    except OSError as exc:
+        raise DescriptionError(f"{path}: cannot read ({exc.strerror or exc})") from None
     try:
         urdf = yourdfpy.URDF.load(
             str(path), load_meshes=False, load_collision_meshes=False,
@@ -261,6 +268,11 @@ def import_urdf(
         point = bodies[b].poses[frame] @ np.append(offset, 1.0)
         contacts.append({"name": role, "link": b, "point": (R[b] @ point[:3]).tolist()})
     relabel = _relabel(roles, base)
+    M = MIRROR if base == "floating" else np.eye(3)
+    stance_point, swing_point = (np.array(c["point"]) for c in contacts)
+    if not _close(M @ stance_point, swing_point, symmetry_tol):
+        raise _fail(path, "feet", f"the contact points {stance_point.round(6).tolist()} and "
+                    f"{swing_point.round(6).tolist()} (in their links) are not mirror images")
     if base == "floating":
         _check_base_symmetry(path, bodies[base_link], base_link, symmetry_tol)
     _check_mirror(path, roles, base, symmetry_tol)
@@ -319,10 +331,11 @@ def _lowest_leaves(path: Path, base_link: str, children: dict, pose: dict) -> tu
     if len(leaves) < 2:
         raise _fail(path, "feet", "fewer than two leaf links to stand on")
     (z0, a), (z1, b) = leaves[:2]
-    # Left (or stance) by the side of the body, else by the name (a planar robot's feet
-    # both lie at y = 0).
-    ya = pose[a][1, 3] if abs(pose[a][1, 3] - pose[b][1, 3]) > 1e-9 else _side(a)
-    yb = pose[b][1, 3] if abs(pose[a][1, 3] - pose[b][1, 3]) > 1e-9 else _side(b)
+    # Stance and swing by name where the names tell (``stance_foot_point`` of an export,
+    # ``l_sole``), else the left foot (y > 0) in stance.
+    ya, yb = _side(a), _side(b)
+    if ya * yb >= 0:
+        ya, yb = pose[a][1, 3], pose[b][1, 3]
     tied = len(leaves) > 2 and leaves[2][0] - z1 < 1e-9
     if tied or ya * yb >= 0 or abs(z0 - z1) > 1e-6 * max(1.0, abs(z0)):
         lowest = [n for _, n in leaves[:3]]
@@ -331,14 +344,19 @@ def _lowest_leaves(path: Path, base_link: str, children: dict, pose: dict) -> tu
     return (a, b) if ya > 0 else (b, a)
 
 
-_LEFT = re.compile(r"(^|_)(l|left|stance)(_|$)|^left|^L[A-Z]", re.IGNORECASE)
-_RIGHT = re.compile(r"(^|_)(r|right|swing)(_|$)|^right|^R[A-Z]", re.IGNORECASE)
+_STANCE = re.compile(r"(^|_)stance(_|$)", re.IGNORECASE)
+_SWING = re.compile(r"(^|_)swing(_|$)", re.IGNORECASE)
+_LEFT = re.compile(r"(^|_)(l|left)(_|$)|^left|^L[A-Z]", re.IGNORECASE)
+_RIGHT = re.compile(r"(^|_)(r|right)(_|$)|^right|^R[A-Z]", re.IGNORECASE)
 
 
 def _side(name: str) -> float:
-    """+1 for a left (or stance) name, −1 for a right (or swing) one, 0 when unknown."""
-    left, right = bool(_LEFT.search(name)), bool(_RIGHT.search(name))
-    return 0.0 if left == right else (1.0 if left else -1.0)
+    """+1 for a stance (else left) name, −1 for a swing (else right) one, 0 when unknown."""
+    for first, second in ((_STANCE, _SWING), (_LEFT, _RIGHT)):
+        a, b = bool(first.search(name)), bool(second.search(name))
+        if a != b:
+            return 1.0 if a else -1.0
+    return 0.0
 
 
 def _path_to(link: str, base_link: str, parent_joint: dict) -> list:
