@@ -86,3 +86,21 @@ def test_a_gait_of_an_unknown_robot_without_its_description_is_refused(tmp_path,
     assert main(["simulate", str(folder), "--steps", "1"]) == 2
     err = capsys.readouterr().err
     assert "gait.json: robot: missing" in err and err.count("hybridstab:") == 1
+
+
+def test_an_imported_urdf_goes_through_every_stage(tmp_path, capsys):
+    """Quick level: a URDF that was never a TOML (tests/data/biped3d.urdf) through
+    import → gait → analyze → design → simulate → report; the slow test below walks the
+    full design."""
+    toml = tmp_path / "biped3d.toml"
+    out = _ok(["model", "import", DATA / "biped3d.urdf", "--out", toml], capsys)
+    assert "stance_hip_pitch = LHipPitch" in out and "frozen     RShoulder, LShoulder" in out
+    folder = tmp_path / "run"
+    _ok(["gait", toml, "--no-refine", "--intervals", "12", "--out", folder], capsys)
+    _ok(["analyze", folder, "--no-fd", "--no-sensitivities"], capsys)
+    _ok(["design", folder, "--max-iter", "2"], capsys)
+    _ok(["simulate", folder, "--steps", "2"], capsys)
+    _ok(["report", folder], capsys)
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["model"]["name"] == "biped3d" and summary["simulation"]["steps"] == 2
+    assert summary["gait"]["fixed_point_residual"] < 1e-9
