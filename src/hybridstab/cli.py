@@ -1,19 +1,22 @@
 """Command-line interface.
 
 * ``hybridstab orbit MODEL [--set NAME=VALUE ...] [--json]`` — passive period-one orbits;
-* ``hybridstab model list | show NAME [--json] | export-urdf NAME FILE`` — shipped models;
-* ``hybridstab gait MODEL --out DIR [--speed V] [--intervals N] [--seed S]`` — gait design;
-* ``hybridstab analyze DIR [--json] [--no-fd] [--no-sensitivities]`` — A11, A22, the
-  augmented Poincaré Jacobian and the separation check for a gait folder;
-* ``hybridstab design DIR [--no-controller] [--no-observer] [--resume]`` — the iterative
-  BMI design of the controller ξ and the observer η (seed §V–VI);
-* ``hybridstab simulate DIR [--steps N] [--velocity-error 0.9] [--json]`` — the
-  observer-based walk with the designed (ξ, η);
-* ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above on a shipped
-  gait, then figures, an animation, ``summary.json`` and ``report.html``.
+* ``hybridstab model list | show MODEL [--json] | export-urdf MODEL FILE | import URDF
+  --out FILE.toml`` — models, URDF out and in;
+* ``hybridstab gait MODEL --out DIR [--speed V] [--reference]`` — gait design (or the
+  shipped reference gait);
+* ``hybridstab analyze DIR`` — A11, A22, the augmented Poincaré Jacobian and the
+  separation check for a gait folder;
+* ``hybridstab design DIR`` — the iterative design of the controller ξ and the observer η
+  (the paper's §V–VI) and the observer's transient refinement, with ``reproduce``'s
+  defaults;
+* ``hybridstab simulate DIR`` — the observer-based walk with the designed (ξ, η);
+* ``hybridstab report DIR`` — figures, summary.json and report.html of a folder;
+* ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above.
 
-Errors are one line on stderr: exit status 2 for bad usage or input (unknown model or
-parameter, malformed value), 1 when a computation fails (no periodic orbit found, fall).
+MODEL is a shipped model's name or a robot file (``.toml``, ``.urdf``). Errors are one line
+on stderr: exit status 2 for bad input (an option, a model, a damaged file, a busy or
+unwritable folder), 1 when a computation fails (no orbit, a fall), 130 on SIGINT.
 """
 
 from __future__ import annotations

@@ -18,6 +18,13 @@ and ``peak_torque`` is the largest |u| of each step. The plant's path of every s
 (``path_t``, ``path_x``, with ``path_step`` the step of each sample) is kept at the
 solver's points for phase portraits and animation; estimates and inputs only for the
 first ``keep`` steps.
+
+Options for studies (defaults keep the walk as it was): ``tol`` sets the solver's rtol and
+atol (default :data:`~hybridstab.hybrid.simulate.RTOL`, 1e-12); ``plant`` gives the plant
+another robot than the controller's and observer's (model mismatch: the same kinematics,
+coordinates, actuators and sensors, other link masses and inertias; see
+:class:`MismatchedLoop`). ``Walk.cause`` names the kind of fall in one word (see
+:data:`CAUSES`).
 """
 
 from __future__ import annotations
@@ -27,9 +34,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..hybrid import SimulationError, numeric, simulate
-from .constraints import NominalOrbit
+from ..hybrid import (
+    FallError,
+    IntegrationError,
+    NoImpactError,
+    NumericSystem,
+    SimulationError,
+    numeric,
+    simulate,
+)
+from ..hybrid.simulate import ATOL, RTOL
+from ..models.robot import Robot
+from .constraints import ControlError, NominalOrbit
 from .observer import AugmentedLoop, ObserverGain
+
+#: ``Walk.cause`` of a fall: the fall condition (torso too low), no impact within the
+#: model's time limit, the integrator failing, the stance foot lifting (normal force ≤ 0),
+#: the friction ratio above μ; "simulation" for another simulator error; "" without a fall.
+CAUSES = ("fall-condition", "no-impact", "integration", "foot-lifts", "friction", "simulation")
 
 
 @dataclass
@@ -55,6 +77,7 @@ class Walk:
     path_t: np.ndarray | None = None
     path_x: np.ndarray | None = None
     path_step: np.ndarray | None = None
+    cause: str = ""
 
     def summary(self) -> dict:
         return {
@@ -89,6 +112,100 @@ def initial_estimate(x0: np.ndarray, velocity_error: float) -> np.ndarray:
     return x_hat
 
 
+class MismatchedLoop(AugmentedLoop):
+    """:class:`AugmentedLoop` whose plant is another robot's: the flow of x, its impact
+    map, guard, fall check and measurements come from ``plant`` (the open-loop
+    :class:`NumericSystem` of that robot), while the feedback Γ(x̂) and the observer keep the
+    nominal loop's model. The input is the controller's u = Γ(x̂) applied to the plant.
+
+    The plant must have the loop's coordinates, inputs and sensors (a robot whose
+    description differs in link masses and inertias, say); what the plant does with them
+    is its own.
+    """
+
+    def __init__(self, loop: NumericSystem, gain: ObserverGain, plant: NumericSystem) -> None:
+        super().__init__(loop, gain)
+        if plant.mech is None or plant.n != loop.n:
+            raise ControlError(
+                f"plant: expected a mechanical system with {loop.n} states, got {plant.n}"
+            )
+        if plant.system.nu != loop.system.nu:
+            raise ControlError(
+                f"plant: expected {loop.system.nu} measurements, got {plant.system.nu}"
+            )
+        self.plant = plant
+
+    def F(self, y: np.ndarray) -> np.ndarray:
+        n, loop = self.nx, self.loop
+        x, xh = y[:n], y[n:]
+        w = loop._constrained_flow(xh, False)
+        nq = n // 2
+        u = w[nq:]
+        innovation = self.plant.output(x)[0] - loop.output(xh)[0]
+        obs = np.concatenate((xh[nq:], w[:nq])) + self.L @ innovation
+        return np.concatenate((self.plant.plant(x, u), obs))
+
+    def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, loop = self.nx, self.loop
+        x, xh = y[:n], y[n:]
+        Fh, Jh, u, u_x = loop.feedback_jacobian(xh)
+        Fp, Jp, g = self.plant.plant(x, u, jacobian=True)
+        yx, Cx = self.plant.output(x)
+        yh, Ch = loop.output(xh)
+        J = np.empty((self.n, self.n))
+        J[:n, :n] = Jp
+        J[:n, n:] = g @ u_x
+        J[n:, :n] = self.L @ Cx
+        J[n:, n:] = Jh - self.L @ Ch
+        return np.concatenate((Fp, Fh + self.L @ (yx - yh))), J
+
+    def Delta(self, y: np.ndarray) -> np.ndarray:
+        n = self.nx
+        return np.concatenate((self.plant.Delta(y[:n]), self.loop.Delta(y[n:])))
+
+    def D(self, y: np.ndarray) -> np.ndarray:
+        n = self.nx
+        D = np.zeros((self.n, self.n))
+        D[:n, :n] = self.plant.D(y[:n])
+        D[n:, n:] = self.loop.D(y[n:])
+        return D
+
+    def s_sigma(self, y: np.ndarray) -> tuple[float, float]:
+        return self.plant.s_sigma(y[: self.nx])
+
+    def s(self, y: np.ndarray) -> float:
+        return self.plant.s(y[: self.nx])
+
+    def ds(self, y: np.ndarray) -> np.ndarray:
+        return np.concatenate((self.plant.ds(y[: self.nx]), np.zeros(self.nx)))
+
+    def fallen(self, y: np.ndarray) -> bool:
+        return self.plant.fallen(y[: self.nx])
+
+
+def _check_plant(nominal: NominalOrbit, plant: Robot) -> None:
+    robot = nominal.robot
+    if plant.coordinates != robot.coordinates:
+        raise ControlError(
+            f"plant: expected the coordinates of {robot.desc.name} "
+            f"({', '.join(robot.coordinates)}), got {', '.join(plant.coordinates)}"
+        )
+    if plant.desc.actuated != robot.desc.actuated:
+        raise ControlError(f"plant: expected the actuated joints of {robot.desc.name}")
+    if plant.desc.sensors != robot.desc.sensors:
+        raise ControlError(f"plant: expected the sensor sets of {robot.desc.name}")
+
+
+def _cause(exc: SimulationError) -> str:
+    if isinstance(exc, FallError):
+        return "fall-condition"
+    if isinstance(exc, NoImpactError):
+        return "no-impact"
+    if isinstance(exc, IntegrationError):
+        return "integration"
+    return "simulation"
+
+
 def walk(
     nominal: NominalOrbit,
     H: np.ndarray,
@@ -99,34 +216,60 @@ def walk(
     mu: float = 0.6,
     keep: int = 5,
     progress: Callable[[Walk], None] = lambda walk: None,
+    *,
+    tol: float | None = None,
+    plant: Robot | None = None,
+    x_hat0: np.ndarray | None = None,
 ) -> Walk:
     """Walk ``steps`` steps (see the module docstring); dense records of the first
     ``keep`` steps (t, x, x̂, u) are kept for figures; ``progress`` sees the walk after
-    every step."""
+    every step.
+
+    ``tol``: the solver's rtol = atol (default 1e-12). ``plant``: the robot the plant is
+    (default the nominal robot; another one for model mismatch, same coordinates, inputs
+    and sensors); the contact forces are then the plant's. ``x_hat0``: the initial estimate
+    itself, in place of the one ``velocity_error`` gives."""
     if steps < 1:
         raise ValueError(f"steps: expected a positive number, got {steps}")
     if not 0 <= velocity_error < 10:
         raise ValueError(f"velocity_error: expected a fraction ≥ 0, got {velocity_error}")
+    if tol is not None and not (np.isfinite(tol) and 0 < tol < 1):
+        raise ValueError(f"tol: expected a number in (0, 1), got {tol}")
+    rtol, atol = (RTOL, ATOL) if tol is None else (float(tol), float(tol))
     loop = numeric(nominal.closed_loop(H))
-    aug = AugmentedLoop(loop, gain)
     robot = nominal.robot
+    if plant is None or plant is robot:
+        aug = AugmentedLoop(loop, gain)
+        body = robot
+    else:
+        _check_plant(nominal, plant)
+        aug = MismatchedLoop(loop, gain, numeric(plant.hybrid_system(nominal.sensors)))
+        body = plant
+    plant_num = aug.plant if isinstance(aug, MismatchedLoop) else loop
     n, nq = robot.n, robot.nq
     x0 = loop.Delta(nominal.x_star) + (0 if offset is None else np.asarray(offset, float))
-    y = np.concatenate((x0, initial_estimate(x0, velocity_error)))
-    weight = robot.desc.total_mass * robot.desc.gravity
+    if x_hat0 is None:
+        x_hat = initial_estimate(x0, velocity_error)
+    else:
+        x_hat = np.asarray(x_hat0, dtype=float).reshape(-1)
+        if x_hat.shape != (n,):
+            raise ValueError(f"x_hat0: expected {n} states, got {x_hat.size}")
+    y = np.concatenate((x0, x_hat))
+    weight = body.desc.total_mass * body.desc.gravity
     axes = list(robot.world_axes)
     iz = axes.index("z")
     tangential = [k for k in range(len(axes)) if k != iz]
-    inverse = robot.trajectory_functions["inverse_dynamics"]
+    inverse = body.trajectory_functions["inverse_dynamics"]
     result = Walk(0, False, "", float(np.linalg.norm(y[:n] - y[n:])))
     dense_t, dense_x, dense_xh, dense_u = [], [], [], []
     path_t, path_x, path_step = [], [], []
     t0 = 0.0
     for k in range(steps):
         try:
-            record = simulate(aug, y, 1)[0]
+            record = simulate(aug, y, 1, rtol=rtol, atol=atol)[0]
         except SimulationError as exc:
             speed = float(np.abs(exc.x[nq:n]).max())
+            result.cause = _cause(exc)
             result.fell, result.fall = (
                 True,
                 (
@@ -139,7 +282,7 @@ def walk(
         # The input Γ(x̂) and the plant's q̈ at the solver's points, then the stance
         # foot's reaction at all of them in one call of the mapped inverse dynamics.
         torque = np.array([loop.feedback(yk[n:])[1] for yk in X])
-        qdd = np.array([loop.plant(yk[:n], uk)[nq:] for yk, uk in zip(X, torque, strict=True)])
+        qdd = np.array([plant_num.plant(yk[:n], uk)[nq:] for yk, uk in zip(X, torque, strict=True)])
         grf = np.array(inverse.map(len(X))(X[:, :nq].T, X[:, nq:n].T, qdd.T)[1])
         normal = grf[iz] / weight
         friction = np.linalg.norm(grf[tangential], axis=0) / np.maximum(grf[iz], 1e-12)
@@ -163,12 +306,14 @@ def walk(
         result.steps = k + 1
         if min(normal) <= 0:
             result.fell, result.fall = True, f"step {k + 1}: normal force ≤ 0 (foot lifts)"
+            result.cause = "foot-lifts"
             break
         if max(friction) > mu:
             result.fell, result.fall = (
                 True,
                 (f"step {k + 1}: friction ratio {max(friction):.3f} above μ = {mu}"),
             )
+            result.cause = "friction"
             break
         progress(result)
         t0 += record.t[-1]
