@@ -312,16 +312,21 @@ def test_a_busy_folder_fails_at_once_naming_the_holder(run, tmp_path):
     assert proc.returncode == 0, proc.stderr  # usable once the holder is gone
 
 
+def _wait_for_lock(proc: subprocess.Popen, folder: Path) -> None:
+    """Until ``proc`` holds the folder's lock (its PID is in the lock file)."""
+    lock = folder / LOCK_NAME
+    deadline = time.monotonic() + 60
+    while str(proc.pid) not in (lock.read_text() if lock.exists() else ""):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+
+
 def test_two_commands_on_one_folder_do_not_interleave(run, tmp_path):
     folder = tmp_path / "race"
     shutil.copytree(run, folder)
     first = subprocess.Popen([EXE, "simulate", str(folder), "--steps", "40"],
                              stderr=subprocess.PIPE, text=True)  # fmt: skip
-    lock = folder / LOCK_NAME
-    deadline = time.monotonic() + 60
-    while str(first.pid) not in (lock.read_text() if lock.exists() else ""):
-        assert time.monotonic() < deadline and first.poll() is None
-        time.sleep(0.05)
+    _wait_for_lock(first, folder)
     second = subprocess.run([EXE, "simulate", str(folder), "--steps", "2"],
                             capture_output=True, text=True, timeout=120)  # fmt: skip
     assert second.returncode == 2 and f"PID {first.pid} simulate" in second.stderr
@@ -336,11 +341,7 @@ def test_sigint_exits_130_with_one_line(run, tmp_path):
     before = _snapshot(folder)
     proc = subprocess.Popen([EXE, "simulate", str(folder), "--steps", "500"],
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
-    lock = folder / LOCK_NAME
-    deadline = time.monotonic() + 60
-    while str(proc.pid) not in (lock.read_text() if lock.exists() else ""):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
+    _wait_for_lock(proc, folder)
     time.sleep(1.0)  # inside the walk
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=120) == 130
