@@ -374,7 +374,7 @@ def test_a_new_omega_keeps_the_finished_controller_and_says_what_it_replaces(
             "--no-transient"]  # fmt: skip
     assert main(args) == 0
     err = capsys.readouterr().err
-    assert "replacing the finished observer and transient (designed from ω = 20" in err
+    assert "replacing the finished observer and transient (designed with ω = 20; now ω = 24)" in err
     new = json.loads((folder / "design.json").read_text())
     assert new["controller"] == old["controller"] and new["omega"] == 24
     assert "transient" not in new
@@ -409,3 +409,92 @@ def test_a_failed_walk_keeps_the_last_successful_one(run, tmp_path, capsys):
     assert (folder / "simulation-last-success.json").read_bytes() == good["simulation.json"]
     assert (folder / "simulation-last-success.npz").read_bytes() == good["simulation.npz"]
     assert json.loads((folder / "simulation.json").read_text())["simulation"]["fell"]
+
+
+# -- stale stages and other gaps a review found ----------------------------------------------
+def test_stages_made_for_another_gait_are_refused_not_used(run, tmp_path, capsys):
+    folder = tmp_path / "regait"
+    shutil.copytree(run, folder)
+    status = main(["gait", "rabbit", "--out", str(folder), "--speed", "0.5", "--no-refine",
+                   "--intervals", "8"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert status == 0 and "were made for the previous gait" in err
+    err = _one_line_failure(capsys, main(["simulate", str(folder), "--steps", "1"]))
+    assert "design was made for another gait" in err
+    err = _one_line_failure(capsys, main(["report", str(folder)]))
+    assert "gait_sha256: made for another gait" in err
+    assert main(["design", str(folder), "--max-iter", "1", "--no-transient"]) == 0
+    assert "design.json was made for another gait: dropping" in capsys.readouterr().err
+
+
+def test_reproduce_does_not_overwrite_a_gait_it_did_not_make(run, tmp_path, capsys):
+    folder = tmp_path / "mine"
+    assert main(["gait", "rabbit", "--out", str(folder), "--no-refine", "--intervals", "8"]) == 0
+    mine = (folder / "gait.json").read_bytes()
+    capsys.readouterr()
+    err = _one_line_failure(capsys, main(["reproduce", "--out", str(folder), "--model", "rabbit",
+                                          "--quick"]))  # fmt: skip
+    assert "not the gait reproduce put there" in err
+    assert (folder / "gait.json").read_bytes() == mine
+
+
+def test_a_redesigned_controller_leaves_the_observers_own_jacobian(run, tmp_path, capsys):
+    folder = tmp_path / "drop"
+    shutil.copytree(run, folder)
+    args = ["design", str(folder), "--no-observer", "--no-transient", "--max-iter", "1"]
+    assert main(args) == 0
+    assert "dropping the finished transient refinement" in capsys.readouterr().err
+    design = json.loads((folder / "design.json").read_text())
+    with np.load(folder / "design.npz") as data:
+        eta, A22 = data["eta"], data["A22"]
+    assert "transient" not in design
+    p = np.array(design["observer"]["state"]["p"])
+    assert np.allclose(eta[:-1], p[:-1]) and np.isclose(eta[-1], np.exp(p[-1]))
+    rho = np.abs(np.linalg.eigvals(A22)).max()
+    assert rho == pytest.approx(design["observer"]["rho_final"], rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("name", "edit"),
+    [
+        ("design.json", lambda d: d.update(separation={"A21_relative_norm": 1.0})),
+        ("design.json", lambda d: d["transient"].update(rho_final=None)),
+        ("design.json", lambda d: d["controller"]["state"].update(iterations=[1, 2])),
+        ("design.json", lambda d: d["transient"]["iterations"][0].pop("rho")),
+    ],
+)
+def test_fields_that_are_read_are_validated(name, edit, run, tmp_path, capsys):
+    folder = tmp_path / "field"
+    shutil.copytree(run, folder)
+    data = json.loads((folder / name).read_text())
+    edit(data)
+    (folder / name).write_text(json.dumps(data))
+    for args in (["design", str(folder), "--resume"], ["report", str(folder)]):
+        assert name in _one_line_failure(capsys, main(args))
+
+
+def test_a_falling_walk_over_a_damaged_record_still_writes_its_own(run, tmp_path, capsys):
+    folder = tmp_path / "damaged"
+    shutil.copytree(run, folder)
+    data = json.loads((folder / "simulation.json").read_text())
+    data["simulation"] = [1]
+    (folder / "simulation.json").write_text(json.dumps(data))
+    status = main(["simulate", str(folder), "--steps", "3", "--velocity-error", "5"])
+    err = capsys.readouterr().err
+    assert status == 1 and "Traceback" not in err and "fell" in err
+    assert json.loads((folder / "simulation.json").read_text())["simulation"]["fell"]
+
+
+def test_sigint_during_ipopt_exits_130(tmp_path):
+    proc = subprocess.Popen([EXE, "gait", "rabbit", "--out", str(tmp_path / "g")],
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "g" / LOCK_NAME).exists():  # past the imports, inside the command
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=120) == 130
+    err = proc.stderr.read()
+    assert err.strip().splitlines()[-1] == "hybridstab: interrupted" and "Traceback" not in err
+    assert not (tmp_path / "g" / "gait.json").exists()

@@ -88,14 +88,17 @@ def test_shipped_robots_round_trip(name, feet, tmp_path):
 
 
 def variant(tmp_path, name):
-    """biped3d.urdf, or a copy with two axes turned the other way: the same robot, whose
-    URDF angles of those joints have the other sign."""
+    """biped3d.urdf, or a copy with two axes turned the other way (and their limits with
+    them): the same robot, whose URDF angles of those joints have the other sign."""
     if name == "biped3d":
         return BIPED
     assert name == "flipped"  # right knee and left hip roll axes reversed
     text = BIPED.read_text()
     text = edit(text, '<joint name="RKnee"', '<axis xyz="0 1 0"/>', '<axis xyz="0 -1 0"/>')
+    text = edit(text, '<joint name="RKnee"', 'lower="0" upper="2.3"', 'lower="-2.3" upper="0"')
     text = edit(text, '<joint name="LHipRoll"', '<axis xyz="0 -1 0"/>', '<axis xyz="0 1 0"/>')
+    text = edit(text, '<joint name="LHipRoll"', 'lower="-0.35" upper="0.5"',
+                'lower="-0.5" upper="0.35"')  # fmt: skip
     path = tmp_path / "flipped.urdf"
     path.write_text(text)
     return path
@@ -314,8 +317,9 @@ def test_biped_relabel_signs(biped, tmp_path):
         np.testing.assert_allclose(a.axis, b.axis, atol=1e-15)
         np.testing.assert_array_equal(a.origin, b.origin)
     limits = {j.name: (j.lower, j.upper) for j in flipped.description.joints}
-    assert limits["stance_knee"] == (-2.3, 0.0)  # URDF [0, 2.3] about −y
-    assert limits["swing_hip_roll"] == (-0.5, 0.35)  # URDF [-0.35, 0.5] about −x
+    # Physical ranges unchanged: URDF [-2.3, 0] about −y is [0, 2.3] about +y.
+    assert limits["stance_knee"] == (0.0, 2.3)
+    assert limits["swing_hip_roll"] == (-0.35, 0.5)  # URDF [-0.5, 0.35] about +x, sign −1
 
 
 def test_biped_sensors(biped):
@@ -521,3 +525,22 @@ def test_default_feet_of_an_export_keep_its_stance_leg(name, tmp_path):
     path.write_text(shipped.to_urdf())
     imported = import_urdf(path)  # as models.load("robot.urdf") does
     assert imported.renamed == {j.name: j.name for j in shipped.desc.joints}
+
+
+@pytest.mark.parametrize(
+    ("anchors", "old", "new", "message"),
+    [
+        (('<joint name="LKnee"', '<joint name="RKnee"'), '<axis xyz="0 1 0"/>',
+         '<axis xyz="0.1 1 0"/>', "are not mirror images"),  # same tilt on both: no mirror
+        (('<joint name="RKnee"',), 'upper="2.3"', 'upper="1.0"', "limits differ"),
+    ],
+)  # fmt: skip
+def test_legs_that_mirror_only_up_to_sign_or_limits_are_refused(anchors, old, new, message,
+                                                                tmp_path):  # fmt: skip
+    text = BIPED.read_text()
+    for anchor in anchors:
+        text = edit(text, anchor, old, new)
+    path = tmp_path / "lopsided.urdf"
+    path.write_text(text)
+    with pytest.raises(DescriptionError, match=message):
+        import_urdf(path, stance_foot="r_sole", swing_foot="l_sole")

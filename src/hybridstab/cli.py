@@ -12,7 +12,8 @@
   defaults;
 * ``hybridstab simulate DIR`` — the observer-based walk with the designed (ξ, η);
 * ``hybridstab report DIR`` — figures, summary.json and report.html of a folder;
-* ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above.
+* ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above;
+* ``hybridstab robustness DIR`` — a Monte-Carlo study of the designed walk on Dask.
 
 MODEL is a shipped model's name or a robot file (``.toml``, ``.urdf``). Errors are one line
 on stderr: exit status 2 for bad input (an option, a model, a damaged file, a busy or
@@ -40,6 +41,7 @@ from .gait.collocation import GaitSpec, InfeasibleSpecError, period_bounds, step
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 from .models.base import ModelError
 from .storage import FileFormatError, FolderError, FolderLock, write_text
+from .study.cli import robustness
 
 #: Largest magnitude accepted for a model parameter: beyond it the dynamics only overflow.
 MAX_PARAMETER = 1e6
@@ -220,7 +222,7 @@ def gait(
     that orbit. With --reference, the shipped reference gait is copied instead.
     """
     from .gait.files import FIGURES, load_gait
-    from .report.stages import StageError, copy_reference_gait, design_gait
+    from .report.stages import StageComputationError, StageError, copy_reference_gait, design_gait
 
     if reference:
         try:
@@ -232,6 +234,7 @@ def gait(
         figures = {k: meta[k] for k in FIGURES if k in meta}
         _print_figures(figures, as_json)
         click.echo(f"copied the reference gait of {model_name} to {out}", err=True)
+        _stale_notice(out)
         return
 
     robot = _load_model(model_name)
@@ -253,10 +256,22 @@ def gait(
             )  # fmt: skip
         except InfeasibleSpecError as exc:
             raise InputError(str(exc)) from None
-        except StageError as exc:
+        except StageComputationError as exc:
             raise click.ClickException(str(exc)) from None
     _print_figures(figures, as_json)
     click.echo(f"wrote {out / 'gait.json'} and {out / 'gait.npz'}", err=True)
+    _stale_notice(out)
+
+
+def _stale_notice(folder: Path) -> None:
+    """Name the later stages a new gait leaves behind (their commands refuse them now)."""
+    stale = [s for s in ("analysis", "design", "simulation") if (folder / f"{s}.json").is_file()]
+    if stale:
+        click.echo(
+            f"gait: {', '.join(f'{s}.json' for s in stale)} in {folder} were made for the "
+            "previous gait; run those stages again",
+            err=True,
+        )
 
 
 def _print_figures(figures: dict[str, float], as_json: bool) -> None:
@@ -327,43 +342,6 @@ OMEGA = Number(0, 1000, min_open=True)
 KICK = Number(0, 100, min_open=True)
 
 
-def _iteration_line(part: str, it) -> str:
-    """One progress line per design iteration (``design`` and ``reproduce``)."""
-    flag = "accepted" if it.accepted else "rejected"
-    seconds = f"{sum(it.seconds.values()):.1f} s"
-    if part == "transient":
-        return (
-            f"transient  {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
-            f"predicted {it.kick_predicted:<11.6g} ρ(A22) {it.rho:.3g} r {it.radius:.3f} "
-            f"{flag}  {seconds} {it.note[:60]}"
-        )
-    cert = "" if it.certificate_min_eig is None else f" cert {it.certificate_min_eig:.1e}"
-    return (
-        f"{part:10} {it.index:3d}  ρ {it.rho:<11.6g} trial {it.rho_trial:<11.6g} "
-        f"predicted {it.rho_predicted:<11.6g} |Δc| {it.step_norm:.3f} r {it.radius:.3f} "
-        f"{flag}{cert}  {seconds} {it.note[:60]}"
-    )
-
-
-def _part_line(part: str, record: dict) -> str:
-    """One result line per finished design part."""
-    if part == "transient":
-        return (
-            f"transient  κ {record['kick_initial']:.6g} → {record['kick_final']:.6g} in "
-            f"{len(record['iterations'])} iterations, ρ(A22) {record['rho_final']:.3g} "
-            f"({record['finished']})"
-        )
-    if part == "separation":
-        return (
-            f"separation at the final (ξ, η): ‖A21‖/‖A‖ = {record['A21_relative_norm']:.1e}, "
-            f"eig error {record['eig_union_error']:.1e}"
-        )
-    return (
-        f"{part:10} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
-        f"{len(record['iterations'])} iterations ({record['finished']})"
-    )
-
-
 @cli.command()
 @click.argument("folder", type=click.Path(path_type=Path))
 @click.option("--controller/--no-controller", default=True, show_default=True)
@@ -400,7 +378,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
 
     Finished parts that this run does not redesign are kept when still valid (same gait;
     for the observer, the same ω); a finished part that is replaced is named on stderr."""
-    from .design.runs import DesignFileError, DesignRun, run_plan
+    from .design.runs import DesignFileError, DesignRun, iteration_line, part_line, run_plan
     from .gait.files import GaitFileError
 
     parts = tuple(p for p, on in (("controller", controller), ("observer", observer)) if on)
@@ -430,8 +408,8 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
         )  # fmt: skip
         run_plan(
             run, plan, parts,
-            progress=lambda part, it: click.echo(_iteration_line(part, it), err=True),
-            done=lambda part, record: record is not None and click.echo(_part_line(part, record)),
+            progress=lambda part, it: click.echo(iteration_line(part, it), err=True),
+            done=lambda part, record: record is not None and click.echo(part_line(part, record)),
         )  # fmt: skip
     click.echo(f"wrote {folder / 'design.json'} and {folder / 'design.npz'}", err=True)
 
@@ -461,10 +439,10 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
 
     try:
         with _run_folder(folder, "simulate"):
-            click.echo(f"walking {steps} steps ...", err=True)
             summary, result = run_simulate(
                 folder, steps=steps, velocity_error=velocity_error, initial=initial,
                 sensors=sensors, notify=lambda m: click.echo(f"simulate: {m}", err=True),
+                progress=lambda w: _walk_progress(w, steps),
             )  # fmt: skip
     except StageError as exc:
         raise InputError(f"simulate: {exc}") from None
@@ -484,6 +462,15 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
     click.echo(f"wrote {folder / 'simulation.json'} and {folder / 'simulation.npz'}", err=True)
     if result.fell:
         raise click.ClickException(f"the robot fell at {result.fall}")
+
+
+def _walk_progress(walk, steps: int) -> None:
+    if walk.steps % 10 == 0 or walk.steps == steps:
+        click.echo(
+            f"step {walk.steps}/{steps}: section error {walk.section_error[-1]:.3e}, "
+            f"estimation error {walk.estimation_error[-1]:.3e}",
+            err=True,
+        )
 
 
 @cli.command()
@@ -537,7 +524,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     reused."""
     from .report.reproduce import Options, Reproduction
     from .report.results import ResultsError
-    from .report.stages import StageError
+    from .report.stages import StageComputationError, StageError
 
     folder = out if out is not None else Path("results") / Path(model_name).stem
     plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
@@ -553,6 +540,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
         summary = Reproduction(folder, options, progress).run()
     except (StageError, ResultsError) as exc:
         raise InputError(f"reproduce: {exc}") from None
+    except StageComputationError as exc:
+        raise click.ClickException(f"reproduce: {exc}") from None
     for part in ("controller", "observer"):
         p = summary.get(part)
         if p:
@@ -714,7 +703,10 @@ def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
     target = out.resolve()
     if not target.parent.is_dir():
         raise InputError(f"model import: {out}: the folder {target.parent} does not exist")
-    write_text(target, to_toml(desc, header))
+    try:
+        write_text(target, to_toml(desc, header))
+    except OSError as exc:
+        raise InputError(f"model import: cannot write {out}: {exc.strerror or exc}") from None
     click.echo(f"joints     {renamed}")
     click.echo(f"frozen     {', '.join(imported.frozen) or 'none'}")
     click.echo(f"robot      {desc.name}: {len(desc.coordinates)} coordinates, "
@@ -722,7 +714,14 @@ def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
     click.echo(f"wrote {out}")
 
 
+cli.add_command(robustness)
+
+_INTERRUPTED: list[bool] = []  # set by SIGINT: code that swallows the exception (IPOPT's
+# callbacks turn it into a failed solve) still ends with status 130
+
+
 def _interrupt(signum, frame) -> None:
+    _INTERRUPTED.append(True)
     raise Interrupted
 
 
@@ -730,39 +729,54 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hybridstab`` console script: every error is one line on stderr,
     exit status 2 for bad input, 1 for a failed computation, 130 for SIGINT."""
     # An inherited SIG_IGN (a background job of a script) stays ignored.
+    _INTERRUPTED.clear()
     ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
     previous = signal.getsignal(signal.SIGINT) if ignored else signal.signal(signal.SIGINT,
                                                                               _interrupt)
     try:
-        cli.main(args=argv, prog_name="hybridstab", standalone_mode=False)
-    except click.exceptions.Exit as exc:
-        return exc.exit_code
-    except click.exceptions.Abort:  # end of input at a prompt
-        click.echo("hybridstab: aborted", err=True)
-        return 1
-    except click.exceptions.NoArgsIsHelpError as exc:
-        click.echo(exc.format_message())
-        return 0
-    except click.ClickException as exc:
-        click.echo(f"hybridstab: error: {exc.format_message()}", err=True)
-        return 2 if isinstance(exc, click.UsageError) else exc.exit_code
-    except (FileFormatError, FolderError, ModelError, ControlError) as exc:
-        click.echo(f"hybridstab: error: {_one_line(exc)}", err=True)
-        return 2
-    except (ShootingError, SimulationError) as exc:
-        click.echo(f"hybridstab: failed: {_one_line(exc)}", err=True)
-        return 1
-    except Interrupted:
-        click.echo("hybridstab: interrupted", err=True)
-        return 130
-    except Exception as exc:
-        if not type(exc).__module__.startswith("hybridstab."):
-            raise  # a bug elsewhere keeps its traceback
-        click.echo(f"hybridstab: failed: {type(exc).__name__}: {_one_line(exc)}", err=True)
-        return 1
+        status = _run(argv)
     finally:
         signal.signal(signal.SIGINT, previous)
+    if _INTERRUPTED:
+        click.echo("hybridstab: interrupted", err=True)
+        return 130
+    return status
+
+
+def _run(argv: list[str] | None) -> int:
+    try:
+        cli.main(args=argv, prog_name="hybridstab", standalone_mode=False)
+    except BaseException as exc:
+        if _INTERRUPTED or isinstance(exc, Interrupted):
+            return 130  # whatever the interrupted code made of it; main says so
+        return _report(exc)
     return 0
+
+
+def _report(exc: BaseException) -> int:
+    """One line on stderr for ``exc`` and the exit status; other errors keep their
+    traceback (they are bugs)."""
+    if isinstance(exc, click.exceptions.Exit):
+        return exc.exit_code
+    if isinstance(exc, click.exceptions.Abort):  # end of input at a prompt
+        click.echo("hybridstab: aborted", err=True)
+        return 1
+    if isinstance(exc, click.exceptions.NoArgsIsHelpError):
+        click.echo(exc.format_message())
+        return 0
+    if isinstance(exc, click.ClickException):
+        click.echo(f"hybridstab: error: {exc.format_message()}", err=True)
+        return 2 if isinstance(exc, click.UsageError) else exc.exit_code
+    if isinstance(exc, FileFormatError | FolderError | ModelError | ControlError):
+        click.echo(f"hybridstab: error: {_one_line(exc)}", err=True)
+        return 2
+    if isinstance(exc, ShootingError | SimulationError):
+        click.echo(f"hybridstab: failed: {_one_line(exc)}", err=True)
+        return 1
+    if isinstance(exc, Exception) and type(exc).__module__.startswith("hybridstab."):
+        click.echo(f"hybridstab: failed: {type(exc).__name__}: {_one_line(exc)}", err=True)
+        return 1
+    raise exc
 
 
 def _one_line(exc: BaseException) -> str:

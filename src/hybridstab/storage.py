@@ -64,15 +64,28 @@ def write_json(path: Path, data: object) -> None:
 
 
 def write_results(folder: Path, stem: str, meta: dict, arrays: Mapping[str, np.ndarray]) -> None:
-    """``folder/stem.npz`` (the arrays) and ``folder/stem.json`` (meta), each atomically;
-    the JSON last, so a reader that finds it finds its arrays."""
+    """``folder/stem.npz`` (the arrays) and ``folder/stem.json`` (meta with the NPZ's
+    SHA-256 as ``npz_sha256``), each atomically; the JSON last, so a reader that finds it
+    finds its arrays, and :func:`check_pair` tells a JSON from another run's NPZ."""
 
     def write_npz(name: str) -> None:
         with open(name, "wb") as fh:
             np.savez(fh, **arrays)
+        meta["npz_sha256"] = sha256_file(Path(name))
 
     atomic_write(Path(folder) / f"{stem}.npz", write_npz)
     write_json(Path(folder) / f"{stem}.json", meta)
+
+
+def check_pair(json_path: Path, meta: Mapping, npz_path: Path) -> None:
+    """Raise :class:`FileFormatError` when ``meta`` records an ``npz_sha256`` that is not
+    ``npz_path``'s (the two files come from different runs, or one was replaced)."""
+    recorded = meta.get("npz_sha256")
+    if recorded is not None and recorded != sha256_file(npz_path):
+        raise FileFormatError(
+            f"{npz_path}: npz_sha256: not the arrays {json_path.name} was written with "
+            "(the pair comes from different runs; run the stage again)"
+        )
 
 
 def sha256_file(path: Path) -> str:
@@ -121,7 +134,11 @@ class FolderLock:
     def __enter__(self) -> FolderLock:
         ensure_writable(self.folder)
         path = self.folder / LOCK_NAME
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        except OSError as exc:
+            reason = exc.strerror or exc
+            raise FolderError(f"{path}: cannot open the lock file ({reason})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:

@@ -29,6 +29,7 @@ coordinates, actuators and sensors, other link masses and inertias; see
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -120,7 +121,9 @@ class MismatchedLoop(AugmentedLoop):
 
     The plant must have the loop's coordinates, inputs and sensors (a robot whose
     description differs in link masses and inertias, say); what the plant does with them
-    is its own.
+    is its own. ``plant`` may be any mechanical system of that robot (its phase-constrained
+    loop, say, for :func:`numeric`): only its open-loop flow f + g u (``plant.plant``),
+    Δ, D, s, ∂s/∂x, the fall check and the outputs h are used.
     """
 
     def __init__(self, loop: NumericSystem, gain: ObserverGain, plant: NumericSystem) -> None:
@@ -243,7 +246,10 @@ def walk(
         body = robot
     else:
         _check_plant(nominal, plant)
-        aug = MismatchedLoop(loop, gain, numeric(plant.hybrid_system(nominal.sensors)))
+        # The plant's numeric system: the same phase-constrained loop on the plant robot (an
+        # autonomous system, as numeric() needs); only its open-loop pieces are used.
+        plant_loop = dataclasses.replace(nominal, robot=plant).closed_loop(H)
+        aug = MismatchedLoop(loop, gain, numeric(plant_loop))
         body = plant
     plant_num = aug.plant if isinstance(aug, MismatchedLoop) else loop
     n, nq = robot.n, robot.nq

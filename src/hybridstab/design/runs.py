@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..control.constraints import NominalOrbit, selector, unvec, vec
 from ..control.observer import default_gain
@@ -43,6 +44,7 @@ from ..storage import (
     STRING,
     ArraySpec,
     FileFormatError,
+    check_pair,
     nullable,
     numbers,
     obj,
@@ -125,13 +127,19 @@ class DesignFileError(FileFormatError):
 
 
 _ITERATION = obj(
-    {"accepted": BOOLEAN, "seconds": {"type": "object", "additionalProperties": NUMBER}},
-    {"index": INTEGER, "rho": ANY_NUMBER, "transient_growth": nullable(ANY_NUMBER)},
+    {
+        "accepted": BOOLEAN,
+        "seconds": {"type": "object", "additionalProperties": NUMBER},
+        "rho": ANY_NUMBER,
+        "rho_trial": ANY_NUMBER,
+    },
+    {"index": INTEGER, "transient_growth": nullable(ANY_NUMBER), "note": STRING},
 )
 _STATE = obj(
-    {"p": numbers(), "rho": NUMBER, "radius": POSITIVE, "iterations": {"type": "array"}},
+    {"p": numbers(), "rho": NUMBER, "radius": POSITIVE,
+     "iterations": {"type": "array", "items": _ITERATION}},
     {"finished": STRING, "rho_initial": NUMBER},
-)
+)  # fmt: skip
 _PART = obj(
     {
         "method": {"enum": list(METHODS)},
@@ -156,16 +164,21 @@ _TRANSIENT = obj(
         "state": _STATE,
     },
     {"certificate_min_eig_final": nullable(NUMBER)},
-)
+) | {  # a finished refinement has its final ρ(A22)
+    "if": {"properties": {"finished": {"minLength": 1}}},
+    "then": {"properties": {"rho_final": NUMBER}},
+}
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
     {"format": {"const": FORMAT}, "model": STRING, "omega": POSITIVE},
     {
         "gait_sha256": STRING,
+        "sensors": nullable(STRING),
         "controller": _PART,
         "observer": _PART,
         "transient": _TRANSIENT,
-        "separation": {"type": "object", "additionalProperties": NUMBER},
+        "separation": obj(dict.fromkeys(("A21_relative_norm", "eig_union_error", "rho_A"),
+                                        NUMBER)),  # fmt: skip
     },
 )
 
@@ -241,43 +254,55 @@ class DesignRun:
         robot = gait.robot
         path, npz = folder / "design.json", folder / "design.npz"
         fingerprint = gait_sha256(folder)
+        sensor_set = sensors or next(iter(robot.sensor_sets), None)
         saved, arrays = None, {}
         if path.is_file():
             try:
                 saved = read_json(path, SCHEMA)
-                arrays = read_npz(npz, design_arrays(robot), optional=OPTIONAL_ARRAYS)
             except FileFormatError as exc:
                 raise DesignFileError(str(exc)) from None
-            if saved["model"] != robot.desc.name:
+            other = saved["model"] != robot.desc.name or (
+                saved.get("gait_sha256", fingerprint) != fingerprint
+            )
+            if other and resume:
                 raise DesignFileError(
-                    f"{path}: model: {saved['model']!r} is not the gait's {robot.desc.name!r}"
+                    f"{path}: gait_sha256: design.json was made for another gait "
+                    f"({saved['model']}); design afresh without --resume"
                 )
-            _check_sizes(path, saved, robot)
+            if other:
+                done = [p for p in (*PARTS, "transient") if _finished(saved, p)]
+                if done:
+                    notify(f"design.json was made for another gait: dropping {', '.join(done)}")
+                saved = None
         elif resume:
             raise DesignFileError(f"{path}: no such file to resume from")
-        if saved is not None and saved.get("gait_sha256", fingerprint) != fingerprint:
-            if resume:
-                raise DesignFileError(f"{path}: gait_sha256: design.json is for another gait")
-            done = [p for p in (*PARTS, "transient") if _finished(saved, p)]
-            if done:
-                notify(f"design.json was made for another gait: dropping {', '.join(done)}")
-            saved = None
+        if saved is not None:
+            try:
+                arrays = read_npz(npz, design_arrays(robot), optional=OPTIONAL_ARRAYS)
+                check_pair(path, saved, npz)
+            except FileFormatError as exc:
+                raise DesignFileError(str(exc)) from None
+            _check_sizes(path, saved, robot)
         if omega is None:
             omega = saved["omega"] if saved is not None else DesignPlan.omega
         record = saved or {"format": FORMAT, "model": robot.desc.name, "omega": omega}
         record["gait_sha256"] = fingerprint
-        if record["omega"] != omega:
+        old_sensors = record.get("sensors", sensor_set)
+        if record["omega"] != omega or old_sensors != sensor_set:
+            why = (f"ω = {record['omega']:g}; now ω = {omega:g}" if record["omega"] != omega
+                   else f"sensors {old_sensors}; now {sensor_set}")  # fmt: skip
+            if resume and any(not _finished(record, p) and p in record
+                              for p in ("observer", "transient")):  # fmt: skip
+                raise DesignFileError(f"{path}: the unfinished observer design used {why}")
             dropped = [p for p in ("observer", "transient") if _finished(record, p)]
             if dropped:
-                notify(
-                    f"replacing the finished {' and '.join(dropped)} (designed from ω = "
-                    f"{record['omega']:g}; now ω = {omega:g}); the controller is kept"
-                )
+                notify(f"replacing the finished {' and '.join(dropped)} (designed with {why})")
             for p in ("observer", "transient"):
                 record.pop(p, None)
             for name in ("A22", "W_observer"):
                 arrays.pop(name, None)
             record["omega"] = omega
+        record["sensors"] = sensor_set
         arrays = {k: v for k, v in arrays.items() if k in OPTIONAL_ARRAYS}
         nominal = NominalOrbit.from_gait(gait, sensors)
         return cls(folder, nominal, record, resume, notify, arrays)
@@ -329,7 +354,8 @@ class DesignRun:
                 )
             if _finished(self.record, "transient"):
                 self.notify(f"dropping the finished transient refinement (it refined this {part})")
-            self.record.pop("transient", None)  # it refines this (ξ, η): no longer valid
+            if self.record.pop("transient", None) is not None:  # it refined this (ξ, η)
+                self._observer_arrays()  # η is the observer's again
         method = method or (saved["method"] if saved else DesignPlan().method(part))
         resume = None if saved is None else DesignState.from_json(saved["state"])
         for stale in ("A11" if part == "controller" else "A22", f"W_{part}"):
@@ -427,6 +453,18 @@ class DesignRun:
         self.save()
         return record
 
+    def _observer_arrays(self) -> None:
+        """A22 and its certificate at the current η (the observer's, or η0's: none)."""
+        self._arrays.pop("A22", None)
+        self._arrays.pop("W_observer", None)
+        if not _finished(self.record, "observer"):
+            return
+        A = self.lin.observer(self.gain(), sensitivities=False).A22
+        W, _ = certificate(A)
+        self._arrays["A22"] = A
+        if W is not None:
+            self._arrays["W_observer"] = W
+
     def _final_jacobian(self, part: str) -> np.ndarray:
         if part == "controller":
             return self.lin.controller(self.H(), sensitivities=False).A11
@@ -450,7 +488,9 @@ class DesignRun:
 
 
 def _check_sizes(path: Path, record: dict, robot) -> None:
-    """Parameter vectors of design.json that fit the gait's robot."""
+    """Parameter vectors of design.json that fit the gait's robot and sensor set."""
+    sensors = record.get("sensors") or next(iter(robot.sensor_sets), None)
+    nu = len(robot.desc.sensors.get(sensors, ())) * (1 if robot.planar else 3)
     for part in PARTS + ("transient",):
         if part not in record:
             continue
@@ -460,9 +500,10 @@ def _check_sizes(path: Path, record: dict, robot) -> None:
                 f"{path}: controller.state.p: expected {robot.m * robot.nq} entries (vec H for "
                 f"{robot.desc.name}), got {len(p)}"
             )
-        if part != "controller" and (len(p) < robot.n + 1 or (len(p) - 1) % robot.n):
+        if part != "controller" and len(p) != robot.n * nu + 1:
             raise DesignFileError(
-                f"{path}: {part}.state.p: expected n·ν + 1 entries (n = {robot.n}), got {len(p)}"
+                f"{path}: {part}.state.p: expected n·ν + 1 = {robot.n * nu + 1} entries (n = "
+                f"{robot.n}, ν = {nu} outputs of {sensors}), got {len(p)}"
             )
 
 
@@ -479,7 +520,16 @@ def run_plan(
     iteration)`` follows every iteration and ``done(part, record)`` every finished part
     (``done("transient", None)`` when the refinement is skipped). Returns design.json's
     record. When every part was already finished and the separation check is on record,
-    nothing is recomputed or rewritten."""
+    nothing is recomputed or rewritten.
+
+    The design runs with one BLAS/OpenMP thread: multithreaded BLAS rounds differently with
+    the thread count, and the iterates of these nonconvex designs amplify that into
+    different designs, so a run is reproducible on one machine whatever its cores."""
+    with threadpool_limits(limits=1):
+        return _run_plan(run, plan, parts, progress, done)
+
+
+def _run_plan(run, plan, parts, progress, done) -> dict:
     before = json.dumps(run.record, sort_keys=True)
     for part in parts:
         record = run.design(
@@ -503,3 +553,40 @@ def run_plan(
     unchanged = "separation" in run.record and json.dumps(run.record, sort_keys=True) == before
     done("separation", run.record["separation"] if unchanged else run.separation_check())
     return run.record
+
+
+def iteration_line(part: str, it) -> str:
+    """One progress line per design iteration (``design`` and ``reproduce``)."""
+    flag = "accepted" if it.accepted else "rejected"
+    seconds = f"{sum(it.seconds.values()):.1f} s"
+    if part == "transient":
+        return (
+            f"transient  {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
+            f"predicted {it.kick_predicted:<11.6g} ρ(A22) {it.rho:.3g} r {it.radius:.3f} "
+            f"{flag}  {seconds} {it.note[:60]}"
+        )
+    cert = "" if it.certificate_min_eig is None else f" cert {it.certificate_min_eig:.1e}"
+    return (
+        f"{part:10} {it.index:3d}  ρ {it.rho:<11.6g} trial {it.rho_trial:<11.6g} "
+        f"predicted {it.rho_predicted:<11.6g} |Δc| {it.step_norm:.3f} r {it.radius:.3f} "
+        f"{flag}{cert}  {seconds} {it.note[:60]}"
+    )
+
+
+def part_line(part: str, record: dict) -> str:
+    """One result line per finished design part."""
+    if part == "transient":
+        return (
+            f"transient  κ {record['kick_initial']:.6g} → {record['kick_final']:.6g} in "
+            f"{len(record['iterations'])} iterations, ρ(A22) {record['rho_final']:.3g} "
+            f"({record['finished']})"
+        )
+    if part == "separation":
+        return (
+            f"separation at the final (ξ, η): ‖A21‖/‖A‖ = {record['A21_relative_norm']:.1e}, "
+            f"eig error {record['eig_union_error']:.1e}"
+        )
+    return (
+        f"{part:10} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} in "
+        f"{len(record['iterations'])} iterations ({record['finished']})"
+    )

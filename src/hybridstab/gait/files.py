@@ -42,6 +42,7 @@ from ..storage import (
     POSITIVE,
     ArraySpec,
     FileFormatError,
+    check_pair,
     numbers,
     obj,
     read_json,
@@ -179,6 +180,7 @@ def load_gait(folder: Path) -> Gait:
         if unknown:
             raise GaitFileError(f"{json_path}: theta: unknown coordinates {sorted(unknown)}")
         arrays = read_npz(npz_path, ARRAYS, dims={"n": robot.n, "m": robot.m})
+        check_pair(json_path, meta, npz_path)
     except FileFormatError as exc:
         raise GaitFileError(str(exc)) from None
     knots, coefficients = arrays["spline_knots"], arrays["spline_coefficients"]

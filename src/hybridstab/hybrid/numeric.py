@@ -9,9 +9,12 @@ The simulator and the Poincaré-map code use only this object.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
+import gc
 import re
+from collections.abc import Iterator
 
 import casadi as ca
 import numpy as np
@@ -44,6 +47,21 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 #: Compiled functions by the identity of the symbolic pieces they came from.
 _COMPILED: dict[tuple[int, ...], tuple[tuple, dict]] = {}
+
+
+@contextlib.contextmanager
+def compiled_scope() -> Iterator[None]:
+    """Forget, at the end of the block, the compiled functions it added to the process-wide
+    table: the table keeps every system it compiled alive (it is keyed by the symbolic
+    pieces' identities), which a process that builds a new system per task must not let
+    grow. The libraries stay cached on disk."""
+    before = set(_COMPILED)
+    try:
+        yield
+    finally:
+        for key in set(_COMPILED) - before:
+            del _COMPILED[key]
+        gc.collect()  # CasADi graphs sit in reference cycles
 
 
 def _functions(system: HybridSystem) -> list[ca.Function]:

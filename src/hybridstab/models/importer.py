@@ -275,7 +275,7 @@ def import_urdf(
                     f"{swing_point.round(6).tolist()} (in their links) are not mirror images")
     if base == "floating":
         _check_base_symmetry(path, bodies[base_link], base_link, symmetry_tol)
-    _check_mirror(path, roles, base, symmetry_tol)
+    _check_mirror(path, roles, base, symmetry_tol, relabel)
     sensor_links = list(imu) if imu else _default_imus(base_link, roles)
     for link in sensor_links:
         if link not in bodies:
@@ -461,15 +461,26 @@ def _close(a, b, tol: float) -> bool:
     return bool(np.all(np.abs(a - b) <= tol * max(1.0, np.abs(a).max(), np.abs(b).max())))
 
 
-def _check_mirror(path: Path, roles: dict, base: str, tol: float) -> None:
+def _check_mirror(path: Path, roles: dict, base: str, tol: float, relabel: dict) -> None:
     M = MIRROR if base == "floating" else np.eye(3)
     for label in roles["stance"]:
         (js, us, _, ls), (jw, uw, _, lw) = roles["stance"][label], roles["swing"][label]
         where = f"legs ({us.name!r} and {uw.name!r})"
         if not _close(M @ np.array(js["origin"]), jw["origin"], tol):
             raise _fail(path, where, "joint origins are not mirror images")
-        if not _close(np.abs(M @ np.array(js["axis"])), np.abs(jw["axis"]), tol):
-            raise _fail(path, where, "joint axes are not mirror images")
+        image, b = M @ np.array(js["axis"]), np.array(jw["axis"])
+        if not (_close(image, b, tol) or _close(image, -b, tol)):
+            raise _fail(path, where, f"joint axes {np.round(js['axis'], 6).tolist()} and "
+                        f"{np.round(b, 6).tolist()} are not mirror images")  # fmt: skip
+        sign = -1.0 if relabel[js["name"]].startswith("-") else 1.0
+        lower, upper = jw.get("lower"), jw.get("upper")
+        mirrored = (lower, upper) if sign > 0 else (
+            None if upper is None else -upper, None if lower is None else -lower)
+        if (js.get("lower"), js.get("upper")) != mirrored or not (
+            js.get("effort") == jw.get("effort")
+        ):
+            raise _fail(path, where, "joint or effort limits differ between the legs (the "
+                        "one-step model uses each leg's limits on every step)")  # fmt: skip
         if not _close(ls["mass"], lw["mass"], tol):
             raise _fail(path, where, f"moving masses {ls['mass']:g} and {lw['mass']:g} kg differ")
         Is, Iw = np.array(ls["inertia"]), np.array(lw["inertia"])

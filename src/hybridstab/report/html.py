@@ -103,7 +103,7 @@ def _simulation(meta: dict | None) -> dict | None:
     sim["velocity_error"] = meta["velocity_error"]
     sim["requested_steps"] = meta.get("requested_steps", sim["steps"])
     sim["seconds"] = meta["seconds"]
-    if sec:
+    if sec and sec[0] > 0:
         sim["section_error_ratio"] = sec[-1] / sec[0]
         initial = sim.get("initial_estimation_error", est[0])
         sim["estimation_error_ratio"] = est[-1] / initial if initial > 0 else None

@@ -27,7 +27,6 @@ from ..storage import (
     NUMBER,
     FileFormatError,
     FolderLock,
-    ensure_writable,
     obj,
     read_json,
     sha256_file,
@@ -159,6 +158,17 @@ class Reproduction:
     def _outputs(self, stage: str) -> dict[str, str]:
         return {name: sha256_file(self.folder / name) for name in OUTPUTS[stage]}
 
+    def _gait_is_ours(self, entry: dict) -> bool:
+        """Whether the folder has no gait, or the one this command's stages recorded (an
+        older stages.json without output hashes counts as recording it)."""
+        path = self.folder / "gait.json"
+        if not path.is_file():
+            return True
+        if not entry:
+            return False
+        recorded = entry.get("outputs", {}).get("gait.json")
+        return recorded is None or recorded == sha256_file(path)
+
     def _run_stage(self, stage: str, action: Callable[[bool], None]) -> None:
         key = _key(self.folder, INPUTS[stage], self._stage_options(stage))
         entry = self.manifest["stages"].get(stage, {})
@@ -167,6 +177,12 @@ class Reproduction:
                 self.progress(f"{stage}: reused (inputs and outputs unchanged)")
                 return
             self.progress(f"{stage}: its files changed since it ran; running it again")
+        if stage == "gait" and not self._gait_is_ours(entry):
+            raise stages.StageError(
+                f"{self.folder / 'gait.json'}: not the gait reproduce put there (made by "
+                "`hybridstab gait`?); use another --out, or remove it to let reproduce write "
+                "its own"
+            )
         resume = entry.get("key") == key and entry.get("state") == "running"
         self.manifest["stages"][stage] = {"key": key, "state": "running"}
         self._save()
@@ -213,7 +229,7 @@ class Reproduction:
         )  # fmt: skip
 
     def _design(self, resume: bool) -> None:
-        from ..design.runs import DesignFileError, DesignRun, run_plan
+        from ..design.runs import DesignFileError, DesignRun, iteration_line, part_line, run_plan
 
         plan = self.options.design
         if not resume:  # new inputs: neither part of an earlier design.json is valid
@@ -229,38 +245,12 @@ class Reproduction:
         except DesignFileError as exc:
             raise stages.StageError(str(exc)) from None
 
-        def show(part: str, it) -> None:
-            flag = "accepted" if it.accepted else "rejected"
-            seconds = sum(it.seconds.values())
-            if part == "transient":
-                self.progress(
-                    f"design: observer transient iteration {it.index}: κ {it.kick:.4g}, "
-                    f"ρ(A22) {it.rho:.3g} ({flag}, {seconds:.1f} s)"
-                )
-            else:
-                self.progress(
-                    f"design: {part} iteration {it.index}: ρ {it.rho:.6g} ({flag}, {seconds:.1f} s)"
-                )
-
         def done(part: str, record: dict | None) -> None:
-            if part == "separation":
-                self.progress(
-                    "design: separation at the final (ξ, η): ‖A21‖/‖A‖ = "
-                    f"{record['A21_relative_norm']:.1e}"
-                )
-            elif part == "transient" and record is not None:
-                self.progress(
-                    f"design: observer transient κ {record['kick_initial']:.4g} → "
-                    f"{record['kick_final']:.4g} in {len(record['iterations'])} iterations, "
-                    f"ρ(A22) {record['rho_final']:.3g} ({record['finished']})"
-                )
-            elif record is not None:
-                self.progress(
-                    f"design: {part} ρ {record['rho_initial']:.6g} → {record['rho_final']:.6g} "
-                    f"in {len(record['iterations'])} iterations ({record['finished']})"
-                )
+            if record is not None:
+                self.progress(f"design: {part_line(part, record)}")
 
-        run_plan(run, plan, progress=show, done=done)
+        run_plan(run, plan, progress=lambda part, it: self.progress(
+            f"design: {iteration_line(part, it)}"), done=done)  # fmt: skip
 
     def _simulation(self, resume: bool) -> None:
         o = self.options
@@ -289,7 +279,6 @@ class Reproduction:
     def run(self) -> dict:
         """Run (or reuse) every stage, holding the folder's lock; returns summary.json's
         content."""
-        ensure_writable(self.folder)
         with FolderLock(self.folder, "reproduce"):
             for stage in STAGES:
                 self._run_stage(stage, getattr(self, f"_{stage}"))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..design.runs import OPTIONAL_ARRAYS, design_arrays
+from ..design.runs import OPTIONAL_ARRAYS, design_arrays, gait_sha256
 from ..design.runs import SCHEMA as DESIGN_SCHEMA
 from ..gait.files import Gait, load_gait
 from ..storage import (
@@ -26,11 +26,13 @@ from ..storage import (
     STRING,
     ArraySpec,
     FileFormatError,
+    check_pair,
     nullable,
     numbers,
     obj,
     read_json,
     read_npz,
+    sha256_file,
 )
 
 
@@ -116,6 +118,8 @@ def load_stage(
     try:
         meta = read_json(path, schema)
         data = read_npz(npz, arrays or {}, dims, optional) if (arrays or npz.is_file()) else {}
+        if data:
+            check_pair(path, meta, npz)
     except FileFormatError as exc:
         raise ResultsError(str(exc)) from None
     return Stage(meta, data)
@@ -150,7 +154,20 @@ class Results:
                     f"{folder / f'{name}.json'}: model: {stage.meta['model']!r} is not the "
                     f"gait's {robot.desc.name!r}"
                 )
+        fingerprint = gait_sha256(folder)
+        for name, stage in stages.items():
+            if stage is not None and stage.meta.get("gait_sha256", fingerprint) != fingerprint:
+                raise ResultsError(
+                    f"{folder / f'{name}.json'}: gait_sha256: made for another gait than "
+                    f"{folder / 'gait.json'} (run that stage again)"
+                )
         sim = stages["simulation"]
+        used = None if sim is None else sim.meta.get("design_npz_sha256")
+        if used is not None and used != sha256_file(folder / "design.npz"):
+            raise ResultsError(
+                f"{folder / 'simulation.json'}: design_npz_sha256: the walk used another "
+                f"design than {folder / 'design.npz'} (run `hybridstab simulate` again)"
+            )
         if sim is not None:
             record = sim.meta["simulation"]
             for key in ("section_error", "estimation_error"):

@@ -19,16 +19,30 @@ import numpy as np
 from ..control import NominalOrbit, ObserverGain, default_gain, selector, unvec
 from ..control.constraints import ControlError
 from ..control.walk import Walk, walk
-from ..design.runs import design_arrays
-from ..gait.files import REFERENCE_DIR, GaitFileError, load_gait
+from ..design.runs import OPTIONAL_ARRAYS, design_arrays, gait_sha256
+from ..design.runs import SCHEMA as DESIGN_SCHEMA
+from ..gait.files import REFERENCE_DIR, GaitFileError, load_gait, reference_models
 from ..models.description import DescriptionError
-from ..storage import FileFormatError, obj, read_json, read_npz, write_results
+from ..storage import (
+    FileFormatError,
+    atomic_write,
+    check_pair,
+    obj,
+    read_json,
+    read_npz,
+    sha256_file,
+    write_results,
+)
 
 Progress = Callable[[str], None]
 
 
 class StageError(ValueError):
     """A stage cannot run on this folder (one line: which file or option, what is wrong)."""
+
+
+class StageComputationError(RuntimeError):
+    """A stage's computation failed (IPOPT found no gait, no periodic orbit): one line."""
 
 
 #: Where a failed walk keeps the last walk that did not fall, instead of losing it.
@@ -41,12 +55,12 @@ SUMMARY_SCHEMA = obj(
 
 
 def reference_folder(model: str) -> Path:
-    """The shipped reference gait's folder of ``model``."""
-    source = REFERENCE_DIR / model
-    if not (source / "gait.json").is_file():
-        shipped = sorted(p.name for p in REFERENCE_DIR.iterdir() if (p / "gait.json").is_file())
+    """The shipped reference gait's folder of ``model`` (spelt with ``-`` or ``_``, any case)."""
+    key = model.strip().lower().replace("-", "_")
+    shipped = reference_models()
+    if key not in shipped:
         raise StageError(f"model: no reference gait for {model!r} (shipped: {', '.join(shipped)})")
-    return source
+    return REFERENCE_DIR / key
 
 
 def check_model(model: str) -> Path | None:
@@ -69,7 +83,7 @@ def copy_reference_gait(model: str, folder: Path) -> None:
     source = reference_folder(model)
     folder.mkdir(parents=True, exist_ok=True)
     for name in ("gait.npz", "gait.json"):  # the JSON last, as write_results does
-        shutil.copyfile(source / name, folder / name)
+        atomic_write(folder / name, lambda tmp, name=name: shutil.copyfile(source / name, tmp))
 
 
 def design_gait(
@@ -85,7 +99,7 @@ def design_gait(
     """Optimize one step of ``robot`` (IPOPT, mesh refinement unless ``refine`` is off),
     find the exact orbit of its virtual-constraint controller (Newton shooting), compute
     the figures on that orbit and write gait.json/.npz into ``folder``; returns the figures.
-    Raises ``InfeasibleSpecError`` for a spec no step can meet and :class:`StageError`
+    Raises ``InfeasibleSpecError`` for a spec no step can meet and :class:`StageComputationError`
     (one line) when IPOPT or the shooting fails."""
     from ..gait import design_refined, design_step, exact_orbit, orbit_figures
     from ..gait.collocation import InfeasibleSpecError, MeshLevel
@@ -110,13 +124,13 @@ def design_gait(
     except InfeasibleSpecError:
         raise
     except RuntimeError as exc:
-        raise StageError(str(exc)) from None
+        raise StageComputationError(str(exc)) from None
     progress("[2/3] exact orbit of the virtual-constraint controller (Newton shooting) ...")
     start = time.perf_counter()
     try:
         exact = exact_orbit(robot, step)
     except (ShootingError, SimulationError) as exc:
-        raise StageError(
+        raise StageComputationError(
             f"the optimized gait is not close to a periodic orbit of its controller ({exc}); "
             "try more --intervals or another --seed"
         ) from None
@@ -168,6 +182,7 @@ def analyze(
     )  # fmt: skip
     summary["timings"]["total"] = time.perf_counter() - start
     summary["gait"] = str(folder)
+    summary["gait_sha256"] = gait_sha256(folder)
     write_results(folder, "analysis", summary, arrays)
     return summary
 
@@ -179,9 +194,16 @@ def designed_parameters(folder: Path, robot) -> tuple[np.ndarray, ObserverGain]:
         raise StageError(
             f"{path}: no such file (run `hybridstab design {folder}` or pass --initial)"
         )
+    record = folder / "design.json"
     try:
-        data = read_npz(path, design_arrays(robot), optional=("A11", "A22", "W_controller",
-                                                             "W_observer"))  # fmt: skip
+        meta = read_json(record, DESIGN_SCHEMA)
+        data = read_npz(path, design_arrays(robot), optional=OPTIONAL_ARRAYS)
+        check_pair(record, meta, path)
+        if meta.get("gait_sha256", gait_sha256(folder)) != gait_sha256(folder):
+            raise StageError(
+                f"{record}: gait_sha256: the design was made for another gait than "
+                f"{folder / 'gait.json'} (run `hybridstab design {folder}` again)"
+            )
         return unvec(data["xi"], robot.m), ObserverGain.from_eta(data["eta"], robot.n)
     except FileFormatError as exc:
         raise StageError(str(exc)) from None
@@ -240,6 +262,8 @@ def simulate(
         "velocity_error": velocity_error,
         "requested_steps": steps,
         "parameters": "initial (ξ0, η0)" if initial else "designed (design.npz)",
+        "gait_sha256": gait_sha256(folder),
+        "design_npz_sha256": None if initial else sha256_file(folder / "design.npz"),
         "simulation": result.summary(),
         "seconds": time.perf_counter() - start,
     }
@@ -251,14 +275,17 @@ def simulate(
 def _keep_last_success(folder: Path, fell: bool, notify: Callable[[str], None]) -> None:
     """Before a walk that fell replaces one that did not, move the latter to
     ``KEPT_WALK.json``/``.npz`` and say so; nothing else is touched."""
-    path = folder / "simulation.json"
-    if not fell or not path.is_file():
+    from .results import SIMULATION_SCHEMA
+
+    path, npz = folder / "simulation.json", folder / "simulation.npz"
+    if not fell or not path.is_file() or not npz.is_file():
         return
     try:
-        previous = read_json(path)
+        previous = read_json(path, SIMULATION_SCHEMA)
+        check_pair(path, previous, npz)
     except FileFormatError:
-        return  # not a walk worth keeping
-    if previous.get("simulation", {}).get("fell", True):
+        return  # not a whole walk worth keeping
+    if previous["simulation"]["fell"]:
         return
     for suffix in (".npz", ".json"):  # the JSON last, as write_results writes it
         if (folder / f"simulation{suffix}").is_file():

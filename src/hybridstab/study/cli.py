@@ -1,0 +1,151 @@
+"""``hybridstab robustness DIR``: the Monte-Carlo robustness study as a command.
+
+Defined here and added to the ``hybridstab`` group by ``cli.py`` (``cli.add_command(
+robustness)``); it can also be run on its own (``robustness.main(args)`` or click's test
+runner). Errors are one line: bad input exits with status 2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import click
+
+from ..storage import FolderError, FolderLock
+from .robustness import (
+    DEFAULT_SCENARIOS,
+    DEFAULT_STEPS,
+    FAMILIES,
+    NOT_BUILT,
+    STUDY_TOL,
+    SUBSPACES,
+    StudyError,
+    result_line,
+    run_study,
+)
+
+
+class StudyInputError(click.UsageError):
+    """Bad input of the study (one line, exit status 2)."""
+
+
+def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[str, list[float]]:
+    """``--magnitudes`` values: ``0.5,1,2`` (every family chosen) or ``FAMILY=0.5,1,2``
+    (one family; later ones win)."""
+    result: dict[str, list[float]] = {}
+    for item in items:
+        name, sep, raw = item.rpartition("=")
+        name = name.strip()
+        if sep and name not in FAMILIES:
+            raise StudyInputError(
+                f"--magnitudes {item!r}: expected a family of {', '.join(FAMILIES)} before '='"
+            )
+        values = []
+        for part in raw.split(","):
+            try:
+                value = float(part)
+            except ValueError:
+                value = math.nan
+            if not (math.isfinite(value) and value > 0):
+                raise StudyInputError(
+                    f"--magnitudes {item!r}: expected finite numbers > 0 separated by commas, "
+                    f"got {part.strip()!r}"
+                )
+            values.append(value)
+        for family in [name] if sep else families:
+            result[family] = values
+    return result
+
+
+@click.command()
+@click.argument("folder", metavar="DIR", type=click.Path(path_type=Path, file_okay=False))
+@click.option(
+    "--family", "families", multiple=True,
+    type=click.Choice(FAMILIES + NOT_BUILT),
+    help=f"Scenario family (repeatable; default all built: {', '.join(FAMILIES)}).",
+)  # fmt: skip
+@click.option(
+    "--scenarios", type=int, default=DEFAULT_SCENARIOS, show_default=True,
+    help="Random scenarios per family and magnitude.",
+)  # fmt: skip
+@click.option(
+    "--magnitudes", multiple=True, metavar="LIST",
+    help="Comma-separated magnitudes, for every family or as FAMILY=LIST (repeatable); "
+    "estimation: × the paper's 90% error norm, offset: ‖δ‖, mismatch: ±δ.",
+)  # fmt: skip
+@click.option("--steps", type=int, default=DEFAULT_STEPS, show_default=True,
+              help="Steps each scenario walks.")  # fmt: skip
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the scenarios.")
+@click.option("--workers", type=int, default=None,
+              help="Local worker processes (default: one per core).")  # fmt: skip
+@click.option(
+    "--scheduler", metavar="ADDRESS", default=None,
+    help="A running Dask scheduler (tcp://HOST:PORT); default $DASK_SCHEDULER_ADDRESS, "
+    "else a local cluster.",
+)  # fmt: skip
+@click.option(
+    "--tol", type=float, default=STUDY_TOL, show_default=True,
+    help="Solver rtol = atol of the walks (the walk's own default is 1e-12).",
+)  # fmt: skip
+@click.option(
+    "--subspace", type=click.Choice(SUBSPACES), default="velocity", show_default=True,
+    help="estimation: directions in the velocity subspace or the whole state.",
+)  # fmt: skip
+@click.option("--resume", is_flag=True, help="Continue DIR/robustness.jsonl (same settings).")
+@click.option("--restart", is_flag=True, help="Replace an earlier study's DIR/robustness.jsonl.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--json", "as_json", is_flag=True, help="Print robustness.json to stdout.")
+def robustness(
+    folder: Path, families: tuple[str, ...], scenarios: int, magnitudes: tuple[str, ...],
+    steps: int, seed: int, workers: int | None, scheduler: str | None, tol: float,
+    subspace: str, resume: bool, restart: bool, quiet: bool, as_json: bool,
+) -> None:  # fmt: skip
+    """Monte-Carlo robustness study of the designed run folder DIR: walk SCENARIOS perturbed
+    starts per family and magnitude on Dask, appending each outcome to
+    DIR/robustness.jsonl as it finishes; write DIR/robustness.json (success rates with 95%
+    Wilson intervals) and DIR/robustness.png/.svg."""
+    if resume and restart:
+        raise StudyInputError("--resume and --restart: expected one of them, not both")
+    if not folder.is_dir():
+        raise StudyInputError(f"robustness: {folder}: no such folder")
+    chosen = tuple(dict.fromkeys(families)) or FAMILIES
+    parsed = parse_magnitudes(magnitudes, chosen)
+    try:
+        with FolderLock(folder, "robustness"):
+            result = run_study(
+                folder, families=chosen, scenarios=scenarios, magnitudes=parsed,
+                steps=steps, seed=seed, workers=workers, scheduler=scheduler, tol=tol,
+                subspace=subspace, resume=resume, restart=restart, show_progress=not quiet,
+            )  # fmt: skip
+    except StudyError as exc:
+        raise StudyInputError(f"robustness: {exc}") from None
+    except FolderError as exc:
+        raise click.ClickException(" ".join(str(exc).split())) from None
+    summary = result.summary
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        for row in summary["results"]:
+            click.echo(result_line(row))
+    count = summary["scenarios"]
+    click.echo(
+        f"{count['total']} scenarios ({count['walked_now']} walked now), {count['failures']} "
+        f"falls, {count['errors']} errors; wrote {result.results_path}, {result.summary_path}"
+        + "".join(f", {p.name}" for p in result.figures),
+        err=True,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command on its own (as ``hybridstab robustness`` would): one-line errors on
+    stderr, exit status 2 for bad input."""
+    try:
+        robustness.main(args=argv, prog_name="hybridstab robustness", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.ClickException as exc:
+        click.echo(f"hybridstab: error: {exc.format_message()}", err=True)
+        return 2 if isinstance(exc, click.UsageError) else exc.exit_code
+    return 0
