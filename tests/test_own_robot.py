@@ -104,3 +104,22 @@ def test_an_imported_urdf_goes_through_every_stage(tmp_path, capsys):
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["model"]["name"] == "biped3d" and summary["simulation"]["steps"] == 2
     assert summary["gait"]["fixed_point_residual"] < 1e-9
+
+
+def test_an_explicit_mirror_table_replaces_the_inferred_one(tmp_path, capsys):
+    urdf = tmp_path / "rabbit.urdf"
+    _ok(["model", "export-urdf", "rabbit", urdf], capsys)
+    table = tmp_path / "mirror.toml"
+    # A deliberately different involution: the knees swap, the hips stay.
+    table.write_text('[relabel]\ntorso_pitch = "torso_pitch"\nstance_hip_pitch = '
+                     '"stance_hip_pitch"\nswing_hip_pitch = "swing_hip_pitch"\nstance_knee = '
+                     '"swing_knee"\nswing_knee = "stance_knee"\n')  # fmt: skip
+    _ok(["model", "import", urdf, "--mirror", table, "--out", tmp_path / "m.toml"], capsys)
+    relabel = models.load(str(tmp_path / "m.toml")).desc.relabel
+    assert relabel["stance_hip_pitch"] == (1.0, "stance_hip_pitch")
+    assert relabel["stance_knee"] == (1.0, "swing_knee")
+    table.write_text('[relabel]\ntorso_pitch = "torso_pitch"\n')
+    assert main(["model", "import", str(urdf), "--mirror", str(table), "--out",
+                 str(tmp_path / "n.toml")]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "relabel: expected an entry for every coordinate" in err and err.count("\n") == 1

@@ -677,10 +677,13 @@ def model_export_urdf(name: str, file: Path) -> None:
 @click.option("--base", type=click.Choice(["floating", "planar"]), default=None,
               help="Base coordinates [default: the URDF's base chain, else floating].")
 @click.option("--name", default=None, help="Model name [default: the URDF robot's].")
+@click.option("--mirror", default="auto", metavar="auto|FILE.toml",
+              help="The impact's relabelling: inferred from the joint axes, or the [relabel] "
+                   "table of FILE.toml (in the imported coordinates' names).")  # fmt: skip
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="The robot file (.toml) to write.")  # fmt: skip
 def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
-                 imus: tuple[str, ...], base: str | None, name: str | None,
+                 imus: tuple[str, ...], base: str | None, name: str | None, mirror: str,
                  out: Path) -> None:  # fmt: skip
     """Import a biped's URDF as a robot file: the legs to the two feet become the model's
     joints (named by role), other joints are frozen, the impact's mirror relabelling and
@@ -690,8 +693,9 @@ def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
 
     if out.suffix.lower() != ".toml":
         raise InputError(f"model import: --out {out}: expected a file name ending in .toml")
+    table = None if mirror == "auto" else _relabel_table(Path(mirror))
     imported = import_urdf(urdf, stance_foot=stance_foot, swing_foot=swing_foot,
-                           imu=imus or None, base=base, name=name)  # fmt: skip
+                           imu=imus or None, base=base, name=name, mirror=table)  # fmt: skip
     desc = imported.description
     renamed = ", ".join(
         f"{new} = {'-' if imported.signs[new] < 0 else ''}{old}"
@@ -718,6 +722,21 @@ cli.add_command(robustness)
 
 _INTERRUPTED: list[bool] = []  # set by SIGINT: code that swallows the exception (IPOPT's
 # callbacks turn it into a failed solve) still ends with status 130
+
+
+def _relabel_table(path: Path) -> dict[str, str]:
+    """The ``[relabel]`` table of a TOML file, for ``model import --mirror``."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"--mirror {path}: expected a readable TOML file ({exc})") from None
+    table = data.get("relabel")
+    if not isinstance(table, dict) or not all(isinstance(v, str) for v in table.values()):
+        raise InputError(f"--mirror {path}: relabel: expected a table of coordinate = "
+                         '"[-]coordinate"')  # fmt: skip
+    return table
 
 
 def _interrupt(signum, frame) -> None:

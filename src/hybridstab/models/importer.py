@@ -149,12 +149,15 @@ def import_urdf(
     base: str | None = None,
     name: str | None = None,
     symmetry_tol: float = 1e-6,
+    mirror: dict[str, str] | None = None,
 ) -> Imported:
     """The robot of the URDF at ``path`` (see the module docstring). ``stance_foot`` and
     ``swing_foot`` are ``FRAME`` or ``FRAME:x,y,z`` (an offset in that link's frame; both
     None: the two lowest leaves of the tree at q = 0, the left one (y > 0) in stance);
     ``imu`` names the links of the sensor set; ``base`` is ``"floating"`` or ``"planar"``
-    (default: what a recognised base chain says, else floating). Raises
+    (default: what a recognised base chain says, else floating); ``mirror`` replaces the
+    inferred impact relabelling by a table ``{coordinate: "[-]coordinate"}`` in the
+    imported coordinates' names (checked as a description's ``[relabel]``). Raises
     :class:`DescriptionError` naming the element at fault."""
     path = Path(path)
     robot = _load(path)
@@ -267,7 +270,7 @@ def import_urdf(
         b = body_of[frame]
         point = bodies[b].poses[frame] @ np.append(offset, 1.0)
         contacts.append({"name": role, "link": b, "point": (R[b] @ point[:3]).tolist()})
-    relabel = _relabel(roles, base)
+    relabel = _relabel(roles, base) if mirror is None else dict(mirror)
     M = MIRROR if base == "floating" else np.eye(3)
     stance_point, swing_point = (np.array(c["point"]) for c in contacts)
     if not _close(M @ stance_point, swing_point, symmetry_tol):
@@ -472,7 +475,7 @@ def _check_mirror(path: Path, roles: dict, base: str, tol: float, relabel: dict)
         if not (_close(image, b, tol) or _close(image, -b, tol)):
             raise _fail(path, where, f"joint axes {np.round(js['axis'], 6).tolist()} and "
                         f"{np.round(b, 6).tolist()} are not mirror images")  # fmt: skip
-        sign = -1.0 if relabel[js["name"]].startswith("-") else 1.0
+        sign = -1.0 if str(relabel.get(js["name"], "")).startswith("-") else 1.0
         lower, upper = jw.get("lower"), jw.get("upper")
         mirrored = (lower, upper) if sign > 0 else (
             None if upper is None else -upper, None if lower is None else -lower)
