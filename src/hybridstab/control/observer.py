@@ -95,9 +95,16 @@ class AugmentedLoop(NumericSystem):
     check and impact detection are the plant's (the observer is told of impacts, seed
     §III); the reset applies Δ to both. Solver steps end where θ(x̂) crosses a knot of
     q_d (the feedback's kinks).
+
+    ``plant`` (default: ``loop`` itself) is the system the plant's x follows: another
+    robot's mechanical system with the same coordinates, inputs and sensors (a model
+    mismatch). Only its open-loop flow f + g u, Δ, D, s, ∂s/∂x, fall check and outputs are
+    used, while the feedback Γ(x̂) and the observer keep ``loop``'s model.
     """
 
-    def __init__(self, loop: NumericSystem, gain: ObserverGain) -> None:
+    def __init__(
+        self, loop: NumericSystem, gain: ObserverGain, plant: NumericSystem | None = None
+    ) -> None:
         if loop.mech is None or loop.mech.constraints is None:
             raise ControlError("observer: the closed loop must use phase constraints")
         n = loop.n
@@ -106,7 +113,14 @@ class AugmentedLoop(NumericSystem):
                 f"observer gain: L0: expected shape ({n}, {loop.system.nu}) (n × ν), "
                 f"got {gain.L0.shape}"
             )
+        plant = loop if plant is None else plant
+        if plant.mech is None or plant.n != n or plant.system.nu != loop.system.nu:
+            raise ControlError(
+                f"plant: expected a mechanical system with {n} states and "
+                f"{loop.system.nu} measurements, got {plant.n} and {plant.system.nu}"
+            )
         self.loop = loop
+        self.plant = plant
         self.gain = gain
         self.L = gain.L
         self.system = loop.system
@@ -143,16 +157,16 @@ class AugmentedLoop(NumericSystem):
         w = loop._constrained_flow(xh, False)
         nq = n // 2
         u = w[nq:]
-        innovation = loop.output(x)[0] - loop.output(xh)[0]
+        innovation = self.plant.output(x)[0] - loop.output(xh)[0]
         obs = np.concatenate((xh[nq:], w[:nq])) + self.L @ innovation
-        return np.concatenate((loop.plant(x, u), obs))
+        return np.concatenate((self.plant.plant(x, u), obs))
 
     def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]
         Fh, Jh, u, u_x = loop.feedback_jacobian(xh)
-        Fp, Jp, g = loop.plant(x, u, jacobian=True)
-        yx, Cx = loop.output(x)
+        Fp, Jp, g = self.plant.plant(x, u, jacobian=True)
+        yx, Cx = self.plant.output(x)
         yh, Ch = loop.output(xh)
         J = np.empty((self.n, self.n))
         J[:n, :n] = Jp
@@ -163,26 +177,26 @@ class AugmentedLoop(NumericSystem):
 
     def Delta(self, y: np.ndarray) -> np.ndarray:
         n = self.nx
-        return np.concatenate((self.loop.Delta(y[:n]), self.loop.Delta(y[n:])))
+        return np.concatenate((self.plant.Delta(y[:n]), self.loop.Delta(y[n:])))
 
     def D(self, y: np.ndarray) -> np.ndarray:
         n = self.nx
         D = np.zeros((self.n, self.n))
-        D[:n, :n] = self.loop.D(y[:n])
+        D[:n, :n] = self.plant.D(y[:n])
         D[n:, n:] = self.loop.D(y[n:])
         return D
 
     def s_sigma(self, y: np.ndarray) -> tuple[float, float]:
-        return self.loop.s_sigma(y[: self.nx])
+        return self.plant.s_sigma(y[: self.nx])
 
     def s(self, y: np.ndarray) -> float:
-        return self.loop.s(y[: self.nx])
+        return self.plant.s(y[: self.nx])
 
     def ds(self, y: np.ndarray) -> np.ndarray:
-        return np.concatenate((self.loop.ds(y[: self.nx]), np.zeros(self.nx)))
+        return np.concatenate((self.plant.ds(y[: self.nx]), np.zeros(self.nx)))
 
     def fallen(self, y: np.ndarray) -> bool:
-        return self.loop.fallen(y[: self.nx])
+        return self.plant.fallen(y[: self.nx])
 
     def control(self, y: np.ndarray) -> np.ndarray:
         return self.loop.control(y[self.nx :])

@@ -23,8 +23,8 @@ Options for studies (defaults keep the walk as it was): ``tol`` sets the solver'
 atol (default :data:`~hybridstab.hybrid.simulate.RTOL`, 1e-12); ``plant`` gives the plant
 another robot than the controller's and observer's (model mismatch: the same kinematics,
 coordinates, actuators and sensors, other link masses and inertias; see
-:class:`MismatchedLoop`). ``Walk.cause`` names the kind of fall in one word (see
-:data:`CAUSES`).
+:class:`~.observer.AugmentedLoop`'s ``plant``). ``Walk.cause`` names the kind of fall in
+one word (see :data:`CAUSES`).
 """
 
 from __future__ import annotations
@@ -39,7 +39,6 @@ from ..hybrid import (
     FallError,
     IntegrationError,
     NoImpactError,
-    NumericSystem,
     SimulationError,
     numeric,
     simulate,
@@ -113,79 +112,6 @@ def initial_estimate(x0: np.ndarray, velocity_error: float) -> np.ndarray:
     return x_hat
 
 
-class MismatchedLoop(AugmentedLoop):
-    """:class:`AugmentedLoop` whose plant is another robot's: the flow of x, its impact
-    map, guard, fall check and measurements come from ``plant`` (the open-loop
-    :class:`NumericSystem` of that robot), while the feedback Γ(x̂) and the observer keep the
-    nominal loop's model. The input is the controller's u = Γ(x̂) applied to the plant.
-
-    The plant must have the loop's coordinates, inputs and sensors (a robot whose
-    description differs in link masses and inertias, say); what the plant does with them
-    is its own. ``plant`` may be any mechanical system of that robot (its phase-constrained
-    loop, say, for :func:`numeric`): only its open-loop flow f + g u (``plant.plant``),
-    Δ, D, s, ∂s/∂x, the fall check and the outputs h are used.
-    """
-
-    def __init__(self, loop: NumericSystem, gain: ObserverGain, plant: NumericSystem) -> None:
-        super().__init__(loop, gain)
-        if plant.mech is None or plant.n != loop.n:
-            raise ControlError(
-                f"plant: expected a mechanical system with {loop.n} states, got {plant.n}"
-            )
-        if plant.system.nu != loop.system.nu:
-            raise ControlError(
-                f"plant: expected {loop.system.nu} measurements, got {plant.system.nu}"
-            )
-        self.plant = plant
-
-    def F(self, y: np.ndarray) -> np.ndarray:
-        n, loop = self.nx, self.loop
-        x, xh = y[:n], y[n:]
-        w = loop._constrained_flow(xh, False)
-        nq = n // 2
-        u = w[nq:]
-        innovation = self.plant.output(x)[0] - loop.output(xh)[0]
-        obs = np.concatenate((xh[nq:], w[:nq])) + self.L @ innovation
-        return np.concatenate((self.plant.plant(x, u), obs))
-
-    def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        n, loop = self.nx, self.loop
-        x, xh = y[:n], y[n:]
-        Fh, Jh, u, u_x = loop.feedback_jacobian(xh)
-        Fp, Jp, g = self.plant.plant(x, u, jacobian=True)
-        yx, Cx = self.plant.output(x)
-        yh, Ch = loop.output(xh)
-        J = np.empty((self.n, self.n))
-        J[:n, :n] = Jp
-        J[:n, n:] = g @ u_x
-        J[n:, :n] = self.L @ Cx
-        J[n:, n:] = Jh - self.L @ Ch
-        return np.concatenate((Fp, Fh + self.L @ (yx - yh))), J
-
-    def Delta(self, y: np.ndarray) -> np.ndarray:
-        n = self.nx
-        return np.concatenate((self.plant.Delta(y[:n]), self.loop.Delta(y[n:])))
-
-    def D(self, y: np.ndarray) -> np.ndarray:
-        n = self.nx
-        D = np.zeros((self.n, self.n))
-        D[:n, :n] = self.plant.D(y[:n])
-        D[n:, n:] = self.loop.D(y[n:])
-        return D
-
-    def s_sigma(self, y: np.ndarray) -> tuple[float, float]:
-        return self.plant.s_sigma(y[: self.nx])
-
-    def s(self, y: np.ndarray) -> float:
-        return self.plant.s(y[: self.nx])
-
-    def ds(self, y: np.ndarray) -> np.ndarray:
-        return np.concatenate((self.plant.ds(y[: self.nx]), np.zeros(self.nx)))
-
-    def fallen(self, y: np.ndarray) -> bool:
-        return self.plant.fallen(y[: self.nx])
-
-
 def _check_plant(nominal: NominalOrbit, plant: Robot) -> None:
     robot = nominal.robot
     if plant.coordinates != robot.coordinates:
@@ -249,9 +175,9 @@ def walk(
         # The plant's numeric system: the same phase-constrained loop on the plant robot (an
         # autonomous system, as numeric() needs); only its open-loop pieces are used.
         plant_loop = dataclasses.replace(nominal, robot=plant).closed_loop(H)
-        aug = MismatchedLoop(loop, gain, numeric(plant_loop))
+        aug = AugmentedLoop(loop, gain, plant=numeric(plant_loop))
         body = plant
-    plant_num = aug.plant if isinstance(aug, MismatchedLoop) else loop
+    plant_num = aug.plant
     n, nq = robot.n, robot.nq
     x0 = loop.Delta(nominal.x_star) + (0 if offset is None else np.asarray(offset, float))
     if x_hat0 is None:

@@ -24,7 +24,7 @@ many perturbed starts and counts how often it keeps walking. Scenario families:
     while controller and observer keep the nominal model; the paper's 90% velocity
     estimation error. The plant is a :class:`~hybridstab.models.robot.Robot` of the scaled
     description walked with ``walk(plant=...)`` (:class:`~hybridstab.control.walk.
-    MismatchedLoop`): its own flow, impact, guard and sensors; the contact forces checked
+    AugmentedLoop`'s ``plant``): its own flow, impact, guard and sensors; the contact forces checked
     are the plant's. Each such plant compiles its own code (cached on disk like any model).
 
 Scenarios come from ``numpy.random.default_rng`` seeded per (study seed, family, magnitude),
