@@ -356,3 +356,27 @@ def test_a_study_on_a_running_dask_cluster_equals_the_local_one(folder, local, c
     assert _essentials(copy / RESULTS) == _essentials(result.results_path)
     workers = {json.loads(x)["worker"] for x in (copy / RESULTS).read_text().splitlines()[1:]}
     assert len(workers) == 1  # the one worker process of the cluster
+
+
+def test_reproduce_robustness_reports_a_small_study_and_marks_a_stale_one(tmp_path, capsys):
+    from hybridstab.cli import main
+
+    folder = tmp_path / "rr"
+    args = ["reproduce", "--model", "rabbit", "--quick", "--robustness", "--out", str(folder)]
+    assert main(args) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "robustness estimation 0.5: " in out
+    summary = json.loads((folder / "summary.json").read_text())
+    (row,) = summary["robustness"]["results"]
+    assert row["family"] == "estimation" and row["walked"] == 2
+    page = (folder / "report.html").read_text()
+    assert "<h2>Robustness</h2>" in page and 'id="robustness"' in page
+    assert "robustness" in summary["timings"]
+    # A new design makes the study stale: the report says so instead of showing it.
+    assert main(["design", str(folder), "--no-observer", "--no-transient", "--max-iter", "1"]) == 0
+    assert main(["report", str(folder)]) == 2  # the walk, too, is the old design's
+    assert main(["simulate", str(folder), "--steps", "2"]) == 0
+    assert main(["report", str(folder)]) == 0
+    capsys.readouterr()
+    page = (folder / "report.html").read_text()
+    assert "was made for another gait or design" in page and 'id="robustness"' not in page

@@ -514,9 +514,12 @@ def report(folder: Path) -> None:
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
 @click.option("--velocity-error", type=Number(0, 10, max_open=True), default=0.9,
               show_default=True)  # fmt: skip
+@click.option("--robustness", is_flag=True,
+              help="Also run a small robustness study (random estimation-error directions; "
+                   "`hybridstab robustness` runs bigger ones) and report it.")  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, kick_target: float,
-              steps: int, velocity_error: float) -> None:  # fmt: skip
+              steps: int, velocity_error: float, robustness: bool) -> None:  # fmt: skip
     """The paper's experiment in one command: gait → analyze → design → simulate → report.
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
@@ -530,7 +533,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
                       omega=omega, transient=transient, kick_target=kick_target)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
-                      velocity_error=velocity_error)  # fmt: skip
+                      velocity_error=velocity_error, robustness=robustness)  # fmt: skip
     start = time.perf_counter()
 
     def progress(message: str) -> None:
@@ -567,6 +570,9 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
             f"{sec[0]:.3e} → {sec[-1]:.3e}; estimation error {sim['initial_estimation_error']:.3e} "
             f"(t = 0) → {est[-1]:.3e}" + (f"; FELL at {sim['fall']}" if sim["fell"] else "")
         )
+    for row in (summary.get("robustness") or {}).get("results", []):
+        click.echo(f"robustness {row['family']} {row['magnitude']:g}: {row['successes']}/"
+                   f"{row['walked']} walked {summary['robustness']['settings']['steps']} steps")
     click.echo(f"report     {(folder / 'report.html').resolve()}")
     click.echo(f"total      {time.perf_counter() - start:.1f} s")
     if sim and sim["fell"]:

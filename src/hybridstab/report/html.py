@@ -152,6 +152,19 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
         summary["transient"] = _transient(d.get("transient"))
         summary["separation"] = d.get("separation")
     summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
+    if res.robustness is not None and res.robustness.get("stale"):
+        summary["robustness"] = {"stale": True}
+    elif res.robustness is not None:
+        study = res.robustness
+        summary["robustness"] = {
+            "settings": {k: study["settings"][k] for k in ("steps", "tol", "seed", "scenarios")},
+            "results": [
+                {k: row[k] for k in ("family", "magnitude", "walked", "successes", "errors",
+                                     "success_rate", "wilson_95", "median_failure_step",
+                                     "causes")}  # fmt: skip
+                for row in study["results"]
+            ],
+        }
     summary["timings"] = timings
     summary["versions"] = versions()
     return summary
@@ -195,6 +208,9 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
         walk_gif(robot, a["path_t"][keep], a["path_x"][keep], a["path_step"][keep],
                  folder / "walk.gif", title=title)  # fmt: skip
         written.append("walk")
+    fresh = res.robustness is not None and not res.robustness.get("stale")
+    if fresh and (folder / "robustness.png").is_file():
+        written.append("robustness")  # drawn by the study itself
     return written
 
 
@@ -210,6 +226,8 @@ CAPTIONS = {
     "gait": "The periodic gait on its exact orbit: coordinates against θ, torques and the "
     "stance foot's contact forces.",
     "walk": "Animation of the first steps of the closed-loop walk.",
+    "robustness": "Robustness study: the share of perturbed walks that did not fall, per "
+    "family and magnitude, with 95% Wilson intervals.",
 }
 
 
@@ -332,6 +350,29 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                     (f"estimation error, step {len(est)}", est[-1] if est else None),
                     ("converged (100 steps, ≤ 1e-6 and ≤ 1e-8 of the first)", sim["converged"]),
                 ]
+            ),  # fmt: skip
+        ]
+    study = summary.get("robustness")
+    if study and study.get("stale"):
+        parts += ["<h2>Robustness</h2>", "<p>The folder's robustness.json was made for another "
+                  "gait or design; run <code>hybridstab robustness</code> again.</p>"]
+    elif study:
+        st = study["settings"]
+        parts += [
+            "<h2>Robustness</h2>",
+            f"<p>Monte-Carlo walks of {st['steps']} steps from perturbed starts (`hybridstab "
+            f"robustness`, seed {st['seed']}, solver tolerance {st['tol']:g}); success means "
+            "no fall. Estimation magnitudes are multiples of the paper's 90% error norm.</p>",
+            _table(
+                [(f"{row['family']} {row['magnitude']:g}",
+                  f"{row['successes']}/{row['walked']} walked"
+                  + ("" if row["success_rate"] is None else
+                     f" ({row['success_rate']:.0%}, 95% {row['wilson_95'][0]:.0%}–"
+                     f"{row['wilson_95'][1]:.0%})")
+                  + (f"; falls: {', '.join(f'{k} {v}' for k, v in row['causes'].items())}"
+                     if row["causes"] else ""))
+                 for row in study["results"]],
+                header=("family, magnitude", "outcome"),
             ),  # fmt: skip
         ]
     ve = sim["velocity_error"] if sim else 0.9

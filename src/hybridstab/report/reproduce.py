@@ -39,13 +39,18 @@ FORMAT = "hybridstab-stages/1"
 QUICK_ITERATIONS = 2
 QUICK_TRANSIENT_ITERATIONS = 1
 QUICK_STEPS = 4
-STAGES = ("gait", "analysis", "design", "simulation", "report")
+STAGES = ("gait", "analysis", "design", "simulation", "robustness", "report")
+#: ``--robustness``: a small study of the design (``hybridstab robustness`` runs bigger ones).
+ROBUSTNESS = {"family": "estimation", "magnitudes": (0.25, 0.5, 1.0), "scenarios": 10,
+              "steps": 15}
+QUICK_ROBUSTNESS = {"family": "estimation", "magnitudes": (0.5,), "scenarios": 2, "steps": 2}
 #: Output files whose presence and recorded SHA-256 mark a stage as done.
 OUTPUTS = {
     "gait": ("gait.json", "gait.npz"),
     "analysis": ("analysis.json", "analysis.npz"),
     "design": ("design.json", "design.npz"),
     "simulation": ("simulation.json", "simulation.npz"),
+    "robustness": ("robustness.json", "robustness.jsonl"),
     "report": ("report.html", "summary.json"),
 }
 #: Files each stage reads (besides its options).
@@ -54,8 +59,9 @@ INPUTS = {
     "analysis": ("gait.json", "gait.npz"),
     "design": ("gait.json", "gait.npz"),
     "simulation": ("gait.json", "gait.npz", "design.npz"),
+    "robustness": ("gait.json", "gait.npz", "design.json", "design.npz"),
     "report": ("gait.json", "gait.npz", "analysis.npz", "design.json", "design.npz",
-               "simulation.json", "simulation.npz"),
+               "simulation.json", "simulation.npz", "robustness.json"),
 }  # fmt: skip
 _ENTRY = obj(
     {"key": {"type": "string"}, "state": {"enum": ["running", "done"]}},
@@ -83,6 +89,7 @@ class Options:
     steps: int = 100
     velocity_error: float = 0.9
     animate_steps: int = 6
+    robustness: bool = False
 
     def effective(self) -> Options:
         """The options with ``quick``'s reductions applied."""
@@ -141,6 +148,7 @@ class Reproduction:
             "analysis": ("quick",),
             "design": (),
             "simulation": ("steps", "velocity_error"),
+            "robustness": ("quick",),
             "report": ("animate_steps",),
         }[stage]
         chosen = {k: o[k] for k in wanted}
@@ -272,6 +280,20 @@ class Reproduction:
             + (f", FELL at {sim['fall']}" if sim["fell"] else " without a fall")
         )
 
+    def _robustness(self, resume: bool) -> None:
+        from ..study.robustness import result_line, run_study
+
+        plan = QUICK_ROBUSTNESS if self.options.quick else ROBUSTNESS
+        family = plan["family"]
+        self.progress(f"robustness: {family}, {plan['scenarios']} scenarios per magnitude")
+        result = run_study(
+            self.folder, families=[family], scenarios=plan["scenarios"],
+            magnitudes={family: list(plan["magnitudes"])}, steps=plan["steps"], seed=0,
+            restart=True, show_progress=False,
+        )  # fmt: skip
+        for row in result.summary["results"]:
+            self.progress(f"robustness: {result_line(row)}")
+
     def _report(self, resume: bool) -> None:
         self.progress("report: figures, animation, summary.json and report.html")
         write_report(self.folder, self.timings(), animate_steps=self.options.animate_steps)
@@ -281,6 +303,8 @@ class Reproduction:
         content."""
         with FolderLock(self.folder, "reproduce"):
             for stage in STAGES:
+                if stage == "robustness" and not self.options.robustness:
+                    continue
                 self._run_stage(stage, getattr(self, f"_{stage}"))
             summary = stages.read_summary(self.folder)
             if summary.get("timings") != self.timings():  # the report stage's own time

@@ -83,6 +83,22 @@ SIMULATION_SCHEMA = obj(
         ),
     }
 )
+#: robustness.json (``hybridstab robustness``): what the report shows of a study.
+ROBUSTNESS_SCHEMA = obj(
+    {
+        "format": {"const": "hybridstab-robustness-summary/1"},
+        "model": STRING,
+        "settings": obj({"folder_digest": STRING, "steps": INTEGER, "tol": NUMBER,
+                         "seed": INTEGER, "scenarios": INTEGER}),
+        "results": {"type": "array", "items": obj({
+            "family": STRING, "magnitude": NUMBER, "walked": INTEGER, "successes": INTEGER,
+            "errors": INTEGER, "success_rate": nullable(NUMBER), "wilson_95": numbers(2),
+            "median_failure_step": nullable(NUMBER),
+            "causes": {"type": "object", "additionalProperties": INTEGER},
+        })},
+    },
+    {"wall_seconds": NUMBER, "not_built": {"type": "array", "items": STRING}},
+)  # fmt: skip
 SIMULATION_ARRAYS = {
     "t": ArraySpec(("samples",)),
     "x": ArraySpec(("samples", "n")),
@@ -134,6 +150,7 @@ class Results:
     analysis: Stage | None
     design: Stage | None
     simulation: Stage | None
+    robustness: dict | None = None
 
     @classmethod
     def load(cls, folder: Path) -> Results:
@@ -176,4 +193,21 @@ class Results:
                         f"{folder / 'simulation.json'}: simulation.{key}: expected "
                         f"{record['steps']} entries (one per step), got {len(record[key])}"
                     )
-        return cls(folder, gait, **stages)
+        return cls(folder, gait, **stages, robustness=_robustness(folder))
+
+
+def _robustness(folder: Path) -> dict | None:
+    """robustness.json when the folder has one: the study, or ``{"stale": True}`` when it
+    was made for another gait or design (the report says so instead of showing it)."""
+    from ..study.robustness import folder_digest
+
+    path = folder / "robustness.json"
+    if not path.is_file():
+        return None
+    try:
+        study = read_json(path, ROBUSTNESS_SCHEMA)
+    except FileFormatError as exc:
+        raise ResultsError(str(exc)) from None
+    if study["settings"]["folder_digest"] != folder_digest(folder):
+        return {"stale": True}
+    return study
