@@ -38,7 +38,8 @@ from hybridstab.study.robustness import RESULTS, mismatched_robot
 STEPS = 4
 TOL = 1e-8
 MAGNITUDES = {"estimation": [1.0, 2.0], "offset": [0.05], "mismatch": [0.1]}
-STUDY = {"scenarios": 2, "steps": STEPS, "magnitudes": MAGNITUDES, "seed": 3, "tol": TOL}
+STUDY = {"families": list(MAGNITUDES), "scenarios": 2, "steps": STEPS, "magnitudes": MAGNITUDES,
+         "seed": 3, "tol": TOL}  # fmt: skip
 DASK = Path(sys.executable).with_name("dask")
 
 
@@ -101,10 +102,11 @@ def test_wilson_interval_rejects_bad_counts():
 
 # -- scenarios -------------------------------------------------------------------------------
 def test_same_seed_same_scenarios_and_each_family_as_specified(context):
-    a = generate_scenarios(context, FAMILIES, MAGNITUDES, 5, seed=7)
-    b = generate_scenarios(context, FAMILIES, MAGNITUDES, 5, seed=7)
+    assert set(MAGNITUDES) < set(FAMILIES)
+    a = generate_scenarios(context, list(MAGNITUDES), MAGNITUDES, 5, seed=7)
+    b = generate_scenarios(context, list(MAGNITUDES), MAGNITUDES, 5, seed=7)
     assert [s.to_json() for s in a] == [s.to_json() for s in b]
-    other = generate_scenarios(context, FAMILIES, MAGNITUDES, 5, seed=8)
+    other = generate_scenarios(context, list(MAGNITUDES), MAGNITUDES, 5, seed=8)
     assert [s.parameters for s in a] != [s.parameters for s in other]
     # A family's rows do not depend on which other families or magnitudes a study has.
     alone = generate_scenarios(context, ["offset"], {"offset": [0.05]}, 5, seed=7)
@@ -245,7 +247,7 @@ def test_resume_after_a_killed_study_loses_nothing_and_redoes_nothing(folder, lo
         ({"magnitudes": {"offset": [math.nan]}}, "expected finite numbers > 0, got nan"),
         ({"magnitudes": {"estimation": [math.inf]}}, "expected finite numbers > 0, got inf"),
         ({"magnitudes": {"mismatch": [1.0]}}, "mismatch: expected numbers below 1"),
-        ({"magnitudes": {"terrain": [1.0]}}, "magnitudes: expected a family of"),
+        ({"magnitudes": {"gravity": [1.0]}}, "magnitudes: expected a family of"),
         ({"scenarios": 0}, "scenarios: expected a positive integer, got 0"),
         ({"scenarios": -3}, "scenarios: expected a positive integer, got -3"),
         ({"steps": 0}, "steps: expected a positive integer, got 0"),
@@ -348,7 +350,8 @@ def test_a_study_on_a_running_dask_cluster_equals_the_local_one(folder, local, c
     shutil.copytree(folder, copy, ignore=shutil.ignore_patterns("robustness*", ".lock"))
     args = [str(copy), "--scheduler", cluster, "--scenarios", "2", "--steps", str(STEPS),
             "--seed", "3", "--tol", str(TOL), "--quiet", "--magnitudes", "estimation=1,2",
-            "--magnitudes", "offset=0.05", "--magnitudes", "mismatch=0.1"]  # fmt: skip
+            "--magnitudes", "offset=0.05", "--magnitudes", "mismatch=0.1",
+            *[a for f in MAGNITUDES for a in ("--family", f)]]  # fmt: skip
     run = CliRunner().invoke(robustness, args)
     assert run.exit_code == 0, run.output
     lines = [x for x in run.stdout.splitlines() if x.strip()]
@@ -380,3 +383,29 @@ def test_reproduce_robustness_reports_a_small_study_and_marks_a_stale_one(tmp_pa
     capsys.readouterr()
     page = (folder / "report.html").read_text()
     assert "was made for another gait or design" in page and 'id="robustness"' not in page
+
+
+def test_terrain_walks_on_level_ground_like_the_nominal_walk_and_falls_on_steep_steps(
+    folder, tmp_path
+):
+    from hybridstab.control.walk import walk
+    from hybridstab.study.robustness import load_context, run_study
+
+    context = load_context(str(folder), None)
+    level = walk(context.nominal, context.H, context.gain, steps=3, velocity_error=0.0,
+                 keep=0, ground=np.zeros(3))  # fmt: skip
+    plain = walk(context.nominal, context.H, context.gain, steps=3, velocity_error=0.0, keep=0)
+    assert level.section_error == plain.section_error and not level.fell
+    with pytest.raises(ValueError, match="ground: expected 3 finite heights"):
+        walk(context.nominal, context.H, context.gain, steps=3, ground=np.zeros(2))
+    out = tmp_path / "study"
+    result = run_study(folder, families=["terrain"], scenarios=3,
+                       magnitudes={"terrain": [1e-6, 0.08]}, steps=3, seed=1, out=out,
+                       workers=1, show_progress=False, figures=False)  # fmt: skip
+    rows = {row["magnitude"]: row for row in result.summary["results"]}
+    assert rows[1e-6]["successes"] == 3 and rows[1e-6]["mean_steps"] == 3
+    assert rows[0.08]["successes"] == 0 and rows[0.08]["mean_steps"] < 3
+    again = run_study(folder, families=["terrain"], scenarios=3,
+                      magnitudes={"terrain": [1e-6, 0.08]}, steps=3, seed=1,
+                      out=tmp_path / "again", workers=1, show_progress=False, figures=False)
+    assert [o.essentials() for o in again.outcomes] == [o.essentials() for o in result.outcomes]

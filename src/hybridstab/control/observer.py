@@ -99,7 +99,10 @@ class AugmentedLoop(NumericSystem):
     ``plant`` (default: ``loop`` itself) is the system the plant's x follows: another
     robot's mechanical system with the same coordinates, inputs and sensors (a model
     mismatch). Only its open-loop flow f + g u, Δ, D, s, ∂s/∂x, fall check and outputs are
-    used, while the feedback Γ(x̂) and the observer keep ``loop``'s model.
+    used, while the feedback Γ(x̂) and the observer keep ``loop``'s model. ``ground``
+    (default 0) moves the guard to s(x) = ground: the next foothold that much above the
+    stance foot (uneven terrain; the configuration after the impact then puts the new swing
+    foot that much below the new stance foot by itself).
     """
 
     def __init__(
@@ -121,6 +124,7 @@ class AugmentedLoop(NumericSystem):
             )
         self.loop = loop
         self.plant = plant
+        self.ground = 0.0  # height of the next foothold above the stance foot (terrain)
         self.gain = gain
         self.L = gain.L
         self.system = loop.system
@@ -187,10 +191,11 @@ class AugmentedLoop(NumericSystem):
         return D
 
     def s_sigma(self, y: np.ndarray) -> tuple[float, float]:
-        return self.plant.s_sigma(y[: self.nx])
+        s, sigma = self.plant.s_sigma(y[: self.nx])
+        return s - self.ground, sigma
 
     def s(self, y: np.ndarray) -> float:
-        return self.plant.s(y[: self.nx])
+        return self.plant.s(y[: self.nx]) - self.ground
 
     def ds(self, y: np.ndarray) -> np.ndarray:
         return np.concatenate((self.plant.ds(y[: self.nx]), np.zeros(self.nx)))

@@ -149,6 +149,7 @@ def walk(
     tol: float | None = None,
     plant: Robot | None = None,
     x_hat0: np.ndarray | None = None,
+    ground: np.ndarray | None = None,
 ) -> Walk:
     """Walk ``steps`` steps (see the module docstring); dense records of the first
     ``keep`` steps (t, x, x̂, u) are kept for figures; ``progress`` sees the walk after
@@ -157,9 +158,13 @@ def walk(
     ``tol``: the solver's rtol = atol (default 1e-12). ``plant``: the robot the plant is
     (default the nominal robot; another one for model mismatch, same coordinates, inputs
     and sensors); the contact forces are then the plant's. ``x_hat0``: the initial estimate
-    itself, in place of the one ``velocity_error`` gives."""
+    itself, in place of the one ``velocity_error`` gives. ``ground``: per step, the height
+    (m) of the foothold it lands on above its stance foot (uneven terrain; at least
+    ``steps`` entries)."""
     if steps < 1:
         raise ValueError(f"steps: expected a positive number, got {steps}")
+    if ground is not None and (len(ground) < steps or not np.all(np.isfinite(ground))):
+        raise ValueError(f"ground: expected {steps} finite heights, got {len(ground)}")
     if not 0 <= velocity_error < 10:
         raise ValueError(f"velocity_error: expected a fraction ≥ 0, got {velocity_error}")
     if tol is not None and not (np.isfinite(tol) and 0 < tol < 1):
@@ -197,6 +202,7 @@ def walk(
     path_t, path_x, path_step = [], [], []
     t0 = 0.0
     for k in range(steps):
+        aug.ground = 0.0 if ground is None else float(ground[k])
         try:
             record = simulate(aug, y, 1, rtol=rtol, atol=atol)[0]
         except SimulationError as exc:

@@ -60,18 +60,20 @@ import numpy as np
 
 from ..storage import atomic_write, sha256_file, write_json
 
-#: The families built so far (``noise`` and ``terrain`` are not).
-FAMILIES = ("estimation", "offset", "mismatch")
-NOT_BUILT = ("noise", "terrain")
+#: The families built so far (``noise`` is not); new ones go at the end (their index seeds
+#: the scenarios).
+FAMILIES = ("estimation", "offset", "mismatch", "terrain")
+NOT_BUILT = ("noise",)
 #: Default magnitudes: estimation in units of E90, offset in state units, mismatch as δ.
 DEFAULT_MAGNITUDES = {
     "estimation": (0.1, 0.25, 0.5, 1.0, 2.0),
     "offset": (0.02, 0.05, 0.1, 0.2),
     "mismatch": (0.05, 0.1, 0.2, 0.3),
+    "terrain": (0.005, 0.01, 0.02, 0.04),
 }
 #: Largest magnitude per family (estimation: the paper-direction row's velocity_error
 #: 0.9 × magnitude must stay below the walk's limit of 10; mismatch: factors stay > 0).
-MAX_MAGNITUDE = {"estimation": 10.0, "offset": 100.0, "mismatch": 1.0}
+MAX_MAGNITUDE = {"estimation": 10.0, "offset": 100.0, "mismatch": 1.0, "terrain": 0.5}
 SUBSPACES = ("velocity", "state")
 #: The study's default solver tolerance (rtol = atol); the walk's own default is 1e-12.
 #: At 1e-8 the RABBIT and humanoid study walks measured had the same outcomes as at 1e-12
@@ -346,6 +348,11 @@ def generate_scenarios(
             elif family == "offset":
                 for i in range(scenarios):
                     rows.append(Scenario(family, m, i, seed, _offset(context, rng, m)))
+            elif family == "terrain":
+                for i in range(scenarios):  # the heights themselves are drawn per step
+                    rows.append(Scenario(family, m, i, seed, {
+                        "height": m, "draw": int(rng.integers(2**63 - 1)),
+                    }))  # fmt: skip
             elif family == "mismatch":
                 links = len(robot.desc.links)
                 for i in range(scenarios):
@@ -456,6 +463,10 @@ def run_scenario(
                 options["x_hat0"] = context.x0 - np.asarray(p["error"], dtype=float)
         elif sc.family == "offset":
             options["offset"] = np.asarray(p["offset"], dtype=float)
+        elif sc.family == "terrain":  # on the orbit, the estimate exact: the ground alone
+            options["velocity_error"] = 0.0
+            h = float(p["height"])
+            options["ground"] = np.random.default_rng(int(p["draw"])).uniform(-h, h, steps)
         elif sc.family == "mismatch":
             options["plant"] = mismatched_robot(
                 context.robot, p["mass_factors"], p["inertia_factors"]
@@ -545,6 +556,8 @@ def summarize(outcomes: Iterable[Outcome], settings: Mapping) -> list[dict]:
                 "median_failure_step": (
                     statistics.median(o.failure_step for o in fell) if fell else None
                 ),
+                # Censored at the study's steps: a lower bound of the mean first passage.
+                "mean_steps": statistics.mean(o.steps for o in walked) if walked else None,
                 "causes": causes,
             }
             if family == "estimation":
@@ -571,6 +584,8 @@ def result_line(row: Mapping) -> str:
         if row["failures"]:
             causes = ", ".join(f"{k} {v}" for k, v in sorted(row["causes"].items()))
             text += f"; median failure step {row['median_failure_step']:g} ({causes})"
+        if row["family"] == "terrain" and row.get("mean_steps") is not None:
+            text += f"; mean steps walked {row['mean_steps']:.3g}"
     if row["errors"]:
         text += f"; {row['errors']} errors"
     ref = row.get("paper_direction")
@@ -951,6 +966,7 @@ _UNITS = {
     "estimation": "initial estimation error / E90 (paper: 1)",
     "offset": "initial plant offset ‖δ‖ (state units)",
     "mismatch": "mass and inertia scaling ±δ",
+    "terrain": "ground height change per step ±h (m)",
 }
 
 
@@ -982,6 +998,12 @@ def plot(summary: Mapping, folder: Path) -> list[Path]:
             ax.plot([m for m, _ in refs], [1.0 if p["status"] == "walked" else 0.0
                                            for _, p in refs],
                     "s", mfc="none", color="C3", label="paper direction (walked = 1)")  # fmt: skip
+        if family == "terrain" and len(rows):  # steps to failure against the height
+            twin = ax.twinx()
+            twin.plot(x, [r["mean_steps"] for r in rows], "d--", color="C2",
+                      label="mean steps walked")  # fmt: skip
+            twin.set_ylabel("mean steps walked (censored)", color="C2")
+            twin.set_ylim(0, summary["settings"]["steps"] * 1.05)
         ax.set_xlabel(_UNITS[family])
         ax.set_title(f"{family} (N = {summary['settings']['scenarios']})")
         ax.set_ylim(-0.05, 1.05)
