@@ -990,8 +990,9 @@ def plot(summary: Mapping, folder: Path) -> list[Path]:
         lo = np.array([r["wilson_95"][0] for r in rows])
         hi = np.array([r["wilson_95"][1] for r in rows])
         if len(rows):
+            what = "directions" if family in ("estimation", "offset") else "draws"
             ax.errorbar(x, rate, yerr=[rate - lo, hi - rate], fmt="o-", capsize=4,
-                        label="random directions (95% Wilson)")  # fmt: skip
+                        label=f"random {what} (95% Wilson)")  # fmt: skip
         refs = [(r["magnitude"], r["paper_direction"]) for r in summary["results"]
                 if r["family"] == family and r.get("paper_direction")]  # fmt: skip
         if refs:
