@@ -37,7 +37,7 @@ def test_reproduce_writes_every_stage_and_the_summary(run):
     for name in ("gait", "analysis", "design", "simulation"):
         assert (run / f"{name}.json").is_file() and (run / f"{name}.npz").is_file()
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["format"] == "hybridstab-summary/1"
+    assert summary["format"] == "hybridstab-summary/2"
     assert summary["model"]["name"] == "rabbit"
     sim = summary["simulation"]
     assert sim["steps"] == 4 and sim["fell"] is False

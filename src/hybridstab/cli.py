@@ -111,7 +111,7 @@ def cli() -> None:
 def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
     """Find the period-one orbit of MODEL and its Poincaré-map eigenvalues.
 
-    The fixed point is the pre-impact state x* on the guard S (seed §IV-B); the
+    The fixed point is the pre-impact state x* on the guard S (paper §IV-B); the
     eigenvalues are those of the Poincaré Jacobian restricted to the tangent space of S.
     """
     try:
@@ -300,7 +300,7 @@ def _print_figures(figures: dict[str, float], as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print analysis.json to stdout.")
 def analyze(folder: Path, sensors: str | None, fd: bool, sensitivities: bool,
             as_json: bool) -> None:  # fmt: skip
-    """Linearize the observer-based loop of the gait in FOLDER (seed §IV) at ξ0 (H = the
+    """Linearize the observer-based loop of the gait in FOLDER (paper §IV) at ξ0 (H = the
     actuated-coordinate selector) and the default observer η0; write FOLDER/analysis.json
     and FOLDER/analysis.npz."""
     from .report.stages import StageError
@@ -548,7 +548,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     for part in ("controller", "observer"):
         p = summary.get(part)
         if p:
-            paper = p["seed"]
+            paper = p["paper"]
             click.echo(
                 f"{part:10} ρ {p['rho_initial']:.6g} → {p['rho_final']:.6g} in "
                 f"{p['iterations']} iterations (target {p['target']}: "

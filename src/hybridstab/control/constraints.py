@@ -1,7 +1,7 @@
-"""The family of state feedbacks u = Γ(x, ξ) of seed §VI-B, on a gait's exact orbit.
+"""The family of state feedbacks u = Γ(x, ξ) of paper §VI-B, on a gait's exact orbit.
 
-Virtual constraints z(x, ξ) = H(ξ)(q − q_d(θ)) (seed eq. 31), θ = c·q, enforced by the
-input–output linearizing feedback of seed eq. (6) with z̈ + k1 ż + k0 z = 0. Here q_d(θ) is
+Virtual constraints z(x, ξ) = H(ξ)(q − q_d(θ)) (paper eq. 31), θ = c·q, enforced by the
+input–output linearizing feedback of paper eq. (6) with z̈ + k1 ż + k0 z = 0. Here q_d(θ) is
 the exact orbit itself, for all nq coordinates (``gait.orbit_reference``), so the orbit is
 invariant under every H (Assumption 3): on it q = q_d(θ), z = ż = 0 and the feedback
 applies the nominal u*(t) whatever H.
@@ -49,7 +49,7 @@ class ControlError(ValueError):
 
 
 def selector(robot: Robot) -> np.ndarray:
-    """H0: the m×nq matrix with H0 q = the actuated coordinates (seed §VI-B's ξ0), the gait
+    """H0: the m×nq matrix with H0 q = the actuated coordinates (paper §VI-B's ξ0), the gait
     controller's own outputs."""
     return actuated_selector(robot)
 
@@ -149,7 +149,7 @@ class NominalOrbit:
         return self.robot.m
 
     def closed_loop(self, H: np.ndarray) -> HybridSystem:
-        """Σ_ξ^cl of seed eq. (4) with z = H (q − q_d(θ)); the plant keeps its sensors."""
+        """Σ_ξ^cl of paper eq. (4) with z = H (q − q_d(θ)); the plant keeps its sensors."""
         H = np.array(H, dtype=float)  # a copy: the loop must not change with the caller's H
         if H.shape != (self.m, self.robot.nq):
             raise ControlError(

@@ -1,4 +1,4 @@
-"""The full-order observer of seed eq. (3) and the plant-plus-observer closed loop.
+"""The full-order observer of paper eq. (3) and the plant-plus-observer closed loop.
 
     x̂̇ = f(x̂) + g(x̂) u + L(η)(y − ŷ),   u = Γ(x̂, ξ),   x̂⁺ = Δ(x̂⁻) at the plant's impacts,
 
@@ -8,7 +8,7 @@ L(η) = L0/ε. Parameters: η = (vec L0, ε), vec stacking columns (η[k + n l] 
 n·ν + 1 = 271 for the humanoid.
 
 :class:`AugmentedLoop` is the 2n-state hybrid system of plant and observer, integrated in
-(x, x̂) coordinates (the observer runs on x̂); seed eqs. (7)–(11) use (x, e) with
+(x, x̂) coordinates (the observer runs on x̂); paper eqs. (7)–(11) use (x, e) with
 e = x − x̂, and :func:`to_error` maps between the two.
 """
 
@@ -65,7 +65,7 @@ def default_gain(
     dynamics were q̈ = v; they are not (gravity, coupling, impacts), so A22 is what it is.
     On the humanoid reference gait ρ(A22) = 2.2e5, 1.9e2, 18.6, 1.8 and 0.016 for ω = 4,
     16, 20, 24 and 32: the default ω = 20 gives an unstable observer to start the design
-    from, as the seed's (ρ = 26.9). L0 = ε L."""
+    from, as the paper's (ρ = 26.9). L0 = ε L."""
     num = numeric(nominal.closed_loop(selector(nominal.robot)))
     nq = nominal.robot.nq
     _, C = num.output(nominal.x_star)
@@ -82,7 +82,7 @@ def to_error(n: int) -> np.ndarray:
 
 
 class AugmentedLoop(NumericSystem):
-    """Plant and observer (seed eqs. 1 and 3) as one autonomous hybrid system in (x, x̂).
+    """Plant and observer (paper eqs. 1 and 3) as one autonomous hybrid system in (x, x̂).
 
     ===========  =====  ==========================================================
     state        size   meaning

@@ -1,9 +1,9 @@
-"""Closed-loop walking with the observer-based controller (seed §VI-C, Figs. 1–2).
+"""Closed-loop walking with the observer-based controller (paper §VI-C, Figs. 1–2).
 
 The plant and the observer (:class:`~hybridstab.control.observer.AugmentedLoop`) are
 simulated together, step by step, from the beginning of a stance phase: the plant at
 x0 = Δ(x*) (optionally displaced), the estimate with its velocity components off by a
-given fraction (seed: 90%). Each step records the pre-impact states of plant and observer,
+given fraction (the paper: 90%). Each step records the pre-impact states of plant and observer,
 the impact time, and the checks a fall is made of:
 
 * the model's fall condition (torso too low) or no impact within the model's time limit

@@ -2,10 +2,10 @@
 
 A is computed on the full nonlinear plant-plus-observer loop (``control.AugmentedLoop``,
 2n states) at its fixed point (x*, x̂ = x*): by the variational equation of the whole
-2n-state loop (seed eqs. 15–16, nothing assumed about its structure), or by central
+2n-state loop (paper eqs. 15–16, nothing assumed about its structure), or by central
 differences of the nonlinear augmented map. It is reported in the paper's (x, e)
 coordinates, restricted to the section S_a = S × ℝⁿ: (2n − 1)×(2n − 1), 35×35 for the
-humanoid, with the blocks A11, A12, A21, A22 of seed eq. (14). Theorem 1 says A21 = 0 and
+humanoid, with the blocks A11, A12, A21, A22 of paper eq. (14). Theorem 1 says A21 = 0 and
 eig A = eig A11 ∪ eig A22; :func:`augmented_jacobian` measures both, every time.
 """
 

@@ -1,4 +1,4 @@
-"""The iterative BMI algorithm of seed §V, with open-source convex solvers.
+"""The iterative BMI algorithm of paper §V, with open-source convex solvers.
 
 At iteration ℓ, with A = A(p^ℓ) and its sensitivities ∂A/∂p_r (``sensitivity``), the
 Taylor model Â(Δp) = A + Σ_r Δp_r ∂A/∂p_r replaces A in the stability NMI (27)
@@ -144,7 +144,7 @@ def lyapunov_factor(A: np.ndarray, beta: float) -> np.ndarray:
 
 
 def certificate(A: np.ndarray) -> tuple[np.ndarray | None, float | None]:
-    """Lyapunov certificate of ρ(A) < 1: (W, smallest eigenvalue of I(A, W, γ)) (seed eq.
+    """Lyapunov certificate of ρ(A) < 1: (W, smallest eigenvalue of I(A, W, γ)) (paper eq.
     27, in its congruent form [[I, R⁻¹AR], [⋆, (1 − γ)I]] with W = R Rᵀ), for W the
     Lyapunov matrix of A at (ρ + β)/2, β = (1 + ρ)/2, and 1 − γ = β². Positive certifies
     V = xᵀW⁻¹x decreasing by the factor β² per step; (None, None) when ρ(A) ≥ 1."""
@@ -480,7 +480,7 @@ def kick_step(
 ) -> tuple[np.ndarray, str, float]:
     """min ‖k + Σ Δc_j dk_j‖ over ‖Δc‖ ≤ ``radius`` while the Taylor model of A keeps
     ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β = max(b,
-    1.02 ρ(A)) (seed eq. 27 with the decay rate fixed): Δc, status, seconds.
+    1.02 ρ(A)) (paper eq. 27 with the decay rate fixed): Δc, status, seconds.
 
     b = ``bound``; where ρ(A) is above it the step must also pull the model back below b,
     and only where that is infeasible within the radius is b = 1.02 ρ(A) (the least

@@ -18,7 +18,7 @@ first-step kick κ (``stabilize.design_observer_transient``): ``kick_initial``,
 ``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
 holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each
 finished part the true Jacobian at its final parameters (``A11``, ``A22``) and, if
-stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (seed eq. 27, see
+stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (paper eq. 27, see
 ``bmi.certificate``). Both files are replaced atomically; nothing is unpickled.
 """
 

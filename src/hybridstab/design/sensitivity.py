@@ -1,12 +1,12 @@
 """A11(ξ), A22(η) along the fixed orbit, and their exact first-order sensitivities.
 
 By the invariance condition (Assumption 3) the orbit 𝒪, x*, Π11 and D11 do not move with
-(ξ, η), so (seed eqs. 22 and 24)
+(ξ, η), so (paper eqs. 22 and 24)
 
     A11(ξ) = Π11 Φ11(T*, ξ) D11 (restricted to T_x*S: 17×17),  A22(η) = Φ22(T*, η) D11,
 
 with Φ11̇ = J11(t, ξ) Φ11 and Φ22̇ = J22(t, η) Φ22 along φ*(t), J11 = ∂(f + gΓ)/∂x and
-J22 = ∂(f + g u*)/∂x − L(η) ∂h/∂x (seed eq. 20). Both are integrated piece by piece between
+J22 = ∂(f + g u*)/∂x − L(η) ∂h/∂x (paper eq. 20). Both are integrated piece by piece between
 the times where θ crosses a knot of q_d (the integrands' kinks) with DOP853 and dense output.
 
 Exact sensitivities (not finite differences of the map): for a parameter p of J,
@@ -350,7 +350,7 @@ class OrbitLinearization:
 
         K maps an estimation error e(0⁺) just after an impact to the plant's deviation at
         the next pre-impact section (first order): the part of the augmented Jacobian that
-        the separation principle leaves free, A12 = liftᵀ K D (seed eq. 20's coupling
+        the separation principle leaves free, A12 = liftᵀ K D (paper eq. 20's coupling
         through Γ(x̂)). ρ(A22) bounds how fast e dies step to step; K measures how hard the
         dying error pushes the plant first. With Φ12(T*, s) from the stacked adjoint,
         ∂K/∂η_r = Π ∫ Φ12(T*, s) ∂J22/∂η_r(s) Φ22(s, 0) ds (∂J11/∂η = 0). A22 does not

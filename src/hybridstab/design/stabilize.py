@@ -1,4 +1,4 @@
-"""Controller and observer designs of seed §VI-B and §VI-C as instances of the BMI loop.
+"""Controller and observer designs of paper §VI-B and §VI-C as instances of the BMI loop.
 
 * Controller: p = ξ = vec H (54 for the humanoid), from ξ0 = the actuated-coordinate
   selector; the true A11(ξ) and its exact sensitivities come from
@@ -8,10 +8,10 @@
 * Observer: p = (vec L0, log ε) (271), from η0 = ``control.default_gain``; ε moves through
   log ε (∂/∂log ε = ε ∂/∂ε), and the L0 entries are scaled by their RMS, so that a trust
   region on ‖Δc‖ is a relative change of the gain.
-* Observer transient (beyond the seed): from a stable η, shrink the first step's kick
+* Observer transient (beyond the paper): from a stable η, shrink the first step's kick
   κ(η) = ‖K(ξ, η) E‖_F (``OrbitLinearization.kick``) while ρ(A22) stays ≤ its target. The
   columns of E are the velocity errors in proportion to the orbit's post-impact velocities
-  (E = [0; diag q̇*(0⁺)]), so the seed's 90% error e0 = 0.9 E 1 is among the directions
+  (E = [0; diag q̇*(0⁺)]), so the paper's 90% error e0 = 0.9 E 1 is among the directions
   weighed. Why: ρ(A22) says how fast e dies step to step, not how hard it pushes the plant
   while dying. Measured on the humanoid (designed ξ, ρ(A11) 0.594): the BMI observer from
   ω = 20 (ρ(A22) 0.00154) has κ 2.44, and its 90% walk slips at step 3; the default gain at
@@ -28,7 +28,7 @@ from ..control.observer import ObserverGain
 from .bmi import DesignState, bmi_design, kick_design, spectral_radius
 from .sensitivity import OrbitLinearization
 
-#: The observer designs' bound on ρ(A22): the seed's designed value (§VI-C).
+#: The observer designs' bound on ρ(A22): the paper's designed value (§VI-C).
 OBSERVER_TARGET = 0.0053
 
 

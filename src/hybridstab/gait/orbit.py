@@ -5,7 +5,7 @@ increasing over the optimized step. The actuated joints are asked to follow the 
 motion as functions of θ: y = q_a − q_{a,d}(θ), with q_{a,d} the C² piecewise quintic that
 matches, at every collocation node and midpoint, the optimizer's positions and its first and
 second θ-derivatives (from its velocities and accelerations). The controller is the
-input–output linearizing feedback of seed eq. (6), ÿ + k1 ẏ + k0 y = 0. Newton shooting then
+input–output linearizing feedback of paper eq. (6), ÿ + k1 ẏ + k0 y = 0. Newton shooting then
 finds the exact fixed point of the closed loop, next to the optimizer's, and every gait
 figure is computed on it.
 
@@ -340,7 +340,7 @@ def dense_orbit(exact: ExactOrbit, tol: float = 1e-13) -> DenseOrbit:
 
 
 def orbit_reference(exact: ExactOrbit, per_interval: int = 2) -> PiecewisePolynomial:
-    """q_d(θ) for all coordinates along the exact orbit (seed eq. 2 with θ for time).
+    """q_d(θ) for all coordinates along the exact orbit (paper eq. 2 with θ for time).
 
     A C² septic Hermite in θ through q and its first three θ-derivatives (from q̇, q̈ and
     the one-sided jerks ∂F/∂x F, see :func:`phase_polynomial`), so its first and second

@@ -1,4 +1,4 @@
-"""The hybrid-dynamics core: Σ of seed eq. (1), simulation, orbits and Poincaré Jacobians."""
+"""The hybrid-dynamics core: Σ of paper eq. (1), simulation, orbits and Poincaré Jacobians."""
 
 from .errors import (
     FallError,

@@ -10,10 +10,10 @@ with LAPACK and gets the exact Jacobians by implicit differentiation:
 * reset: the post-impact state is x⁺ = E_q q + E_z z, where z solves K(q) z = r(q, q̇)
   (e.g. the impact's KKT system for velocities and impulse), so
   ∂z/∂x = K⁻¹ (∂r/∂x − ∂(K z)/∂x) at fixed z;
-* input–output linearization of outputs y(q) (relative degree 2, seed eq. 6): q̈ and u
+* input–output linearization of outputs y(q) (relative degree 2, paper eq. 6): q̈ and u
   solve one linear system, [D, −B; ∂y/∂q, 0] (q̈, u) = (−H, −(∂(ẏ)/∂q) q̇ − k1 ẏ − k0 y),
   so ÿ + k1 ẏ + k0 y = 0, and the same implicit differentiation gives ∂(q̈, u)/∂x;
-* phase constraints z = H (q − q_d(θ)), θ = c·q (seed eq. 31, :class:`PhaseConstraints`):
+* phase constraints z = H (q − q_d(θ)), θ = c·q (paper eq. 31, :class:`PhaseConstraints`):
   the same linear system, assembled numerically from the robot's compiled D, H_bias, B and
   the reference's jet (q_d, q_d′, q_d″, q_d‴)(θ), so the compiled code depends on the robot
   only: one library serves every gait, every H and every observer.
@@ -45,8 +45,8 @@ class PhaseReference(Protocol):
 
 @dataclass(frozen=True, eq=False)
 class PhaseConstraints:
-    """Virtual constraints z = H (q − q_d(θ)) with θ = c·q (seed eq. 31), enforced by
-    input–output linearization z̈ + k1 ż + k0 z = 0 (seed eq. 6, relative degree 2).
+    """Virtual constraints z = H (q − q_d(θ)) with θ = c·q (paper eq. 31), enforced by
+    input–output linearization z̈ + k1 ż + k0 z = 0 (paper eq. 6, relative degree 2).
 
     With ν(x, q̈) = (q̈ − q_d′ θ̈ − q_d″ θ̇²) + k1 (q̇ − q_d′ θ̇) + k0 (q − q_d) (the
     full-coordinate error dynamics), the feedback solves H ν = 0 together with the

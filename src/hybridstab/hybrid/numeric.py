@@ -317,7 +317,7 @@ class NumericSystem:
         return self._fall is not None and float(self._fall(x)[0][0]) > 0.0
 
     def saltation(self, x_minus: np.ndarray) -> np.ndarray:
-        """Saltation matrix Π = I − F(x⁻) ∂s/∂x / (∂s/∂x F(x⁻)) of seed eq. (17)."""
+        """Saltation matrix Π = I − F(x⁻) ∂s/∂x / (∂s/∂x F(x⁻)) of paper eq. (17)."""
         F = self.F(x_minus)
         ds = self.ds(x_minus)
         rate = float(ds @ F)

@@ -1,12 +1,12 @@
 """Poincaré map on the guard S, its Jacobian, and period-one orbits by Newton shooting.
 
-With the section taken as S itself (seed §IV-B), P(x) = φ(T(Δ(x)), Δ(x)) maps a
-pre-impact state to the next pre-impact state. Its Jacobian is (seed eq. 16)
+With the section taken as S itself (paper §IV-B), P(x) = φ(T(Δ(x)), Δ(x)) maps a
+pre-impact state to the next pre-impact state. Its Jacobian is (paper eq. 16)
 
     ∂P/∂x = Π Φ(T) D,
 
 with D = ∂Δ/∂x at x, Φ(T) the solution of the variational equation Φ̇ = J(φ(t)) Φ,
-Φ(0) = I, along the flow from Δ(x), and Π the saltation matrix of seed eq. (17) at the
+Φ(0) = I, along the flow from Δ(x), and Π the saltation matrix of paper eq. (17) at the
 next impact. Because s∘P ≡ 0, its range is the tangent space T_x*S; the restricted
 (n−1)×(n−1) Jacobian is π_proj ∂P/∂x π_lift (IJRR'16 §3) with π_lift an orthonormal basis
 of ker ∂s/∂x(x*) and π_proj = π_liftᵀ, so π_proj π_lift = I and ∂s/∂x π_lift = 0.

@@ -1,4 +1,4 @@
-"""The single-phase hybrid system Σ = (f, g, h, Δ, s, σ) of seed eq. (1).
+"""The single-phase hybrid system Σ = (f, g, h, Δ, s, σ) of paper eq. (1).
 
     ẋ = f(x) + g(x) u        while x⁻ ∉ S
     y = h(x)
@@ -84,7 +84,7 @@ class Breaks:
 
 @dataclass(frozen=True, eq=False)
 class HybridSystem:
-    """Σ of seed eq. (1); every field a ``casadi.Function`` of x (n×1).
+    """Σ of paper eq. (1); every field a ``casadi.Function`` of x (n×1).
 
     ============  ===============  ===============================================
     field         output shape     meaning
@@ -224,7 +224,7 @@ class HybridSystem:
         )
 
     def closed_loop(self, feedback: ca.Function, name: str | None = None) -> HybridSystem:
-        """Σ_ξ^cl of seed eq. (4): the autonomous system with u = Γ(x) substituted."""
+        """Σ_ξ^cl of paper eq. (4): the autonomous system with u = Γ(x) substituted."""
         _check_function("feedback", feedback, self.n, (self.m, 1))
         x = ca.SX.sym("x", self.n)
         f_cl = self.f(x) + ca.mtimes(self.g(x), feedback(x))
@@ -237,7 +237,7 @@ class HybridSystem:
     def io_linearized(
         self, outputs: ca.Function, k0: float, k1: float, name: str | None = None
     ) -> HybridSystem:
-        """The closed loop under input–output linearization of y = outputs(q) (seed eq. 6,
+        """The closed loop under input–output linearization of y = outputs(q) (paper eq. 6,
         relative degree 2): ÿ + k1 ẏ + k0 y = 0. Needs ``mechanics``; f is built with an MX
         linear solve (exact, for AD), the numeric layer uses the implicit structure."""
         if self.mechanics is None:
@@ -261,7 +261,7 @@ class HybridSystem:
     def phase_constrained(
         self, constraints: PhaseConstraints, name: str | None = None
     ) -> HybridSystem:
-        """The closed loop under input–output linearization of z = H (q − q_d(c·q)) (seed
+        """The closed loop under input–output linearization of z = H (q − q_d(c·q)) (paper
         eqs. 6 and 31). The numeric layer assembles the feedback from the robot's compiled
         dynamics and the constraints' numbers, so changing H, the gains or q_d compiles
         nothing; f is the same loop built symbolically (exact, for checks and AD)."""

@@ -8,7 +8,7 @@ Passive walkers (``PassiveWalker``, with parameters):
 Rigid-body robots (``Robot``, from TOML descriptions in ``models/data``; see
 :mod:`hybridstab.models.description` for the format):
 
-* ``humanoid3d`` — the seed's 3D point-foot humanoid, 9 DOF, de Leva (1996) segments.
+* ``humanoid3d`` — the paper's 3D point-foot humanoid, 9 DOF, de Leva (1996) segments.
 * ``five_link_3d`` — the 3D five-link biped of Chevallereau, Grizzle & Shih (2009).
 * ``rabbit`` — planar five-link RABBIT (Chevallereau et al. 2003).
 

@@ -316,7 +316,7 @@ class Robot:
         return to_urdf(self.desc)
 
     def hybrid_system(self, sensors: str | None = None) -> HybridSystem:
-        """Σ of seed eq. (1) for this robot: stance flow, impact reset, swing-foot guard.
+        """Σ of paper eq. (1) for this robot: stance flow, impact reset, swing-foot guard.
 
         Built once per sensor set (the same object each call, so closed loops built on it
         share its compiled code).

@@ -1,13 +1,13 @@
 """The report's figures (matplotlib, headless), each written as PNG and SVG.
 
-* ``estimation_errors`` — seed Fig. 1: the velocity components of e = x − x̂ over the first
+* ``estimation_errors`` — paper Fig. 1: the velocity components of e = x − x̂ over the first
   steps of the walk;
-* ``phase_portraits`` — seed Fig. 2: torso yaw, roll, pitch and the stance hip's roll
+* ``phase_portraits`` — paper Fig. 2: torso yaw, roll, pitch and the stance hip's roll
   (frontal hip) over every step, the nominal orbit in black;
 * ``eigenvalues`` — eig A11 and eig A22 at (ξ0, η0) and after the design, with the unit
   circle;
 * ``design_history`` — the true spectral radius per design iteration, both designs, with the
-  targets and the seed's final values;
+  targets and the paper's final values;
 * ``gait`` — the exact orbit: joint angles against θ, torques against time, the stance
   foot's normal force and friction ratio.
 
@@ -30,8 +30,8 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from ..storage import atomic_write  # noqa: E402
 
-#: The seed's design results (ACC 2017 §VI-B, §VI-C): ρ initial, final, iterations.
-SEED = {"controller": (4.0307, 0.7621, 4), "observer": (26.8856, 0.0053, 19)}
+#: The paper's design results (ACC 2017 §VI-B, §VI-C): ρ initial, final, iterations.
+PAPER = {"controller": (4.0307, 0.7621, 4), "observer": (26.8856, 0.0053, 19)}
 TARGET = {"controller": 0.76, "observer": 0.0053}
 
 
@@ -53,7 +53,7 @@ def _label(name: str) -> str:
 def estimation_errors(
     t: np.ndarray, x: np.ndarray, x_hat: np.ndarray, coordinates: tuple[str, ...]
 ) -> Figure:
-    """Seed Fig. 1: e_q̇ = q̇ − q̂̇ per coordinate against time."""
+    """Paper Fig. 1: e_q̇ = q̇ − q̂̇ per coordinate against time."""
     nq = len(coordinates)
     e = x[:, nq:] - x_hat[:, nq:]
     cols = 3
@@ -81,7 +81,7 @@ def phase_portraits(
     coordinates: tuple[str, ...],
     names: tuple[str, ...],
 ) -> Figure:
-    """Seed Fig. 2: (q_i, q̇_i) over every step, coloured from the first step to the last."""
+    """Paper Fig. 2: (q_i, q̇_i) over every step, coloured from the first step to the last."""
     nq = len(coordinates)
     fig, axes = plt.subplots(
         1, len(names), figsize=(3.4 * len(names), 3.4), squeeze=False, layout="constrained"
@@ -142,7 +142,7 @@ def eigenvalues(blocks: dict[str, tuple[np.ndarray, np.ndarray | None]]) -> Figu
 
 def design_history(parts: dict[str, dict]) -> Figure:
     """The true ρ after each iteration (line), rejected trials (×), targets (dashed) and the
-    seed's final values (★ at its iteration count)."""
+    paper's final values (★ at its iteration count)."""
     fig, axes = plt.subplots(1, len(parts), figsize=(5.5 * len(parts), 4), squeeze=False)
     for ax, (name, record) in zip(axes[0], parts.items(), strict=True):
         its = record["iterations"]
@@ -154,8 +154,8 @@ def design_history(parts: dict[str, dict]) -> Figure:
             ax.semilogy(*zip(*rejected, strict=True), "x", color="C3", label="rejected trial")
         if name in TARGET:
             ax.axhline(TARGET[name], color="C2", ls="--", lw=1, label=f"target {TARGET[name]}")
-        if name in SEED:
-            r0, r1, n = SEED[name]
+        if name in PAPER:
+            r0, r1, n = PAPER[name]
             ax.semilogy([0, n], [r0, r1], "*--", color="C1", ms=10, lw=0.8, label="seed")
         ax.axhline(1.0, color="0.5", lw=0.6)
         ax.set_xlabel("iteration")

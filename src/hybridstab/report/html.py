@@ -1,9 +1,9 @@
 """``summary.json`` and a self-contained ``report.html`` for a run folder.
 
-``summary.json`` (format ``hybridstab-summary/1``): ``model``; ``gait`` (figures on the exact
+``summary.json`` (format ``hybridstab-summary/2``): ``model``; ``gait`` (figures on the exact
 orbit); ``analysis`` (ρ(A11), ρ(A22) at (ξ0, η0), the separation check); ``controller`` and
 ``observer`` (``rho_initial``, ``rho_final``, ``iterations``, ``method``, ``finished``,
-``target``, ``met``, ``seed``: the seed's numbers); ``transient`` (the observer's
+``target``, ``met``, ``paper``: the paper's numbers); ``transient`` (the observer's
 kick refinement: ``kick_initial``, ``kick_final``, ``kick_target``, ``met``,
 ``rho_final``, ``rho_max``, ``iterations``, ``finished``; null when not run);
 ``separation`` at the final (ξ, η);
@@ -11,8 +11,11 @@ kick refinement: ``kick_initial``, ``kick_final``, ``kick_target``, ``met``,
 per step, ``initial_estimation_error`` ‖x(0) − x̂(0)‖, ``section_error_ratio`` (last over
 step 1), ``estimation_error_ratio`` (last over the initial) and ``converged``: the
 acceptance of a 100-step walk, section error ≤ 1e-6× step 1's and estimation error
-≤ 1e-8× the initial); ``timings``
-per stage; ``figures`` (file names); ``versions`` of the packages.
+≤ 1e-8× the initial); ``robustness`` (when the folder holds a study of its present gait
+and design: ``settings`` and per family and magnitude ``walked``, ``successes``,
+``success_rate``, ``wilson_95``, ``median_failure_step``, ``causes``; ``{"stale": true}``
+for a study of another design); ``timings`` per stage; ``figures`` (file names);
+``versions`` of the packages.
 
 ``report.html`` embeds every figure as a data URI (PNG, and the animation as GIF), so it is
 one file that opens anywhere. On load, a short script marks ``<body data-figures-loaded>``
@@ -38,9 +41,9 @@ from . import figures
 from .animation import walk_gif
 from .results import Results
 
-FORMAT = "hybridstab-summary/1"
+FORMAT = "hybridstab-summary/2"
 PACKAGES = ("hybridstab", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "matplotlib")
-#: Coordinates of the seed's Fig. 2, where the model has them.
+#: Coordinates of the paper's Fig. 2, where the model has them.
 PORTRAITS = ("torso_yaw", "torso_roll", "torso_pitch", "stance_hip_roll")
 
 
@@ -58,7 +61,7 @@ def _design_part(record: dict | None, name: str) -> dict | None:
     if record is None:
         return None
     target = figures.TARGET[name]
-    r0, r1, n = figures.SEED[name]
+    r0, r1, n = figures.PAPER[name]
     its = record["iterations"]
     return {
         "method": record["method"],
@@ -73,7 +76,7 @@ def _design_part(record: dict | None, name: str) -> dict | None:
             (it.get("transient_growth") for it in reversed(its) if it["accepted"]), None
         ),
         "seconds": float(sum(sum(it["seconds"].values()) for it in its)),
-        "seed": {"rho_initial": r0, "rho_final": r1, "iterations": n},
+        "paper": {"rho_initial": r0, "rho_final": r1, "iterations": n},
     }
 
 
@@ -215,14 +218,14 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
 
 
 CAPTIONS = {
-    "estimation_errors": "Seed Fig. 1: estimation errors of the velocity components over the "
+    "estimation_errors": "Paper Fig. 1: estimation errors of the velocity components over the "
     "first steps (plant and observer simulated together from a {ve:.0%} velocity error).",
-    "phase_portraits": "Seed Fig. 2: phase portraits over every step of the walk; the dashed "
+    "phase_portraits": "Paper Fig. 2: phase portraits over every step of the walk; the dashed "
     "black curve is the periodic orbit.",
     "eigenvalues": "Eigenvalues of A11 and A22 at (ξ0, η0) and after the design, against the "
     "unit circle (computed from the nonlinear model's variational equations).",
     "design_history": "True spectral radius after each design iteration (rejected trials ×), "
-    "the acceptance targets (dashed) and the seed's results (★).",
+    "the acceptance targets (dashed) and the paper's results (★).",
     "gait": "The periodic gait on its exact orbit: coordinates against θ, torques and the "
     "stance foot's contact forces.",
     "walk": "Animation of the first steps of the closed-loop walk.",
@@ -259,7 +262,7 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         f"<h1>hybridstab report: {html.escape(model['name'])}</h1>",
         f"<p>{html.escape(model['summary'])}. {model['nq']} coordinates, {model['states']} "
         f"states, {model['inputs']} inputs, {model['outputs']} measured outputs. Created "
-        f"{summary['created']}. Reproduces Hamed, Ames &amp; Gregg, ACC 2017 (the seed).</p>",
+        f"{summary['created']}. Reproduces Hamed, Ames &amp; Gregg, ACC 2017 (the paper).</p>",
         "<h2>Gait (figures on the exact periodic orbit)</h2>",
         _table([(k.replace("_", " "), v) for k, v in gait.items()]),
     ]
@@ -286,16 +289,16 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
     for name in ("controller", "observer"):
         p = summary.get(name)
         if p:
-            s = p["seed"]
-            seed = f"{s['rho_initial']} → {s['rho_final']} in {s['iterations']}"
+            s = p["paper"]
+            paper = f"{s['rho_initial']} → {s['rho_final']} in {s['iterations']}"
             rows.append((
                 name, p["method"], p["rho_initial"], p["rho_final"], p["iterations"],
-                p["target"], p["met"], seed,
+                p["target"], p["met"], paper,
                 p["transient_growth"], p["seconds"],
             ))  # fmt: skip
     if rows:
         parts += [
-            "<h2>Design (iterative BMI / spectral steps, seed §V–VI)</h2>",
+            "<h2>Design (iterative BMI / spectral steps, paper §V–VI)</h2>",
             _table(
                 rows,
                 (
@@ -306,7 +309,7 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                     "iterations",
                     "target",
                     "met",
-                    "seed",
+                    "paper",
                     "max‖Aᵏ‖",
                     "seconds",
                 ),
@@ -315,7 +318,7 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         tr = summary.get("transient")
         if tr:
             parts += [
-                "<p>Observer transient (beyond the seed): the first step's kick κ = ‖K E‖_F "
+                "<p>Observer transient (beyond the paper): the first step's kick κ = ‖K E‖_F "
                 "(the plant's first-order deviation at the next section per post-impact "
                 "velocity error, E in proportion to the orbit's velocities), shrunk with "
                 "ρ(A22) kept ≤ its target.</p>",

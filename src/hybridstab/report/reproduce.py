@@ -1,4 +1,4 @@
-"""``hybridstab reproduce``: the seed's whole experiment on one run folder, stage by stage.
+"""``hybridstab reproduce``: the paper's whole experiment on one run folder, stage by stage.
 
 gait → analysis → design → simulation → report, each stage reading what the ones before
 wrote (see :mod:`.stages`). ``stages.json`` in the folder records, per stage, a key (a

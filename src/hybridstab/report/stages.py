@@ -49,7 +49,7 @@ class StageComputationError(RuntimeError):
 KEPT_WALK = "simulation-last-success"
 #: summary.json as read back: its format and the timings ``reproduce`` completes.
 SUMMARY_SCHEMA = obj(
-    {"format": {"const": "hybridstab-summary/1"}},
+    {"format": {"const": "hybridstab-summary/2"}},
     {"timings": {"type": "object", "additionalProperties": {"type": "number"}}},
 )
 
