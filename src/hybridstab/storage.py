@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import hashlib
 import json
 import os
 import uuid
@@ -90,8 +91,6 @@ def check_pair(json_path: Path, meta: Mapping, npz_path: Path) -> None:
 
 def sha256_file(path: Path) -> str:
     """SHA-256 of a file's bytes (hex), or ``"absent"`` when there is no such file."""
-    import hashlib
-
     path = Path(path)
     if not path.is_file():
         return "absent"

@@ -160,7 +160,7 @@ class Reproduction:
         if stage == "analysis":
             chosen["omega"] = self.options.design.omega
         if stage == "design":
-            chosen |= {k: v for k, v in o["design"].items()}
+            chosen |= o["design"]
         return chosen
 
     def _outputs(self, stage: str) -> dict[str, str]:

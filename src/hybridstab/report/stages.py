@@ -199,7 +199,8 @@ def designed_parameters(folder: Path, robot) -> tuple[np.ndarray, ObserverGain]:
         meta = read_json(record, DESIGN_SCHEMA)
         data = read_npz(path, design_arrays(robot), optional=OPTIONAL_ARRAYS)
         check_pair(record, meta, path)
-        if meta.get("gait_sha256", gait_sha256(folder)) != gait_sha256(folder):
+        fingerprint = gait_sha256(folder)
+        if meta.get("gait_sha256", fingerprint) != fingerprint:
             raise StageError(
                 f"{record}: gait_sha256: the design was made for another gait than "
                 f"{folder / 'gait.json'} (run `hybridstab design {folder}` again)"
