@@ -500,15 +500,24 @@ def report(folder: Path) -> None:
               help="A model with a shipped reference gait, or a robot file (.toml, .urdf) "
                    "whose gait is designed first.")  # fmt: skip
 @click.option("--quick", is_flag=True, help="Reduced path: fewer iterations and steps (CI).")
-@click.option("--controller-method", type=_METHOD, default=_PLAN.controller_method,
-              show_default=True, help="Controller design steps (see `hybridstab design`).")
+@click.option(
+    "--controller-method",
+    type=_METHOD,
+    default=_PLAN.controller_method,
+    show_default=True,
+    help="Controller design steps (see `hybridstab design`).",
+)
 @click.option("--observer-method", type=_METHOD, default=_PLAN.observer_method,
               show_default=True, help="Observer design steps.")  # fmt: skip
 @click.option("--omega", type=OMEGA, default=_PLAN.omega, show_default=True,
               help="ω of the initial observer gain η0 (20: unstable, as the paper's start, "
                    "designed by the BMI; 48: already stable).")  # fmt: skip
-@click.option("--transient/--no-transient", default=_PLAN.transient, show_default=True,
-              help="Then refine the designed observer's first-step kick κ (beyond the paper).")
+@click.option(
+    "--transient/--no-transient",
+    default=_PLAN.transient,
+    show_default=True,
+    help="Then refine the designed observer's first-step kick κ (beyond the paper).",
+)
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
@@ -571,8 +580,10 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
             f"(t = 0) → {est[-1]:.3e}" + (f"; FELL at {sim['fall']}" if sim["fell"] else "")
         )
     for row in (summary.get("robustness") or {}).get("results", []):
-        click.echo(f"robustness {row['family']} {row['magnitude']:g}: {row['successes']}/"
-                   f"{row['walked']} walked {summary['robustness']['settings']['steps']} steps")
+        click.echo(
+            f"robustness {row['family']} {row['magnitude']:g}: {row['successes']}/"
+            f"{row['walked']} walked {summary['robustness']['settings']['steps']} steps"
+        )
     click.echo(f"report     {(folder / 'report.html').resolve()}")
     click.echo(f"total      {time.perf_counter() - start:.1f} s")
     if sim and sim["fell"]:
@@ -675,13 +686,21 @@ def model_export_urdf(name: str, file: Path) -> None:
 @click.option("--stance-foot", default=None, metavar="FRAME[:x,y,z]",
               help="Link or frame of the stance foot, with an offset in its frame "
                    "[default: the lowest leaf at y > 0].")  # fmt: skip
-@click.option("--swing-foot", default=None, metavar="FRAME[:x,y,z]",
-              help="Link or frame of the swing foot [default: the lowest leaf at y < 0].")
+@click.option(
+    "--swing-foot",
+    default=None,
+    metavar="FRAME[:x,y,z]",
+    help="Link or frame of the swing foot [default: the lowest leaf at y < 0].",
+)
 @click.option("--imu", "imus", multiple=True, metavar="LINK",
               help="A link whose IMU (yaw, roll, pitch) the sensor set has; repeat "
                    "[default: the base and the legs' massive links].")  # fmt: skip
-@click.option("--base", type=click.Choice(["floating", "planar"]), default=None,
-              help="Base coordinates [default: the URDF's base chain, else floating].")
+@click.option(
+    "--base",
+    type=click.Choice(["floating", "planar"]),
+    default=None,
+    help="Base coordinates [default: the URDF's base chain, else floating].",
+)
 @click.option("--name", default=None, help="Model name [default: the URDF robot's].")
 @click.option("--mirror", default="auto", metavar="auto|FILE.toml",
               help="The impact's relabelling: inferred from the joint axes, or the [relabel] "
@@ -707,9 +726,11 @@ def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
         f"{new} = {'-' if imported.signs[new] < 0 else ''}{old}"
         for new, old in imported.renamed.items()
     )
-    header = (f"Imported by `hybridstab model import` from {urdf.name}.\n"
-              f"Coordinates from the URDF's joints: {renamed}.\n"
-              f"Frozen at zero (not on a leg): {', '.join(imported.frozen) or 'none'}.")
+    header = (
+        f"Imported by `hybridstab model import` from {urdf.name}.\n"
+        f"Coordinates from the URDF's joints: {renamed}.\n"
+        f"Frozen at zero (not on a leg): {', '.join(imported.frozen) or 'none'}."
+    )
     target = out.resolve()
     if not target.parent.is_dir():
         raise InputError(f"model import: {out}: the folder {target.parent} does not exist")
@@ -756,8 +777,9 @@ def main(argv: list[str] | None = None) -> int:
     # An inherited SIG_IGN (a background job of a script) stays ignored.
     _INTERRUPTED.clear()
     ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
-    previous = signal.getsignal(signal.SIGINT) if ignored else signal.signal(signal.SIGINT,
-                                                                              _interrupt)
+    previous = (
+        signal.getsignal(signal.SIGINT) if ignored else signal.signal(signal.SIGINT, _interrupt)
+    )
     try:
         status = _run(argv)
     finally:

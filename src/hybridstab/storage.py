@@ -166,9 +166,7 @@ def _finite(validator, wanted, instance, schema):  # noqa: ARG001 — jsonschema
         yield jsonschema.ValidationError("expected a finite number", validator="finite")
 
 
-_Validator = jsonschema.validators.extend(
-    jsonschema.Draft202012Validator, {"finite": _finite}
-)
+_Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"finite": _finite})
 
 _JSON_TYPES = {
     "object": "an object",

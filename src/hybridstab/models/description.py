@@ -159,8 +159,18 @@ KEYS = {
     "": {"model", "link", "joint", "contact", "relabel", "sensors"},
     "model": {"name", "summary", "source", "base", "base_link", "gravity"},
     "link": {"name", "mass", "com", "inertia"},
-    "joint": {"name", "type", "parent", "child", "origin", "axis", "actuated", "lower", "upper",
-              "effort"},
+    "joint": {
+        "name",
+        "type",
+        "parent",
+        "child",
+        "origin",
+        "axis",
+        "actuated",
+        "lower",
+        "upper",
+        "effort",
+    },
     "contact": {"name", "link", "point"},
     "sensors": {"links"},
 }
@@ -459,12 +469,21 @@ def to_data(desc: Description) -> dict:
                        if getattr(j, k) is not None}  # fmt: skip
 
     return {
-        "model": {"name": desc.name, "summary": desc.summary, "source": desc.source,
-                  "base": desc.base, "base_link": desc.base_link,
-                  "gravity": float(desc.gravity)},  # fmt: skip
+        "model": {
+            "name": desc.name,
+            "summary": desc.summary,
+            "source": desc.source,
+            "base": desc.base,
+            "base_link": desc.base_link,
+            "gravity": float(desc.gravity),
+        },
         "link": [
-            {"name": k.name, "mass": float(k.mass), "com": vec(k.com),
-             "inertia": [vec(row) for row in k.inertia]}  # fmt: skip
+            {
+                "name": k.name,
+                "mass": float(k.mass),
+                "com": vec(k.com),
+                "inertia": [vec(row) for row in k.inertia],
+            }
             for k in desc.links
         ],
         "joint": [joint(j) for j in desc.joints],

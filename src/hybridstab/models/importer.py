@@ -274,8 +274,12 @@ def import_urdf(
     M = MIRROR if base == "floating" else np.eye(3)
     stance_point, swing_point = (np.array(c["point"]) for c in contacts)
     if not _close(M @ stance_point, swing_point, symmetry_tol):
-        raise _fail(path, "feet", f"the contact points {stance_point.round(6).tolist()} and "
-                    f"{swing_point.round(6).tolist()} (in their links) are not mirror images")
+        raise _fail(
+            path,
+            "feet",
+            f"the contact points {stance_point.round(6).tolist()} and "
+            f"{swing_point.round(6).tolist()} (in their links) are not mirror images",
+        )
     if base == "floating":
         _check_base_symmetry(path, bodies[base_link], base_link, symmetry_tol)
     _check_mirror(path, roles, base, symmetry_tol, relabel)
@@ -290,7 +294,7 @@ def import_urdf(
         "model": {
             "name": model_name,
             "summary": f"imported from {path.name}: {len(data_joints)} leg joints, "
-                       f"{sum(b.mass for b in bodies.values()):.4g} kg",
+            f"{sum(b.mass for b in bodies.values()):.4g} kg",
             "source": f"URDF {path.name}",
             "base": base,
             "base_link": base_link,
@@ -342,8 +346,12 @@ def _lowest_leaves(path: Path, base_link: str, children: dict, pose: dict) -> tu
     tied = len(leaves) > 2 and leaves[2][0] - z1 < 1e-9
     if tied or ya * yb >= 0 or abs(z0 - z1) > 1e-6 * max(1.0, abs(z0)):
         lowest = [n for _, n in leaves[:3]]
-        raise _fail(path, "feet", f"cannot tell the feet from the leaves {lowest}"
-                    "; name them (hybridstab model import --stance-foot FRAME --swing-foot FRAME)")
+        raise _fail(
+            path,
+            "feet",
+            f"cannot tell the feet from the leaves {lowest}"
+            "; name them (hybridstab model import --stance-foot FRAME --swing-foot FRAME)",
+        )
     return (a, b) if ya > 0 else (b, a)
 
 
@@ -477,8 +485,11 @@ def _check_mirror(path: Path, roles: dict, base: str, tol: float, relabel: dict)
                         f"{np.round(b, 6).tolist()} are not mirror images")  # fmt: skip
         sign = -1.0 if str(relabel.get(js["name"], "")).startswith("-") else 1.0
         lower, upper = jw.get("lower"), jw.get("upper")
-        mirrored = (lower, upper) if sign > 0 else (
-            None if upper is None else -upper, None if lower is None else -lower)
+        mirrored = (
+            (lower, upper)
+            if sign > 0
+            else (None if upper is None else -upper, None if lower is None else -lower)
+        )
         if (js.get("lower"), js.get("upper")) != mirrored or not (
             js.get("effort") == jw.get("effort")
         ):

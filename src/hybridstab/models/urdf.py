@@ -81,7 +81,7 @@ def to_urdf(desc: Description) -> str:
         frame = f"{c.name}_point"
         lines += [
             f"  <link name={quoteattr(frame)}/>",
-            f"  <joint name={quoteattr(frame + '_fixed')} type=\"fixed\">",
+            f'  <joint name={quoteattr(frame + "_fixed")} type="fixed">',
             f"    <parent link={quoteattr(c.link)}/>",
             f"    <child link={quoteattr(frame)}/>",
             f'    <origin xyz="{_vec(c.point)}" rpy="0 0 0"/>',

@@ -162,9 +162,20 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
         summary["robustness"] = {
             "settings": {k: study["settings"][k] for k in ("steps", "tol", "seed", "scenarios")},
             "results": [
-                {k: row[k] for k in ("family", "magnitude", "walked", "successes", "errors",
-                                     "success_rate", "wilson_95", "median_failure_step",
-                                     "causes")}  # fmt: skip
+                {
+                    k: row[k]
+                    for k in (
+                        "family",
+                        "magnitude",
+                        "walked",
+                        "successes",
+                        "errors",
+                        "success_rate",
+                        "wilson_95",
+                        "median_failure_step",
+                        "causes",
+                    )
+                }
                 for row in study["results"]
             ],
         }
@@ -357,8 +368,11 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         ]
     study = summary.get("robustness")
     if study and study.get("stale"):
-        parts += ["<h2>Robustness</h2>", "<p>The folder's robustness.json was made for another "
-                  "gait or design; run <code>hybridstab robustness</code> again.</p>"]
+        parts += [
+            "<h2>Robustness</h2>",
+            "<p>The folder's robustness.json was made for another "
+            "gait or design; run <code>hybridstab robustness</code> again.</p>",
+        ]
     elif study:
         st = study["settings"]
         parts += [
@@ -367,14 +381,24 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
             f"robustness`, seed {st['seed']}, solver tolerance {st['tol']:g}); success means "
             "no fall. Estimation magnitudes are multiples of the paper's 90% error norm.</p>",
             _table(
-                [(f"{row['family']} {row['magnitude']:g}",
-                  f"{row['successes']}/{row['walked']} walked"
-                  + ("" if row["success_rate"] is None else
-                     f" ({row['success_rate']:.0%}, 95% {row['wilson_95'][0]:.0%}–"
-                     f"{row['wilson_95'][1]:.0%})")
-                  + (f"; falls: {', '.join(f'{k} {v}' for k, v in row['causes'].items())}"
-                     if row["causes"] else ""))
-                 for row in study["results"]],
+                [
+                    (
+                        f"{row['family']} {row['magnitude']:g}",
+                        f"{row['successes']}/{row['walked']} walked"
+                        + (
+                            ""
+                            if row["success_rate"] is None
+                            else f" ({row['success_rate']:.0%}, 95% {row['wilson_95'][0]:.0%}–"
+                            f"{row['wilson_95'][1]:.0%})"
+                        )
+                        + (
+                            f"; falls: {', '.join(f'{k} {v}' for k, v in row['causes'].items())}"
+                            if row["causes"]
+                            else ""
+                        ),
+                    )
+                    for row in study["results"]
+                ],
                 header=("family, magnitude", "outcome"),
             ),  # fmt: skip
         ]

@@ -41,8 +41,7 @@ QUICK_TRANSIENT_ITERATIONS = 1
 QUICK_STEPS = 4
 STAGES = ("gait", "analysis", "design", "simulation", "robustness", "report")
 #: ``--robustness``: a small study of the design (``hybridstab robustness`` runs bigger ones).
-ROBUSTNESS = {"family": "estimation", "magnitudes": (0.25, 0.5, 1.0), "scenarios": 10,
-              "steps": 15}
+ROBUSTNESS = {"family": "estimation", "magnitudes": (0.25, 0.5, 1.0), "scenarios": 10, "steps": 15}
 QUICK_ROBUSTNESS = {"family": "estimation", "magnitudes": (0.5,), "scenarios": 2, "steps": 2}
 #: Output files whose presence and recorded SHA-256 mark a stage as done.
 OUTPUTS = {
@@ -134,9 +133,7 @@ class Reproduction:
             try:
                 self.manifest = read_json(self.manifest_path, SCHEMA)
             except FileFormatError as exc:
-                raise stages.StageError(
-                    f"{exc} (delete it to run every stage again)"
-                ) from None
+                raise stages.StageError(f"{exc} (delete it to run every stage again)") from None
 
     def _save(self) -> None:
         write_json(self.manifest_path, self.manifest)

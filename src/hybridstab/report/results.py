@@ -160,10 +160,12 @@ class Results:
         dims = {"n": robot.n, "m": robot.m}
         stages = {
             "analysis": load_stage(folder, "analysis", ANALYSIS_SCHEMA, ANALYSIS_ARRAYS),
-            "design": load_stage(folder, "design", DESIGN_SCHEMA, design_arrays(robot),
-                                 optional=OPTIONAL_ARRAYS),  # fmt: skip
-            "simulation": load_stage(folder, "simulation", SIMULATION_SCHEMA,
-                                     SIMULATION_ARRAYS, dims),  # fmt: skip
+            "design": load_stage(
+                folder, "design", DESIGN_SCHEMA, design_arrays(robot), optional=OPTIONAL_ARRAYS
+            ),
+            "simulation": load_stage(
+                folder, "simulation", SIMULATION_SCHEMA, SIMULATION_ARRAYS, dims
+            ),
         }
         for name, stage in stages.items():
             if stage is not None and stage.meta["model"] != robot.desc.name:

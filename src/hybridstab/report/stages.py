@@ -291,6 +291,4 @@ def _keep_last_success(folder: Path, fell: bool, notify: Callable[[str], None]) 
     for suffix in (".npz", ".json"):  # the JSON last, as write_results writes it
         if (folder / f"simulation{suffix}").is_file():
             os.replace(folder / f"simulation{suffix}", folder / f"{KEPT_WALK}{suffix}")
-    notify(
-        f"the walk fell; the previous walk, which did not, is kept as {folder / KEPT_WALK}.json"
-    )
+    notify(f"the walk fell; the previous walk, which did not, is kept as {folder / KEPT_WALK}.json")
