@@ -67,8 +67,11 @@ def build(
     dqe = ca.SX.sym("dqe", 4)
     pts = _points(qe, a, b)
     masses = (("stance_mass", m), ("hip", m_hip), ("swing_mass", m))
-    kinetic = sum(0.5 * mass * ca.sumsqr(ca.jtimes(pts[name], qe, dqe)) for name, mass in masses)
-    potential = sum(mass * GRAVITY * pts[name][1] for name, mass in masses)
+    zero = ca.SX(0.0)
+    kinetic = sum(
+        (0.5 * mass * ca.sumsqr(ca.jtimes(pts[name], qe, dqe)) for name, mass in masses), zero
+    )
+    potential = sum((mass * GRAVITY * pts[name][1] for name, mass in masses), zero)
     De = ca.hessian(kinetic, dqe)[0]
 
     # Swing dynamics in q = (θ₁, θ₂) with the stance foot pinned at the origin.

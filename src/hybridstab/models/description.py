@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .base import ModelError
 
@@ -221,20 +222,28 @@ class _Reader:
 
     def vector(self, data: dict, key: str, where: str, length: int = 3) -> np.ndarray:
         value = data.get(key)
-        ok = isinstance(value, list) and len(value) == length
-        ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
-        if not ok or not np.all(np.isfinite(value)):
+        ok = (
+            isinstance(value, list)
+            and len(value) == length
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+            and np.all(np.isfinite(value))
+        )
+        if not ok:
             raise self.fail(f"{where}.{key}", f"a list of {length} finite numbers", value)
         return np.array(value, dtype=float)
 
     def matrix3(self, data: dict, key: str, where: str) -> np.ndarray:
         value = data.get(key)
-        ok = isinstance(value, list) and len(value) == 3
-        ok = ok and all(isinstance(row, list) and len(row) == 3 for row in value)
-        ok = ok and all(
-            isinstance(v, int | float) and not isinstance(v, bool) for row in value for v in row
+        ok = (
+            isinstance(value, list)
+            and len(value) == 3
+            and all(isinstance(row, list) and len(row) == 3 for row in value)
+            and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for row in value for v in row
+            )
+            and np.all(np.isfinite(value))
         )
-        if not ok or not np.all(np.isfinite(value)):
+        if not ok:
             raise self.fail(f"{where}.{key}", "a 3×3 list of finite numbers", value)
         return np.array(value, dtype=float)
 
@@ -459,7 +468,7 @@ def to_data(desc: Description) -> dict:
     """``desc`` as the TOML file's tables (plain lists, floats and strings): what
     :func:`parse` reads back to an identical description."""
 
-    def vec(v) -> list:
+    def vec(v: ArrayLike) -> list[float]:
         return [float(x) for x in np.asarray(v).ravel()]
 
     def joint(j: Joint) -> dict:

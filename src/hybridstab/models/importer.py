@@ -42,11 +42,16 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 from xml.etree import ElementTree
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .description import BASES, Description, DescriptionError, parse
+
+if TYPE_CHECKING:  # imported lazily at run time (the URDF importer is optional)
+    import yourdfpy
 
 #: Limits at or beyond these magnitudes are placeholders for "none".
 NO_POSITION_LIMIT = 100.0
@@ -88,7 +93,7 @@ class _Body:
             return
         total = self.mass + mass
         c = (self.mass * self.com + mass * com) / total
-        moved = 0.0
+        moved = np.zeros((3, 3))
         for m, p, inertia_p in ((self.mass, self.com, self.inertia), (mass, com, inertia)):
             d = p - c
             moved = moved + inertia_p + m * (d @ d * np.eye(3) - np.outer(d, d))
@@ -112,7 +117,7 @@ def _parse_foot(spec: str) -> tuple[str, np.ndarray]:
     return name, values
 
 
-def _load(path: Path):
+def _load(path: Path) -> yourdfpy.Robot:
     import yourdfpy
 
     if not path.is_file():
@@ -196,10 +201,10 @@ def import_urdf(
             pose[joint.child] = pose[current] @ np.asarray(joint.origin, float)
             order.append(joint.child)
 
-    if (stance_foot is None) != (swing_foot is None):
-        raise _fail(path, "feet", "give both the stance and the swing foot, or neither")
-    if stance_foot is None:
+    if stance_foot is None and swing_foot is None:
         stance_foot, swing_foot = _lowest_leaves(path, base_link, children, pose)
+    elif stance_foot is None or swing_foot is None:
+        raise _fail(path, "feet", "give both the stance and the swing foot, or neither")
     feet = {}
     for role, spec in (("stance_foot", stance_foot), ("swing_foot", swing_foot)):
         try:
@@ -412,7 +417,7 @@ def _link_data(body: _Body, R: np.ndarray) -> dict:
             "inertia": inertia.tolist()}  # fmt: skip
 
 
-def _limits(joint, sign: float) -> dict:
+def _limits(joint: yourdfpy.Joint, sign: float) -> dict:
     limit = joint.limit
     if limit is None:
         return {}
@@ -467,7 +472,7 @@ def _relabel(roles: dict, base: str) -> dict[str, str]:
     return out
 
 
-def _close(a, b, tol: float) -> bool:
+def _close(a: ArrayLike, b: ArrayLike, tol: float) -> bool:
     a, b = np.asarray(a, float), np.asarray(b, float)
     return bool(np.all(np.abs(a - b) <= tol * max(1.0, np.abs(a).max(), np.abs(b).max())))
 

@@ -61,9 +61,16 @@ class RigidTree:
         self.names = tuple(j.name for j in joints)
 
     # -- kinematics --------------------------------------------------------------------------
-    def _forward(self, q: ca.SX, dq: ca.SX, ddq: ca.SX, gravity: float):
+    def _forward(
+        self, q: ca.SX, dq: ca.SX, ddq: ca.SX, gravity: float
+    ) -> tuple[list[ca.SX], list[ca.SX], list[ca.SX], list[ca.SX], list[ca.SX], list[ca.SX]]:
         """World-frame pose, velocity and acceleration of every body (origin and rotation)."""
-        R, o, w, v, al, a = [], [], [], [], [], []
+        R: list[ca.SX] = []
+        o: list[ca.SX] = []
+        w: list[ca.SX] = []
+        v: list[ca.SX] = []
+        al: list[ca.SX] = []
+        a: list[ca.SX] = []
         g_up = ca.SX(np.array([[0.0], [0.0], [gravity]]))  # base acceleration trick for gravity
         for i, j in enumerate(self.joints):
             if j.parent < 0:
@@ -115,7 +122,7 @@ class RigidTree:
             F = link.mass * a_c
             f[i] = F
             n[i] = ca.mtimes(Iw, al[i]) + ca.cross(w[i], ca.mtimes(Iw, w[i])) + ca.cross(c, F)
-        tau = [None] * self.ne
+        tau = [ca.SX(0.0)] * self.ne  # every entry is set below
         for i in reversed(range(self.ne)):
             j = self.joints[i]
             axis = ca.mtimes(R[i], ca.SX(j.axis.reshape(3, 1)))
@@ -143,7 +150,7 @@ class RigidTree:
     def energy(self, q: ca.SX, dq: ca.SX) -> tuple[ca.SX, ca.SX]:
         """Kinetic and potential energy."""
         R, o, w, v, _, _ = self._forward(q, dq, ca.SX.zeros(self.ne), 0.0)
-        kin, pot = 0, 0
+        kin, pot = ca.SX(0.0), ca.SX(0.0)
         for i, body in enumerate(self.bodies):
             if body is None:
                 continue
@@ -157,7 +164,7 @@ class RigidTree:
 
     def center_of_mass(self, q: ca.SX) -> ca.SX:
         R, o = self.poses(q)
-        total = 0
+        total = ca.SX(0.0)
         for i, body in enumerate(self.bodies):
             if body is not None:
                 link = self.desc.link(body)

@@ -26,6 +26,7 @@ lifts off without interaction.
 from __future__ import annotations
 
 from functools import cached_property
+from typing import TypedDict
 
 import casadi as ca
 import numpy as np
@@ -34,6 +35,17 @@ from ..hybrid import HybridSystem
 from ..hybrid.mechanics import Mechanics
 from .description import BASES, Description, DescriptionError
 from .rigid import RigidTree
+
+
+class _Impact(TypedDict):
+    """The impact's symbolic pieces (SX) and its constant maps x⁺ = E_q q + E_z z."""
+
+    x_plus: ca.SX
+    impulse: ca.SX
+    kkt: ca.SX
+    rhs: ca.SX
+    Eq: np.ndarray
+    Ez: np.ndarray
 
 
 def euler_zxy(R: ca.SX) -> ca.SX:
@@ -158,7 +170,7 @@ class Robot:
         return P
 
     @cached_property
-    def _impact(self) -> dict[str, ca.SX]:
+    def _impact(self) -> _Impact:
         st = self._stance
         qe_sym = ca.SX.sym("qe", self.tree.ne)
         J_sym = ca.jacobian(self._contact_local(qe_sym, "swing_foot")[self._world_axes()], qe_sym)

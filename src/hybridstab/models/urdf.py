@@ -14,14 +14,22 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .description import BASES, Description
+from .description import BASES, Description, Joint
 
 
 def _vec(v: np.ndarray) -> str:
     return " ".join(repr(float(x)) for x in v)
 
 
-def _joint(name: str, kind: str, parent: str, child: str, origin, axis, joint=None) -> list[str]:
+def _joint(
+    name: str,
+    kind: str,
+    parent: str,
+    child: str,
+    origin: np.ndarray,
+    axis: np.ndarray,
+    joint: Joint | None = None,
+) -> list[str]:
     lower = -100.0 if joint is None or joint.lower is None else joint.lower
     upper = 100.0 if joint is None or joint.upper is None else joint.upper
     effort = 1e6 if joint is None or joint.effort is None else joint.effort
