@@ -3,6 +3,7 @@
 from .collocation import (
     CollocationResult,
     GaitSpec,
+    Guess,
     MeshLevel,
     design_refined,
     design_step,
@@ -24,6 +25,7 @@ __all__ = [
     "ExactOrbit",
     "GaitController",
     "GaitSpec",
+    "Guess",
     "MeshLevel",
     "PiecewisePolynomial",
     "design_refined",

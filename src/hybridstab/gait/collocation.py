@@ -63,8 +63,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NotRequired, TypedDict
 
 import casadi as ca
 import numpy as np
@@ -83,6 +84,18 @@ ROBOT_DEFAULTS: dict[str, dict[str, float]] = {
 #: step-length guess / speed, i.e. a step at least that fraction of the guess long.
 MAX_PERIOD = 3.0
 MIN_STEP_FRACTION = 0.2
+
+
+class Guess(TypedDict):
+    """An initial guess of the step NLP: period, and per mesh point (rows) q, q̇, q̈, u; with
+    ``z`` = (q̇_e⁺, Λ) of the impact when warm-starting from a solved step."""
+
+    T: float
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    u: np.ndarray
+    z: NotRequired[np.ndarray]
 
 
 class InfeasibleSpecError(ValueError, RuntimeError):
@@ -127,7 +140,9 @@ class GaitSpec:
     tol: float = 1e-8
 
     def __post_init__(self) -> None:
-        def number(value, low: float, strict: bool = False, optional: bool = False) -> bool:
+        def number(
+            value: float | None, low: float, strict: bool = False, optional: bool = False
+        ) -> bool:
             if value is None:
                 return optional
             # inf passes the comparisons (and nan fails them): a step at inf m/s is no gait.
@@ -161,13 +176,11 @@ class GaitSpec:
 def resolve_spec(robot: Robot, spec: GaitSpec) -> GaitSpec:
     """``spec`` with its ``None`` margins replaced by the robot's defaults (or 0)."""
     defaults = ROBOT_DEFAULTS.get(robot.desc.name, {})
+    touchdown, liftoff = spec.touchdown_speed, spec.liftoff_speed
     return dataclasses.replace(
         spec,
-        **{
-            name: defaults.get(name, 0.0)
-            for name in ("touchdown_speed", "liftoff_speed")
-            if getattr(spec, name) is None
-        },
+        touchdown_speed=defaults.get("touchdown_speed", 0.0) if touchdown is None else touchdown,
+        liftoff_speed=defaults.get("liftoff_speed", 0.0) if liftoff is None else liftoff,
     )
 
 
@@ -201,7 +214,7 @@ def step_length_guess(robot: Robot, spec: GaitSpec) -> float:
     return spec.step_length_guess or 0.45 * _leg_length(robot)
 
 
-def initial_guess(robot: Robot, spec: GaitSpec, seed: int = 0) -> dict[str, np.ndarray | float]:
+def initial_guess(robot: Robot, spec: GaitSpec, seed: int = 0) -> Guess:
     """A symmetric straight-legged stride: stance leg from −α to α, swing leg back to front.
 
     ``seed`` > 0 scales the step length by 1 + 0.1 ξ, ξ ~ N(0, 1) from that seed.
@@ -215,7 +228,8 @@ def initial_guess(robot: Robot, spec: GaitSpec, seed: int = 0) -> dict[str, np.n
     T = d / spec.speed
     n_pts = 2 * spec.intervals + 1
     tau = np.linspace(0.0, 1.0, n_pts)
-    q = np.zeros((n_pts, robot.nq))
+    # Typed np.ndarray, not 2-D: numpy's stubs give a 2-D np.gradient a pair even with axis=0.
+    q: np.ndarray = np.zeros((n_pts, robot.nq))
     # Positive pitch swings a foot backwards: the stance foot starts ahead (−α).
     q[:, names.index("stance_hip_pitch")] = -alpha + 2 * alpha * tau
     q[:, names.index("swing_hip_pitch")] = alpha - 2 * alpha * tau
@@ -272,7 +286,7 @@ def design_step(
     robot: Robot,
     spec: GaitSpec = GaitSpec(),
     *,
-    guess: dict | None = None,
+    guess: Guess | None = None,
     seed: int = 0,
     verbose: bool = False,
     ipopt: dict | None = None,
@@ -300,7 +314,7 @@ def design_step(
     opti = ca.Opti()
     groups: list[tuple[str, int, int]] = []  # (what, first row, end row) of opti.g
 
-    def constrain(what: str, *constraints) -> None:
+    def constrain(what: str, *constraints: ca.MX) -> None:
         first = opti.ng
         for constraint in constraints:
             opti.subject_to(constraint)
@@ -354,6 +368,7 @@ def design_step(
     constrain("step length = speed × T", pos[0, -1] == spec.speed * T)
     clearance = spec.clearance * np.sin(np.pi * np.arange(1, N) / N)
     constrain("swing-foot clearance", pos[2, 1:-1] - ca.DM(clearance).T >= 0)
+    assert spec.liftoff_speed is not None, "resolve_spec fills the liftoff speed"
     constrain("liftoff_speed", vel[2, 0] >= spec.liftoff_speed)
     if spec.touchdown_speed:
         constrain("touchdown_speed", vel[2, -1] <= -spec.touchdown_speed)
@@ -369,11 +384,11 @@ def design_step(
     constrain("step-period bounds", opti.bounded(T_min, T, T_max))
 
     # Cost: Simpson weights shared with the dynamics.
-    w = np.zeros(n_pts)
-    w[0::2] = 2.0
-    w[1::2] = 4.0
-    w[0] = w[-1] = 1.0
-    w = ca.DM(w / 6.0)  # ∫ g dt ≈ h Σ w_i g_i
+    simpson = np.zeros(n_pts)
+    simpson[0::2] = 2.0
+    simpson[1::2] = 4.0
+    simpson[0] = simpson[-1] = 1.0
+    w = ca.DM(simpson / 6.0)  # ∫ g dt ≈ h Σ w_i g_i
     power = U * DQ[actuated, :]
     # Energy consistency: over each interval the mechanical energy changes by exactly the
     # actuator work the cost counts, so the optimizer cannot feed on discretization error.
@@ -484,7 +499,7 @@ def _failure(opti: ca.Opti, exc: RuntimeError, groups: list[tuple[str, int, int]
     return message + "; try more --intervals, another --seed, or a smaller speed"
 
 
-def resample(step: CollocationResult, intervals: int) -> dict[str, np.ndarray | float]:
+def resample(step: CollocationResult, intervals: int) -> Guess:
     """An initial guess on a uniform mesh of ``intervals`` from a solved step: q and q̇ by
     their cubic Hermite interpolants in time, q̈ and u piecewise linearly."""
     t = np.linspace(0.0, step.T, 2 * intervals + 1)
@@ -542,7 +557,7 @@ def design_refined(
     seed: int = 0,
     cmt_tol: float = 0.01,
     max_intervals: int = 64,
-    progress=None,
+    progress: Callable[[MeshLevel], object] | None = None,
 ) -> tuple[CollocationResult, list[MeshLevel]]:
     """Solve on ``spec.intervals``, then on meshes 1.5× finer, each warm-started from the
     last, until the CMT estimate changes by less than ``cmt_tol`` (relative).

@@ -99,7 +99,7 @@ class PiecewisePolynomial:
         low = [start[j] * h**j / factorial(j) for j in range(r + 1)]
         right = [end[j] * h**j for j in range(r + 1)]
         # Conditions at s = 1: Σ_k a_k k!/(k − j)! = right_j, unknowns a_{r+1..2r+1}.
-        ks = np.arange(r + 1, 2 * r + 2)
+        ks = range(r + 1, 2 * r + 2)
         M = np.array([[falling(k, j) for k in ks] for j in range(r + 1)], dtype=float)
         rhs = np.stack(
             [right[j] - sum(low[k] * falling(k, j) for k in range(j, r + 1)) for j in range(r + 1)]
@@ -156,14 +156,16 @@ class PiecewisePolynomial:
 
     def symbolic(self, theta: ca.SX) -> ca.SX:
         """The polynomial as an SX expression."""
-        value = None
+        value: ca.SX | ca.DM | None = None
         for k in reversed(range(len(self.knots) - 1)):
             d = theta - self.knots[k]
             piece = ca.DM(self.coefficients[k, -1])
             for coeff in self.coefficients[k, -2::-1]:
                 piece = ca.DM(coeff) + d * piece
             value = piece if value is None else ca.if_else(theta < self.knots[k + 1], piece, value)
-        return value
+        if value is None:
+            raise ValueError("PiecewisePolynomial.symbolic: no pieces (fewer than two knots)")
+        return value if isinstance(value, ca.SX) else ca.SX(value)  # DM: one piece, degree 0
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         theta = np.atleast_1d(theta)
@@ -305,6 +307,19 @@ class DenseOrbit:
         return brentq(gap, lo, hi, xtol=1e-15, rtol=1e-15)
 
 
+@dataclass(frozen=True)
+class _Rising:
+    """``solve_ivp``'s terminal event: θ = weights · y rising through ``hi``."""
+
+    weights: np.ndarray
+    hi: float
+    terminal: bool = True
+    direction: int = 1
+
+    def __call__(self, _t: float, y: np.ndarray) -> float:
+        return self.weights @ y - self.hi
+
+
 def dense_orbit(exact: ExactOrbit, tol: float = 1e-13) -> DenseOrbit:
     """One step of the exact orbit re-integrated with dense output (DOP853, rtol = atol =
     tol): stretch by stretch between the controller's kinks, each stretch of the loop
@@ -320,11 +335,7 @@ def dense_orbit(exact: ExactOrbit, tol: float = 1e-13) -> DenseOrbit:
             lo, hi = breaks.stretch(breaks.weights @ x)
             system = num.stretch(lo, hi)
             if np.isfinite(hi):
-
-                def event(_t, y, hi=hi):
-                    return breaks.weights @ y - hi
-
-                event.terminal, event.direction = True, 1
+                event = _Rising(breaks.weights, hi)
         sol = solve_ivp(
             lambda _t, y, system=system: system.F(y), (t, T), x, method="DOP853",
             rtol=tol, atol=tol, dense_output=True, events=event,
