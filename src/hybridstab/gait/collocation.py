@@ -65,7 +65,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, NotRequired, TypedDict
+from typing import Literal, NotRequired, TypedDict, get_args
 
 import casadi as ca
 import numpy as np
@@ -84,6 +84,10 @@ ROBOT_DEFAULTS: dict[str, dict[str, float]] = {
 #: step-length guess / speed, i.e. a step at least that fraction of the guess long.
 MAX_PERIOD = 3.0
 MIN_STEP_FRACTION = 0.2
+
+#: The step NLP's costs (see :class:`GaitSpec`).
+Cost = Literal["cmt", "torque"]
+COSTS: tuple[Cost, ...] = get_args(Cost)
 
 
 class Guess(TypedDict):
@@ -131,7 +135,7 @@ class GaitSpec:
     mu: float = 0.6
     clearance: float = 0.03
     torque_limit: float = 200.0
-    cost: Literal["cmt", "torque"] = "cmt"
+    cost: Cost = "cmt"
     regularization: float = 10.0
     smoothing: float = 0.3
     touchdown_speed: float | None = None  # m/s, downward swing foot at impact; None: robot's
@@ -159,7 +163,7 @@ class GaitSpec:
             "mu": number(self.mu, 0, strict=True),
             "clearance": number(self.clearance, 0),
             "torque_limit": number(self.torque_limit, 0, strict=True),
-            "cost": self.cost in ("cmt", "torque"),
+            "cost": self.cost in COSTS,
             "regularization": number(self.regularization, 0),
             "smoothing": number(self.smoothing, 0),
             "touchdown_speed": number(self.touchdown_speed, 0, optional=True),

@@ -106,6 +106,8 @@ def save_gait(
     mesh: list[MeshLevel] | None = None,
 ) -> None:
     """Write ``gait.json`` and ``gait.npz`` into ``folder`` (created if needed), atomically."""
+    if exact.t is None or exact.x is None or exact.u is None:
+        raise ValueError("save_gait: the exact orbit has no samples (t, x, u)")
     folder.mkdir(parents=True, exist_ok=True)
     ctrl = exact.controller
     meta = {

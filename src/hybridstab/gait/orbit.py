@@ -254,13 +254,14 @@ def build_controller(
 
 @dataclass(frozen=True)
 class ExactOrbit:
-    """The closed loop's period-one orbit, densely sampled (t, x, u along one step)."""
+    """The closed loop's period-one orbit, densely sampled (t, x, u along one step; None
+    where only the controller and the orbit are needed, as for :func:`orbit_profile`)."""
 
     controller: GaitController
     orbit: PeriodicOrbit
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
+    t: np.ndarray | None = None
+    x: np.ndarray | None = None
+    u: np.ndarray | None = None
 
 
 def exact_orbit(robot: Robot, step: CollocationResult, tol: float = 1e-11) -> ExactOrbit:
