@@ -30,6 +30,8 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from types import FrameType
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
@@ -37,11 +39,21 @@ import numpy as np
 from . import __version__, models
 from .control.constraints import ControlError
 from .design.runs import DesignPlan
-from .gait.collocation import GaitSpec, InfeasibleSpecError, period_bounds, step_length_guess
+from .gait.collocation import (
+    COSTS,
+    Cost,
+    GaitSpec,
+    InfeasibleSpecError,
+    period_bounds,
+    step_length_guess,
+)
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 from .models.base import ModelError
 from .storage import FileFormatError, FolderError, FolderLock, write_text
 from .study.cli import robustness
+
+if TYPE_CHECKING:
+    from .control.walk import Walk
 
 #: Largest magnitude accepted for a model parameter: beyond it the dynamics only overflow.
 MAX_PARAMETER = 1e6
@@ -62,7 +74,9 @@ class Number(click.FloatRange):
 
     name = "number"
 
-    def convert(self, value, param, ctx):
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
         rv = super().convert(value, param, ctx)
         if not math.isfinite(rv):
             self.fail(f"expected a finite number, got {value!r}", param, ctx)
@@ -176,7 +190,7 @@ def orbit(model: str, sets: tuple[str, ...], as_json: bool) -> None:
               show_default=True)  # fmt: skip
 @click.option(
     "--cost",
-    type=click.Choice(["cmt", "torque"]),
+    type=click.Choice(COSTS),
     default="cmt",
     show_default=True,
     help="CMT with torque and torque-rate regularization, or mean squared torque alone.",
@@ -208,7 +222,7 @@ def gait(
     intervals: int,
     refine: bool,
     cmt_tol: float,
-    cost: str,
+    cost: Cost,  # click.Choice(COSTS) checked it
     regularization: float,
     smoothing: float,
     seed: int,
@@ -400,6 +414,10 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
             record = run.record.get(part)
             return record["method"] if resume and record else _PLAN.method(part)
 
+        def done(part: str, record: dict | None) -> None:  # None: the part was skipped
+            if record is not None:
+                click.echo(part_line(part, record))
+
         plan = DesignPlan(
             controller_method=controller_method or saved_method("controller"),
             observer_method=observer_method or saved_method("observer"),
@@ -409,7 +427,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
         run_plan(
             run, plan, parts,
             progress=lambda part, it: click.echo(iteration_line(part, it), err=True),
-            done=lambda part, record: record is not None and click.echo(part_line(part, record)),
+            done=done,
         )  # fmt: skip
     click.echo(f"wrote {folder / 'design.json'} and {folder / 'design.npz'}", err=True)
 
@@ -464,7 +482,7 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
         raise click.ClickException(f"the robot fell at {result.fall}")
 
 
-def _walk_progress(walk, steps: int) -> None:
+def _walk_progress(walk: Walk, steps: int) -> None:
     if walk.steps % 10 == 0 or walk.steps == steps:
         click.echo(
             f"step {walk.steps}/{steps}: section error {walk.section_error[-1]:.3e}, "
@@ -766,7 +784,7 @@ def _relabel_table(path: Path) -> dict[str, str]:
     return table
 
 
-def _interrupt(signum, frame) -> None:
+def _interrupt(signum: int, frame: FrameType | None) -> None:
     _INTERRUPTED.append(True)
     raise Interrupted
 
