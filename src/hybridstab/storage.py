@@ -19,7 +19,7 @@ import json
 import os
 import uuid
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,7 +71,7 @@ def write_results(folder: Path, stem: str, meta: dict, arrays: Mapping[str, np.n
 
     def write_npz(name: str) -> None:
         with open(name, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez(fh, allow_pickle=True, **arrays)  # numpy's default, named for mypy
         meta["npz_sha256"] = sha256_file(Path(name))
 
     atomic_write(Path(folder) / f"{stem}.npz", write_npz)
@@ -161,7 +161,9 @@ class FolderLock:
 
 
 # -- reading JSON -------------------------------------------------------------------------
-def _finite(validator, wanted, instance, schema):  # noqa: ARG001 — jsonschema's signature
+def _finite(  # noqa: ARG001 — jsonschema's signature
+    validator: object, wanted: bool, instance: object, schema: object
+) -> Iterator[jsonschema.ValidationError]:
     if wanted and isinstance(instance, float) and not np.isfinite(instance):
         yield jsonschema.ValidationError("expected a finite number", validator="finite")
 
@@ -191,7 +193,7 @@ def _describe(value: object) -> str:
     return "a list" if isinstance(value, list) else "an object"
 
 
-def _field(path) -> str:
+def _field(path: Iterable[str | int]) -> str:
     text = ""
     for part in path:
         text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))

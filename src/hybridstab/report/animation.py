@@ -16,6 +16,8 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.artist import Artist  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from ..models.robot import Robot  # noqa: E402
@@ -74,7 +76,7 @@ def walk_gif(
     ax.set_title(title)
     ax.view_init(elev=15, azim=-60)
 
-    def draw(j: int):
+    def draw(j: int) -> list[Artist]:
         P = pts[j]
         centre = P[0, 0]
         ax.set_xlim(centre - 0.8, centre + 0.8)
@@ -89,11 +91,14 @@ def walk_gif(
     # Each frame is rendered once (matplotlib's PillowWriter renders it twice: its draw and
     # a savefig), then the frames are quantized and written by Pillow.
     fig.set_dpi(80)
+    canvas = fig.canvas
+    if not isinstance(canvas, FigureCanvasAgg):  # the frames are read from Agg's buffer
+        raise RuntimeError(f"walk_gif: needs an Agg canvas, not {type(canvas).__name__}")
     frames = []
     for j in range(len(times)):
         draw(j)
-        fig.canvas.draw()
-        rgba = np.asarray(fig.canvas.buffer_rgba())
+        canvas.draw()
+        rgba = np.asarray(canvas.buffer_rgba())
         frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
     plt.close(fig)
     atomic_write(

@@ -19,6 +19,7 @@ Every function takes arrays already computed on the verified artifacts and retur
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -30,6 +31,9 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from ..storage import atomic_write  # noqa: E402
 
+if TYPE_CHECKING:
+    from ..gait.orbit import OrbitProfile
+
 #: The paper's design results (ACC 2017 §VI-B, §VI-C): ρ initial, final, iterations.
 PAPER = {"controller": (4.0307, 0.7621, 4), "observer": (26.8856, 0.0053, 19)}
 TARGET = {"controller": 0.76, "observer": 0.0053}
@@ -40,7 +44,11 @@ def save(fig: Figure, folder: Path, name: str) -> list[Path]:
     paths = []
     for ext in ("png", "svg"):
         path = folder / f"{name}.{ext}"
-        atomic_write(path, lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=150))
+
+        def write(tmp: str, ext: str = ext) -> None:
+            fig.savefig(tmp, format=ext, dpi=150)
+
+        atomic_write(path, write)
         paths.append(path)
     plt.close(fig)
     return paths
@@ -167,7 +175,7 @@ def design_history(parts: dict[str, dict]) -> Figure:
 
 
 def gait(
-    profile,
+    profile: OrbitProfile,
     coordinates: tuple[str, ...],
     actuated: tuple[str, ...],
     mu: float,

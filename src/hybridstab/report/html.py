@@ -110,10 +110,11 @@ def _simulation(meta: dict | None) -> dict | None:
         sim["section_error_ratio"] = sec[-1] / sec[0]
         initial = sim.get("initial_estimation_error", est[0])
         sim["estimation_error_ratio"] = est[-1] / initial if initial > 0 else None
-    ratios = (sim.get("section_error_ratio"), sim.get("estimation_error_ratio"))
+    sec_ratio, est_ratio = sim.get("section_error_ratio"), sim.get("estimation_error_ratio")
     sim["converged"] = bool(
-        not sim["fell"] and sim["steps"] >= 100 and None not in ratios
-        and ratios[0] <= 1e-6 and ratios[1] <= 1e-8
+        not sim["fell"] and sim["steps"] >= 100
+        and sec_ratio is not None and est_ratio is not None
+        and sec_ratio <= 1e-6 and est_ratio <= 1e-8
     )  # fmt: skip
     return sim
 
@@ -245,7 +246,7 @@ CAPTIONS = {
 }
 
 
-def _fmt(value, digits: int = 4) -> str:
+def _fmt(value: object, digits: int = 4) -> str:
     if value is None:
         return "—"
     if isinstance(value, bool):
@@ -457,7 +458,7 @@ def write_report(folder: Path, timings: dict[str, float], animate_steps: int = 6
     return summary
 
 
-def _json(value):
+def _json(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"not JSON-serializable: {type(value).__name__}")

@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, TypedDict
 
 from ..design.runs import DesignPlan
 from ..storage import (
@@ -35,14 +36,26 @@ from ..storage import (
 from . import stages
 from .html import write_report
 
+if TYPE_CHECKING:
+    from ..control.walk import Walk
+
 FORMAT = "hybridstab-stages/1"
 QUICK_ITERATIONS = 2
 QUICK_TRANSIENT_ITERATIONS = 1
 QUICK_STEPS = 4
 STAGES = ("gait", "analysis", "design", "simulation", "robustness", "report")
+
+
+class _StudyPlan(TypedDict):
+    family: str
+    magnitudes: tuple[float, ...]
+    scenarios: int
+    steps: int
+
+
 #: ``--robustness``: a small study of the design (``hybridstab robustness`` runs bigger ones).
-ROBUSTNESS = {"family": "estimation", "magnitudes": (0.25, 0.5, 1.0), "scenarios": 10, "steps": 15}
-QUICK_ROBUSTNESS = {"family": "estimation", "magnitudes": (0.5,), "scenarios": 2, "steps": 2}
+ROBUSTNESS = _StudyPlan(family="estimation", magnitudes=(0.25, 0.5, 1.0), scenarios=10, steps=15)
+QUICK_ROBUSTNESS = _StudyPlan(family="estimation", magnitudes=(0.5,), scenarios=2, steps=2)
 #: Output files whose presence and recorded SHA-256 mark a stage as done.
 OUTPUTS = {
     "gait": ("gait.json", "gait.npz"),
@@ -261,7 +274,7 @@ class Reproduction:
         o = self.options
         self.progress(f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error")
 
-        def show(w) -> None:
+        def show(w: Walk) -> None:
             if w.steps % 10 == 0 or w.steps == o.steps:
                 self.progress(
                     f"simulation: step {w.steps}/{o.steps}: section error "

@@ -13,6 +13,7 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from ..control.constraints import ControlError
 from ..control.walk import Walk, walk
 from ..design.runs import OPTIONAL_ARRAYS, design_arrays, gait_sha256
 from ..design.runs import SCHEMA as DESIGN_SCHEMA
-from ..gait.files import REFERENCE_DIR, GaitFileError, load_gait, reference_models
+from ..gait.files import REFERENCE_DIR, Gait, GaitFileError, load_gait, reference_models
 from ..models.description import DescriptionError
 from ..storage import (
     FileFormatError,
@@ -33,6 +34,10 @@ from ..storage import (
     sha256_file,
     write_results,
 )
+
+if TYPE_CHECKING:
+    from ..gait import GaitSpec
+    from ..models.robot import Robot
 
 Progress = Callable[[str], None]
 
@@ -83,13 +88,17 @@ def copy_reference_gait(model: str, folder: Path) -> None:
     source = reference_folder(model)
     folder.mkdir(parents=True, exist_ok=True)
     for name in ("gait.npz", "gait.json"):  # the JSON last, as write_results does
-        atomic_write(folder / name, lambda tmp, name=name: shutil.copyfile(source / name, tmp))
+
+        def copy(tmp: str, name: str = name) -> None:
+            shutil.copyfile(source / name, tmp)
+
+        atomic_write(folder / name, copy)
 
 
 def design_gait(
     folder: Path,
-    robot,
-    spec,
+    robot: Robot,
+    spec: GaitSpec,
     *,
     seed: int = 0,
     refine: bool = True,
@@ -144,7 +153,7 @@ def design_gait(
     return figures
 
 
-def _open_gait(folder: Path, sensors: str | None):
+def _open_gait(folder: Path, sensors: str | None) -> Gait:
     try:
         gait = load_gait(folder)
     except (GaitFileError, DescriptionError) as exc:
@@ -187,7 +196,7 @@ def analyze(
     return summary
 
 
-def designed_parameters(folder: Path, robot) -> tuple[np.ndarray, ObserverGain]:
+def designed_parameters(folder: Path, robot: Robot) -> tuple[np.ndarray, ObserverGain]:
     """(H, observer gain) from ``folder/design.npz``."""
     path = folder / "design.npz"
     if not path.is_file():
