@@ -298,8 +298,11 @@ def test_a_busy_folder_fails_at_once_naming_the_holder(run, tmp_path):
     shutil.copytree(run, folder)
     before = _snapshot(folder)
     with FolderLock(folder, "test-holder"):  # this process holds it; the CLI is another
-        for args in (["simulate", str(folder), "--steps", "1"], ["report", str(folder)],
-                     ["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"]):
+        for args in (
+            ["simulate", str(folder), "--steps", "1"],
+            ["report", str(folder)],
+            ["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"],
+        ):
             proc = subprocess.run([EXE, *args], capture_output=True, text=True, timeout=120)
             assert proc.returncode == 2, proc.stderr
             assert f"in use by another hybridstab command (PID {os.getpid()} test-holder)" in (
@@ -364,9 +367,7 @@ def test_design_resume_on_a_reproduce_folder_keeps_everything(run, tmp_path, cap
     assert _snapshot(folder) == before
 
 
-def test_a_new_omega_keeps_the_finished_controller_and_says_what_it_replaces(
-    run, tmp_path, capsys
-):
+def test_a_new_omega_keeps_the_finished_controller_and_says_what_it_replaces(run, tmp_path, capsys):
     folder = tmp_path / "omega"
     shutil.copytree(run, folder)
     old = json.loads((folder / "design.json").read_text())
