@@ -1,5 +1,19 @@
 """Design of stabilizing controllers and observers: Jacobians, sensitivities, BMIs."""
 
-from .sensitivity import Jacobians, OrbitLinearization, dominant_eigenvalues, spectral_radius
+from .sensitivity import (
+    ControllerJacobian,
+    KickJacobian,
+    ObserverJacobian,
+    OrbitLinearization,
+    dominant_eigenvalues,
+    spectral_radius,
+)
 
-__all__ = ["Jacobians", "OrbitLinearization", "dominant_eigenvalues", "spectral_radius"]
+__all__ = [
+    "ControllerJacobian",
+    "KickJacobian",
+    "ObserverJacobian",
+    "OrbitLinearization",
+    "dominant_eigenvalues",
+    "spectral_radius",
+]

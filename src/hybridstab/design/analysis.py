@@ -138,7 +138,7 @@ def analyze(
 ) -> tuple[dict, dict[str, np.ndarray]]:
     """Everything ``hybridstab analyze`` reports for one (ξ, η): a JSON-able summary and the
     arrays (A11, A22, the restricted A and, with ``sensitivities``, dA11 and dA22)."""
-    from .sensitivity import OrbitLinearization
+    from .sensitivity import OrbitLinearization, computed
 
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -189,16 +189,17 @@ def analyze(
     arrays = {"A11": ctrl.A11, "A22": obs.A22, "A": aug.A}
     if sensitivities:
         m = nominal.m
+        dA11, dA22 = computed(ctrl.dA11, "dA11"), computed(obs.dA22, "dA22")
         summary["sensitivities"] = {
             "controller": {
-                "count": int(ctrl.dA11.shape[0]),
-                "rank": numerical_rank(ctrl.dA11, ctrl.A11),
+                "count": int(dA11.shape[0]),
+                "rank": numerical_rank(dA11, ctrl.A11),
                 "seconds": ctrl.timings,
             },
-            "observer": {"count": int(obs.dA22.shape[0]), "seconds": obs.timings},
+            "observer": {"count": int(dA22.shape[0]), "seconds": obs.timings},
             "note": f"ξ = vec H ({m} rows, columns stacked); η = (vec L0, ε)",
         }
-        arrays |= {"dA11": ctrl.dA11, "dA22": obs.dA22}
+        arrays |= {"dA11": dA11, "dA22": dA22}
     if fd:
         progress("augmented Poincaré map: central differences of the nonlinear map")
         fdj = augmented_jacobian(nominal, H, gain, method="finite-difference")

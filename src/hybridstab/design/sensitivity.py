@@ -70,18 +70,42 @@ class Pass:
 
 
 @dataclass(frozen=True)
-class Jacobians:
-    """A11 (restricted, (n−1)×(n−1)), A22 (n×n) and/or the kick K (n×n), with sensitivity
-    stacks when asked: ``dA11[r]`` = ∂A11/∂ξ_r, ``dA22[r]`` = ∂A22/∂η_r, ``dK[r]`` =
-    ∂K/∂η_r. Times in seconds."""
+class ControllerJacobian:
+    """A11(ξ) restricted to T_x*S ((n−1)×(n−1)) and, when asked, the stack ``dA11[r]`` =
+    ∂A11/∂ξ_r. Times in seconds."""
 
-    A11: np.ndarray | None = None
-    A22: np.ndarray | None = None
+    A11: np.ndarray
     dA11: np.ndarray | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ObserverJacobian:
+    """A22(η) (n×n) and, when asked, the stack ``dA22[r]`` = ∂A22/∂η_r. Times in seconds."""
+
+    A22: np.ndarray
     dA22: np.ndarray | None = None
-    K: np.ndarray | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class KickJacobian:
+    """The kick K(ξ, η) and A22(η) (n×n) and, when asked, the stacks ``dK[r]`` = ∂K/∂η_r
+    and ``dA22[r]`` = ∂A22/∂η_r. Times in seconds."""
+
+    A22: np.ndarray
+    K: np.ndarray
+    dA22: np.ndarray | None = None
     dK: np.ndarray | None = None
-    timings: dict = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def computed(stack: np.ndarray | None, name: str) -> np.ndarray:
+    """``stack``, a sensitivity stack of a linearization; a ValueError naming it when that
+    linearization was asked with ``sensitivities=False``."""
+    if stack is None:
+        raise ValueError(f"{name}: not computed (the linearization had sensitivities=False)")
+    return stack
 
 
 def spectral_radius(A: np.ndarray) -> float:
@@ -281,7 +305,7 @@ class OrbitLinearization:
                     yield k, lo + half * (node + 1), half * wt
 
     # -- public API -------------------------------------------------------------------------
-    def controller(self, H: np.ndarray, sensitivities: bool = True) -> Jacobians:
+    def controller(self, H: np.ndarray, sensitivities: bool = True) -> ControllerJacobian:
         """A11(ξ) for ξ = vec H and, with ``sensitivities``, ∂A11/∂ξ_r for all r (54 for
         the humanoid), each restricted to T_x*S."""
         n, nq, m = self.n, self.nq, self.m
@@ -292,7 +316,7 @@ class OrbitLinearization:
         A11 = lift.T @ Pi @ self._final(fwd, "11") @ self.D @ lift
         timings = {"forward": fwd.seconds}
         if not sensitivities:
-            return Jacobians(A11=A11, timings=timings)
+            return ControllerJacobian(A11, timings=timings)
         bwd = self._backward(fwd, "11", None)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
@@ -309,7 +333,7 @@ class OrbitLinearization:
         left, right = lift.T @ Pi, self.D @ lift
         dA = np.einsum("ap,ijpq,qb->jiab", left, S, right).reshape(m * nq, n - 1, n - 1)
         timings["quadrature"] = time.perf_counter() - start
-        return Jacobians(A11=A11, dA11=dA, timings=timings)
+        return ControllerJacobian(A11, dA, timings)
 
     def _gain_derivative(self, fwd: Pass, bwd: Pass, gain: ObserverGain, block: str, left):
         """∂Y/∂η_r, η = (vec L0, ε), for Y = ∫-weighted left(Ψ) Φ22: the quadrature of
@@ -327,7 +351,7 @@ class OrbitLinearization:
         d_eps = -np.einsum("r,rab->ab", vec(gain.L0), dL0) / gain.eps
         return np.concatenate((dL0, d_eps[None]))
 
-    def observer(self, gain: ObserverGain, sensitivities: bool = True) -> Jacobians:
+    def observer(self, gain: ObserverGain, sensitivities: bool = True) -> ObserverJacobian:
         """A22(η) and, with ``sensitivities``, ∂A22/∂η_r for η = (vec L0, ε) (271 for the
         humanoid)."""
         n = self.n
@@ -335,15 +359,15 @@ class OrbitLinearization:
         A22 = self._final(fwd, "22") @ self.D
         timings = {"forward": fwd.seconds}
         if not sensitivities:
-            return Jacobians(A22=A22, timings=timings)
+            return ObserverJacobian(A22, timings=timings)
         bwd = self._backward(fwd, "22", gain)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
         d = self._gain_derivative(fwd, bwd, gain, "22", lambda psi: psi.reshape(n, n))
         timings["quadrature"] = time.perf_counter() - start
-        return Jacobians(A22=A22, dA22=d @ self.D, timings=timings)
+        return ObserverJacobian(A22, d @ self.D, timings)
 
-    def kick(self, H: np.ndarray, gain: ObserverGain, sensitivities: bool = True) -> Jacobians:
+    def kick(self, H: np.ndarray, gain: ObserverGain, sensitivities: bool = True) -> KickJacobian:
         """The first step's kick K(ξ, η) = Π Φ12(T*, 0) and A22(η), with ``sensitivities``
         also ∂K/∂η_r and ∂A22/∂η_r (η as in :meth:`observer`), from one forward and one
         backward pass.
@@ -361,7 +385,7 @@ class OrbitLinearization:
         K, A22 = Pi @ self._final(fwd, "12"), self._final(fwd, "22") @ self.D
         timings = {"forward": fwd.seconds}
         if not sensitivities:
-            return Jacobians(A22=A22, K=K, timings=timings)
+            return KickJacobian(A22, K, timings=timings)
         bwd = self._backward(fwd, "12", gain)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
@@ -372,7 +396,7 @@ class OrbitLinearization:
             fwd, bwd, gain, "12", lambda psi: psi[2 * n * n :].reshape(n, n)
         )
         timings["quadrature"] = time.perf_counter() - start
-        return Jacobians(A22=A22, dA22=d22 @ self.D, K=K, dK=dK, timings=timings)
+        return KickJacobian(A22, K, d22 @ self.D, dK, timings)
 
     def central_differences(
         self,

@@ -26,7 +26,7 @@ import numpy as np
 from ..control.constraints import ControlError, NominalOrbit, unvec, vec
 from ..control.observer import ObserverGain
 from .bmi import DesignState, bmi_design, kick_design, spectral_radius
-from .sensitivity import OrbitLinearization
+from .sensitivity import OrbitLinearization, computed
 
 #: The observer designs' bound on ρ(A22): the paper's designed value (§VI-C).
 OBSERVER_TARGET = 0.0053
@@ -60,9 +60,9 @@ def design_controller(
             return str(exc)
         return ""
 
-    def sensitivity(p):
+    def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         result = lin.controller(unvec(p, m))
-        return result.A11, result.dA11
+        return result.A11, computed(result.dA11, "dA11")
 
     return bmi_design(
         lambda p: lin.controller(unvec(p, m), sensitivities=False).A11,
@@ -105,10 +105,10 @@ def design_observer(
     """Stabilize A22 from gain0; the state's ``p`` is (vec L0, log ε)."""
     n = lin.n
 
-    def sensitivity(p):
+    def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         gain = observer_gain(p, n)
         result = lin.observer(gain)
-        dA = result.dA22.copy()
+        dA = computed(result.dA22, "dA22").copy()
         dA[-1] *= gain.eps  # ∂/∂log ε
         return result.A22, dA
 
@@ -149,7 +149,7 @@ def design_observer_transient(
     n = lin.n
     E = kick_directions(lin)
 
-    def evaluate(p):
+    def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         # The observer's own pass (0.5 s on the humanoid) screens ρ(A22) before the kick's
         # (1.0 s): most rejected trials fail on ρ.
         gain = observer_gain(p, n)
@@ -158,10 +158,10 @@ def design_observer_transient(
             return A22, None
         return A22, (lin.kick(H, gain, sensitivities=False).K @ E).reshape(-1)
 
-    def sensitivity(p):
+    def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         gain = observer_gain(p, n)
         kick = lin.kick(H, gain)
-        dA, dK = kick.dA22.copy(), kick.dK.copy()
+        dA, dK = computed(kick.dA22, "dA22").copy(), computed(kick.dK, "dK").copy()
         dA[-1] *= gain.eps  # ∂/∂log ε
         dK[-1] *= gain.eps
         dk = np.einsum("rab,bc->rac", dK, E).reshape(len(dK), -1)
