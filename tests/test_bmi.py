@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 
 from hybridstab.design.bmi import (
-    DesignState,
+    Iteration,
     bmi_design,
     certificate,
-    kick_design,
     lyapunov_factor,
     reduced_basis,
     spectral_radius,
 )
+from hybridstab.design.kick import KICK_MARGIN, KickIteration, kick_design, model_bound
+from hybridstab.design.trust_region import DesignState, Trial
 from hybridstab.gait.files import REFERENCE_DIR
 
 
@@ -78,11 +79,11 @@ def test_design_stabilizes_an_affine_family(method):
         weight0=100.0,
         method=method,
         joint=True,
-        checkpoint=lambda s: checkpoints.append(s.rho),
+        checkpoint=lambda s: checkpoints.append(s.value),
     )
     assert state.finished.startswith("target"), state.finished
-    assert state.rho <= 0.5
-    assert spectral_radius(evaluate(state.p)) == pytest.approx(state.rho)
+    assert state.value <= 0.5
+    assert spectral_radius(evaluate(state.p)) == pytest.approx(state.value)
     # Equal up to rounding, amplified where minimizing ρ makes eigenvalues coalesce (a
     # defective eigenvalue of multiplicity k moves like the k-th root of a perturbation):
     # with OMP_NUM_THREADS=1 the spectral steps' last trial differed by 1.7e-3 relative.
@@ -119,7 +120,7 @@ def test_kick_design_shrinks_the_kick_and_keeps_rho_bounded():
     )
     assert state.finished.startswith("target"), state.finished
     A, k = evaluate(state.p)
-    assert np.linalg.norm(k) == pytest.approx(state.rho) and state.rho < state.rho_initial
+    assert np.linalg.norm(k) == pytest.approx(state.value) and state.value < state.value_initial
     kicks = [it.kick for it in state.iterations]
     assert all(b <= a for a, b in zip(kicks, kicks[1:], strict=False))
     for it in state.iterations:
@@ -131,12 +132,13 @@ def test_kick_design_shrinks_the_kick_and_keeps_rho_bounded():
     options = dict(rho_max=0.5, target=0.05 * np.linalg.norm(k0), radius=0.2)
     sensitivity = lambda p: (*evaluate(p)[:1], Ak, evaluate(p)[1], G)  # noqa: E731
     head = kick_design(evaluate, sensitivity, np.zeros(12), np.ones_like, max_iter=2, **options)
-    saved = DesignState.from_json(json.loads(json.dumps(head.to_json())))
+    saved = DesignState.from_json(json.loads(json.dumps(head.to_json())), KickIteration.from_json)
+    assert saved.iterations == head.iterations  # the records themselves, trials and all
     saved.finished = ""
     resumed = kick_design(
         evaluate, sensitivity, np.zeros(12), np.ones_like, max_iter=30, resume=saved, **options
     )
-    assert resumed.rho == pytest.approx(state.rho, rel=1e-9)
+    assert resumed.value == pytest.approx(state.value, rel=1e-9)
     assert len(resumed.iterations) == len(state.iterations)
     with pytest.raises(ValueError, match="stabilize first"):
         kick_design(
@@ -167,16 +169,47 @@ def test_a_rejected_step_backtracks_within_the_iteration():
     backtracked = [it for it in state.iterations if len(it.trials) > 1]
     assert backtracked, [it.trials for it in state.iterations]
     for it in backtracked:
-        radii = [t[0] for t in it.trials]
+        radii = [t.radius for t in it.trials]
         assert all(b < a for a, b in zip(radii, radii[1:], strict=False))
-        assert all(t[2] >= it.rho for t in it.trials[:-1])  # the failed tries
+        assert all(t.true >= it.rho for t in it.trials[:-1])  # the failed tries
         assert it.radius == radii[-1]
     # One sensitivity evaluation per point visited, however many tries.
     distinct = {c.tobytes() for c in calls}
     assert len(calls) == len(distinct)
-    rhos = [state.rho_initial] + [it.rho for it in state.iterations]
+    rhos = [state.value_initial] + [it.rho for it in state.iterations]
     assert all(b <= a for a, b in zip(rhos, rhos[1:], strict=False))
-    assert state.rho < state.rho_initial
+    assert state.value < state.value_initial
+
+
+def test_records_round_trip_through_json():
+    """A state read back from its JSON is the same objects: iteration records and their
+    trials, each trial the list [radius, predicted, true] (a kick trial also with the true
+    and the modelled ρ; older transient records have the true ρ only)."""
+    rng = np.random.default_rng(3)
+    A0 = rng.normal(size=(5, 5))
+    Ak = rng.normal(size=(10, 5, 5))
+
+    def evaluate(p):
+        return A0 + np.einsum("k,kab->ab", p, Ak)
+
+    state = bmi_design(evaluate, lambda p: (evaluate(p), Ak), np.zeros(10), np.ones_like,
+                       target=0.5, max_iter=3)  # fmt: skip
+    data = json.loads(json.dumps(state.to_json()))
+    assert data["iterations"][0]["trials"][0] == state.iterations[0].trials[0].to_json()
+    assert len(data["iterations"][0]["trials"][0]) == 3
+    back = DesignState.from_json(data, Iteration.from_json)
+    assert back.iterations == state.iterations and isinstance(back.iterations[0], Iteration)
+    assert (back.value, back.value_initial, back.radius) == (
+        state.value, state.value_initial, state.radius,
+    )  # fmt: skip
+    assert np.array_equal(back.p, state.p)
+    older = Trial.from_json([0.3, 1.2, float("inf"), 0.01])
+    assert older.rho == 0.01 and older.rho_model is None
+    assert older.to_json() == [0.3, 1.2, float("inf"), 0.01]
+    assert model_bound(0.01, [older]) == 0.01 * KICK_MARGIN  # no model ρ: no ratio
+    assert model_bound(0.01, [Trial(0.3, 1.2, 1.1, 0.006, 0.004)]) == pytest.approx(0.01 / 1.5)
+    with pytest.raises(ValueError, match="3 to 5 numbers"):
+        Trial.from_json([0.3, 1.2])
 
 
 def _run(args, **kwargs):

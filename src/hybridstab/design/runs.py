@@ -1,25 +1,28 @@
 """A design run folder: the gait, design.json and design.npz, checkpointed every iteration.
 
 ``design.json`` (format ``hybridstab-design/1``) holds ``model``, ``gait_sha256`` (the
-gait files it was designed for), ``omega`` (of η0) and one
-object per part, ``controller`` and ``observer``, each with ``method``, ``rho_initial``,
-``rho_final``, ``finished`` (why it stopped; empty while running), ``iterations`` (one
-record per iteration: ``rho`` (true, after the iteration), ``rho_trial``,
-``rho_predicted`` (Taylor model), ``accepted``, ``step_norm``, ``radius``, ``gamma``,
-``weight``, ``solver_status``, ``dominant`` eigenvalues as [re, im],
-``certificate_min_eig``, ``transient_growth`` (max ‖Aᵏ‖ over 50 steps, for stable
-steps), ``seconds`` by part, ``note``) and ``state`` (what ``--resume``
-continues from). An optional third part, ``transient``, refines the designed observer's
-first-step kick κ (``stabilize.design_observer_transient``): ``kick_initial``,
-``kick_final``, ``kick_target``, ``rho_max``, ``rho_final`` (ρ(A22) at its η),
-``finished``, ``iterations`` (``kick``, ``kick_trial``, ``kick_predicted``, ``rho``,
-``rho_trial``, ``accepted``, ``step_norm``, ``radius``, ``solver_status``, ``seconds``,
-``note``, ``trials``) and ``state``; when present, its η is the design's. After the parts,
+gait files it was designed for), ``omega`` (of η0) and one object per part,
+``controller`` and ``observer``, each with ``method``, ``rho_initial``, ``rho_final``,
+``finished`` (why it stopped; empty while running), ``iterations`` (one record per
+iteration, ``bmi.Iteration``: ``rho`` (true, after the iteration), ``rho_trial``,
+``rho_predicted`` (Taylor model), ``accepted``, ``step_norm``, ``radius``, ``gamma`` and
+``weight`` (of a BMI step; null for spectral steps), ``solver_status``, ``dominant``
+eigenvalues as [re, im], ``certificate_min_eig``, ``transient_growth`` (max ‖Aᵏ‖ over 50
+steps, for stable steps), ``seconds`` by part, ``note``, ``trials`` (each [radius,
+predicted ρ, true ρ], ``trust_region.Trial``)) and ``state`` (what ``--resume`` continues
+from, ``trust_region.DesignState``; its ``rho`` is the objective's value). An optional
+third part, ``transient``, refines the designed observer's first-step kick κ
+(``stabilize.design_observer_transient``): ``kick_initial``, ``kick_final``,
+``kick_target``, ``rho_max``, ``rho_final`` (ρ(A22) at its η), ``finished``,
+``iterations`` (``kick.KickIteration``: ``kick``, ``kick_trial``, ``kick_predicted``,
+``rho``, ``rho_trial``, ``accepted``, ``step_norm``, ``radius``, ``solver_status``,
+``seconds``, ``note``, ``trials`` as [radius, predicted κ, true κ, true ρ, model ρ]) and
+``state`` (its ``rho`` is κ); when present, its η is the design's. After the parts,
 ``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
-holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each
-finished part the true Jacobian at its final parameters (``A11``, ``A22``) and, if
-stable, its Lyapunov matrix ``W_controller`` / ``W_observer`` (paper eq. 27, see
-``bmi.certificate``). Both files are replaced atomically; nothing is unpickled.
+holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each finished part the true Jacobian at
+its final parameters (``A11``, ``A22``) and, if stable, its Lyapunov matrix
+``W_controller`` / ``W_observer`` (paper eq. 27, see ``bmi.certificate``). Both files are
+replaced atomically; nothing is unpickled.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -54,8 +58,9 @@ from ..storage import (
     write_results,
 )
 from .analysis import augmented_jacobian
-from .bmi import DesignState, certificate, spectral_radius
-from .sensitivity import OrbitLinearization
+from .bmi import Iteration, certificate
+from .kick import KickIteration
+from .sensitivity import OrbitLinearization, spectral_radius
 from .stabilize import (
     OBSERVER_TARGET,
     design_controller,
@@ -63,6 +68,9 @@ from .stabilize import (
     design_observer_transient,
     observer_gain,
 )
+from .trust_region import DesignState, Record
+
+R = TypeVar("R", bound=Record)
 
 FORMAT = "hybridstab-design/1"
 PARTS = ("controller", "observer")
@@ -126,20 +134,44 @@ class DesignFileError(FileFormatError):
     field)."""
 
 
+_TRIAL = {"type": "array", "items": ANY_NUMBER, "minItems": 3, "maxItems": 5}
+#: The fields of both iteration records (``bmi.Iteration``, ``kick.KickIteration``).
+_RECORD: dict[str, dict] = {
+    "index": INTEGER,
+    "accepted": BOOLEAN,
+    "seconds": {"type": "object", "additionalProperties": NUMBER},
+    "rho": ANY_NUMBER,
+    "rho_trial": ANY_NUMBER,
+    "step_norm": ANY_NUMBER,
+    "radius": NUMBER,
+    "solver_status": STRING,
+}
+_OPTIONAL: dict[str, dict] = {"note": STRING, "trials": {"type": "array", "items": _TRIAL}}
 _ITERATION = obj(
-    {
-        "accepted": BOOLEAN,
-        "seconds": {"type": "object", "additionalProperties": NUMBER},
-        "rho": ANY_NUMBER,
-        "rho_trial": ANY_NUMBER,
+    _RECORD | {
+        "rho_predicted": ANY_NUMBER,
+        "gamma": nullable(ANY_NUMBER),
+        "weight": nullable(ANY_NUMBER),
+        "dominant": {"type": "array", "items": {"type": "array", "items": ANY_NUMBER,
+                                                "minItems": 2, "maxItems": 2}},
+        "certificate_min_eig": nullable(ANY_NUMBER),
     },
-    {"index": INTEGER, "transient_growth": nullable(ANY_NUMBER), "note": STRING},
-)
-_STATE = obj(
-    {"p": numbers(), "rho": NUMBER, "radius": POSITIVE,
-     "iterations": {"type": "array", "items": _ITERATION}},
-    {"finished": STRING, "rho_initial": NUMBER},
+    _OPTIONAL | {"transient_growth": nullable(ANY_NUMBER)},
 )  # fmt: skip
+_KICK_ITERATION = obj(
+    _RECORD | dict.fromkeys(("kick", "kick_predicted", "kick_trial"), ANY_NUMBER), _OPTIONAL
+)
+
+
+def _state(iteration: dict) -> dict:
+    """A part's ``state`` (``trust_region.DesignState``) with iterations of ``iteration``."""
+    return obj(
+        {"p": numbers(), "rho": NUMBER, "radius": POSITIVE,
+         "iterations": {"type": "array", "items": iteration}},
+        {"finished": STRING, "rho_initial": NUMBER},
+    )  # fmt: skip
+
+
 _PART = obj(
     {
         "method": {"enum": list(METHODS)},
@@ -147,7 +179,7 @@ _PART = obj(
         "rho_final": NUMBER,
         "finished": STRING,
         "iterations": {"type": "array", "items": _ITERATION},
-        "state": _STATE,
+        "state": _state(_ITERATION),
     },
     {"certificate_min_eig_final": nullable(NUMBER)},
 )
@@ -160,8 +192,8 @@ _TRANSIENT = obj(
         "rho_max": POSITIVE,
         "rho_final": nullable(NUMBER),
         "finished": STRING,
-        "iterations": {"type": "array", "items": _ITERATION},
-        "state": _STATE,
+        "iterations": {"type": "array", "items": _KICK_ITERATION},
+        "state": _state(_KICK_ITERATION),
     },
     {"certificate_min_eig_final": nullable(NUMBER)},
 ) | {  # a finished refinement has its final ρ(A22)
@@ -177,8 +209,9 @@ SCHEMA = obj(
         "controller": _PART,
         "observer": _PART,
         "transient": _TRANSIENT,
-        "separation": obj(dict.fromkeys(("A21_relative_norm", "eig_union_error", "rho_A"),
-                                        NUMBER)),  # fmt: skip
+        "separation": obj(
+            dict.fromkeys(("A21_relative_norm", "eig_union_error", "rho_A"), NUMBER)
+        ),  # fmt: skip
     },
 )
 
@@ -326,14 +359,15 @@ class DesignRun:
         part: str,
         max_iter: int | None = None,
         max_growth: float | None = None,
-        progress=lambda it: None,
+        progress: Callable[[Iteration], None] = lambda it: None,
         method: str | None = None,
     ) -> dict:
         """Run (or continue) one part with ``method`` (None: the saved part's when resuming,
-        else ``DesignPlan``'s); returns its record. Resuming keeps a finished part whatever
-        the method asked; an unfinished one continues only with its own method. Without
-        resume the part is designed afresh, and a finished one it replaces is named through
-        ``notify``, as is the transient refinement that depended on it."""
+        else ``DesignPlan``'s) for up to ``max_iter`` iterations (None: ``DesignPlan``'s);
+        returns its record. Resuming keeps a finished part whatever the method asked; an
+        unfinished one continues only with its own method. Without resume the part is
+        designed afresh, and a finished one it replaces is named through ``notify``, as is
+        the transient refinement that depended on it."""
         if part not in PARTS:
             raise ValueError(f"part: expected one of {PARTS}, got {part!r}")
         saved = self.record.get(part) if self.resume else None
@@ -346,68 +380,58 @@ class DesignRun:
                 "afresh without --resume)"
             )
         if saved is None:
-            old = self.record.get(part)
-            if old is not None and old["finished"]:
-                self.notify(
-                    f"replacing the finished {part} design (ρ {old['rho_final']:.6g}, "
-                    f"{old['method']})"
-                )
-            if _finished(self.record, "transient"):
-                self.notify(f"dropping the finished transient refinement (it refined this {part})")
-            if self.record.pop("transient", None) is not None:  # it refined this (ξ, η)
-                self._observer_arrays()  # η is the observer's again
+            self._replacing(part)
         method = method or (saved["method"] if saved else DesignPlan().method(part))
-        resume = None if saved is None else DesignState.from_json(saved["state"])
+        max_iter = DesignPlan().max_iter(part) if max_iter is None else max_iter
         for stale in ("A11" if part == "controller" else "A22", f"W_{part}"):
             self._arrays.pop(stale, None)  # until this part finishes again
-        options = {"method": method, "max_growth": max_growth}
-        if max_iter is not None:
-            options["max_iter"] = max_iter
 
-        def checkpoint(state: DesignState) -> None:
-            data = state.to_json()
-            self.record[part] = {
-                "method": method,
-                "rho_initial": state.rho_initial,
-                "rho_final": state.rho,
-                "finished": state.finished,
-                "iterations": data["iterations"],
-                "state": data,
-            }
-            self.save()
-
-        if part == "controller":
-            state = design_controller(
-                self.lin, selector(self.nominal.robot), resume=resume, checkpoint=checkpoint,
-                progress=progress, **options,
-            )  # fmt: skip
-        else:
-            state = design_observer(
+        def run(
+            resume: DesignState[Iteration] | None,
+            checkpoint: Callable[[DesignState[Iteration]], None],
+        ) -> DesignState[Iteration]:
+            if part == "controller":
+                return design_controller(
+                    self.lin, selector(self.nominal.robot), max_iter=max_iter, method=method,
+                    max_growth=max_growth, resume=resume, checkpoint=checkpoint,
+                    progress=progress,
+                )  # fmt: skip
+            return design_observer(
                 self.lin, default_gain(self.nominal, omega=self.record["omega"]),
-                resume=resume, checkpoint=checkpoint, progress=progress, **options,
+                max_iter=max_iter, method=method, max_growth=max_growth, resume=resume,
+                checkpoint=checkpoint, progress=progress,
             )  # fmt: skip
-        checkpoint(state)
-        A = self._final_jacobian(part)
-        W, margin = certificate(A)
-        self._arrays["A11" if part == "controller" else "A22"] = A
-        self._arrays.pop(f"W_{part}", None)
-        if W is not None:
-            self._arrays[f"W_{part}"] = W
-        self.record[part]["certificate_min_eig_final"] = margin
-        self.save()
-        return self.record[part]
+
+        def header(state: DesignState[Iteration]) -> dict:
+            return {"method": method, "rho_initial": state.value_initial,
+                    "rho_final": state.value}  # fmt: skip
+
+        return self._run_part(part, saved, Iteration.from_json, header, run)
+
+    def _replacing(self, part: str) -> None:
+        """Name the finished ``part`` that a fresh design replaces, and drop the transient
+        refinement of the (ξ, η) it changes."""
+        old = self.record.get(part)
+        if old is not None and old["finished"]:
+            self.notify(
+                f"replacing the finished {part} design (ρ {old['rho_final']:.6g}, {old['method']})"
+            )
+        if _finished(self.record, "transient"):
+            self.notify(f"dropping the finished transient refinement (it refined this {part})")
+        if self.record.pop("transient", None) is not None:  # it refined this (ξ, η)
+            self._observer_arrays()  # η is the observer's again
 
     def design_transient(
         self,
         target: float = 0.2,
         max_iter: int = 16,
         rho_max: float | None = None,
-        progress=lambda it: None,
+        progress: Callable[[KickIteration], None] = lambda it: None,
     ) -> dict:
         """Run (or continue) the observer's transient refinement from the designed (ξ, η);
         ``rho_max`` defaults to the observer design's target ρ(A22) ≤ 0.0053. Returns its
         record."""
-        rho_max = OBSERVER_TARGET if rho_max is None else rho_max
+        bound = OBSERVER_TARGET if rho_max is None else rho_max
         saved = self.record.get("transient") if self.resume else None
         if saved is not None and saved["finished"]:
             return saved
@@ -418,52 +442,82 @@ class DesignRun:
                     f"replacing the finished transient refinement (κ {old['kick_final']:.4g})"
                 )
             self.record.pop("transient", None)
-        resume = None if saved is None else DesignState.from_json(saved["state"])
         H, gain0 = self.H(), self.gain()
 
-        def checkpoint(state: DesignState) -> None:
-            data = state.to_json()
-            self.record["transient"] = {
+        def run(
+            resume: DesignState[KickIteration] | None,
+            checkpoint: Callable[[DesignState[KickIteration]], None],
+        ) -> DesignState[KickIteration]:
+            return design_observer_transient(
+                self.lin, H, gain0, rho_max=bound, target=target, max_iter=max_iter,
+                resume=resume, checkpoint=checkpoint, progress=progress,
+            )  # fmt: skip
+
+        def header(state: DesignState[KickIteration]) -> dict:
+            return {
                 "method": "kick",
-                "kick_initial": state.rho_initial,
-                "kick_final": state.rho,
+                "kick_initial": state.value_initial,
+                "kick_final": state.value,
                 "kick_target": target,
-                "rho_max": rho_max,
-                "rho_final": data["iterations"][-1]["rho"] if data["iterations"] else None,
-                "finished": state.finished,
-                "iterations": data["iterations"],
-                "state": data,
+                "rho_max": bound,
+                "rho_final": state.iterations[-1].rho if state.iterations else None,
             }
+
+        return self._run_part("transient", saved, KickIteration.from_json, header, run)
+
+    def _run_part(
+        self,
+        part: str,
+        saved: dict | None,
+        record: Callable[[dict], R],
+        header: Callable[[DesignState[R]], dict],
+        run: Callable[[DesignState[R] | None, Callable[[DesignState[R]], None]], DesignState[R]],
+    ) -> dict:
+        """``run(resume, checkpoint)`` from the ``saved`` part's state (its iterations
+        rebuilt by ``record``; None: afresh), design.json's ``part`` checkpointed after every
+        iteration as ``header(state)`` followed by ``finished``, ``iterations`` and
+        ``state``; then its final Jacobian and certificate (:meth:`_finish`)."""
+        resume = None if saved is None else DesignState.from_json(saved["state"], record)
+
+        def checkpoint(state: DesignState[R]) -> None:
+            data = state.to_json()
+            self.record[part] = header(state) | {
+                "finished": state.finished, "iterations": data["iterations"], "state": data,
+            }  # fmt: skip
             self.save()
 
-        state = design_observer_transient(
-            self.lin, H, gain0, rho_max=rho_max, target=target, max_iter=max_iter,
-            resume=resume, checkpoint=checkpoint, progress=progress,
-        )  # fmt: skip
-        checkpoint(state)
-        A = self.lin.observer(self.gain(), sensitivities=False).A22
-        record = self.record["transient"]
-        record["rho_final"] = spectral_radius(A)
-        W, margin = certificate(A)
-        self._arrays["A22"] = A
-        self._arrays.pop("W_observer", None)
-        if W is not None:
-            self._arrays["W_observer"] = W
-        record["certificate_min_eig_final"] = margin
+        checkpoint(run(resume, checkpoint))
+        return self._finish(part)
+
+    def _finish(self, part: str) -> dict:
+        """A finished part's record completed with the certificate of its final Jacobian
+        (and, for the transient refinement, its final ρ(A22)), both saved."""
+        A = self._final_jacobian(part)
+        record = self.record[part]
+        if part == "transient":
+            record["rho_final"] = spectral_radius(A)
+        record["certificate_min_eig_final"] = self._keep_jacobian(part, A)
         self.save()
         return record
+
+    def _keep_jacobian(self, part: str, A: np.ndarray) -> float | None:
+        """Keep ``part``'s final Jacobian A (A11, or A22 for the observer and its
+        refinement) and, if stable, its Lyapunov matrix for design.npz; returns the
+        certificate's smallest eigenvalue (None if unstable)."""
+        name, lyapunov = ("A11", "W_controller") if part == "controller" else ("A22", "W_observer")
+        W, margin = certificate(A)
+        self._arrays[name] = A
+        self._arrays.pop(lyapunov, None)
+        if W is not None:
+            self._arrays[lyapunov] = W
+        return margin
 
     def _observer_arrays(self) -> None:
         """A22 and its certificate at the current η (the observer's, or η0's: none)."""
         self._arrays.pop("A22", None)
         self._arrays.pop("W_observer", None)
-        if not _finished(self.record, "observer"):
-            return
-        A = self.lin.observer(self.gain(), sensitivities=False).A22
-        W, _ = certificate(A)
-        self._arrays["A22"] = A
-        if W is not None:
-            self._arrays["W_observer"] = W
+        if _finished(self.record, "observer"):
+            self._keep_jacobian("observer", self._final_jacobian("observer"))
 
     def _final_jacobian(self, part: str) -> np.ndarray:
         if part == "controller":

@@ -25,8 +25,10 @@ import numpy as np
 
 from ..control.constraints import ControlError, NominalOrbit, unvec, vec
 from ..control.observer import ObserverGain
-from .bmi import DesignState, bmi_design, kick_design, spectral_radius
-from .sensitivity import OrbitLinearization, computed
+from .bmi import Iteration, bmi_design
+from .kick import KickIteration, kick_design
+from .sensitivity import OrbitLinearization, computed, spectral_radius
+from .trust_region import DesignState
 
 #: The observer designs' bound on ρ(A22): the paper's designed value (§VI-C).
 OBSERVER_TARGET = 0.0053
@@ -42,7 +44,7 @@ def design_controller(
     weight0: float = 500.0,
     radius: float = 0.6,
     **options,
-) -> DesignState:
+) -> DesignState[Iteration]:
     """Stabilize A11 from H0; the state's ``p`` is ξ = vec H.
 
     The first trust region ``radius`` (in ξ, whose entries are O(1)) matters: on the
@@ -101,7 +103,7 @@ def design_observer(
     target: float = OBSERVER_TARGET,
     max_iter: int = 25,
     **options,
-) -> DesignState:
+) -> DesignState[Iteration]:
     """Stabilize A22 from gain0; the state's ``p`` is (vec L0, log ε)."""
     n = lin.n
 
@@ -140,9 +142,9 @@ def design_observer_transient(
     target: float = 0.2,
     max_iter: int = 16,
     **options,
-) -> DesignState:
+) -> DesignState[KickIteration]:
     """Shrink κ(η) = ‖K E‖_F from a stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the
-    module docstring); the state's ``p`` is (vec L0, log ε) and its ``rho`` is κ.
+    module docstring); the state's ``p`` is (vec L0, log ε) and its ``value`` is κ.
 
     ``target`` 0.2: below the ω = 48 gain's 0.36, whose 90% walk converges; measured walks
     converged after refinements to 0.1985 and 0.1778."""

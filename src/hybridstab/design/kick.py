@@ -1,0 +1,251 @@
+"""The observer's transient refinement (beyond the paper) on the trust-region loop.
+
+From a stable η, shrink the first step's kick κ(η) = ‖k(η)‖ (k = vec(K E), see
+``stabilize.design_observer_transient``) while ρ(A22(η)) ≤ ``rho_max``: the objective
+:class:`Kick`, the subproblem :class:`KickStep` (:func:`kick_step`: the smallest κ of the
+Taylor model with the model of A22 held inside the stability NMI (27) at a fixed decay
+rate b), both on the loop of :mod:`~hybridstab.design.trust_region`. The bound b comes
+from the trials so far (:func:`model_bound`), because the eigenvalues of a near-nilpotent
+A22 move faster than its Taylor model says.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+from .bmi import lyapunov_factor, reduced_basis, solve
+from .sensitivity import spectral_radius
+from .trust_region import (
+    Attempt,
+    DesignState,
+    Fit,
+    Proposal,
+    Record,
+    TaylorModel,
+    Trial,
+    trust_region_design,
+)
+
+#: The smallest fraction of ``rho_max`` the Taylor model of A is held below in
+#: :func:`kick_design` (before any trial has measured the model's error, and at most).
+KICK_MARGIN = 0.5
+
+
+@dataclass
+class KickIteration(Record):
+    """One iteration of :func:`kick_design` (a record of design.json's transient
+    ``iterations``): the true κ after it, and ρ(A22) after it; of its last step the
+    predicted and true κ, the true ρ(A22), whether it was accepted, ‖Δc‖, the trust
+    radius and the solver's status; seconds by part, and why the last step was rejected.
+    Its trials carry the true and the modelled ρ(A22)."""
+
+    index: int
+    kick: float
+    kick_predicted: float
+    kick_trial: float
+    rho: float
+    rho_trial: float
+    accepted: bool
+    step_norm: float
+    radius: float
+    solver_status: str
+    seconds: dict[str, float] = field(default_factory=dict)
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class KickModel(TaylorModel):
+    """The Taylor model of A and of the kick: k(p + S B Δc) ≈ k + dkᵀ Δc."""
+
+    k: np.ndarray
+    dk: np.ndarray  # (r, K)
+
+    def k_model(self, dc: np.ndarray) -> np.ndarray:
+        return self.k + self.dk.T @ dc
+
+
+def kick_step(
+    A: np.ndarray,
+    dA: np.ndarray,
+    k: np.ndarray,
+    dk: np.ndarray,
+    radius: float,
+    bound: float,
+    solver: str = "CLARABEL",
+) -> tuple[np.ndarray, str, float]:
+    """min ‖k + Σ Δc_j dk_j‖ over ‖Δc‖ ≤ ``radius`` while the Taylor model of A keeps
+    ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β = max(b,
+    1.02 ρ(A)) (paper eq. 27 with the decay rate fixed): Δc, status, seconds.
+
+    b = ``bound``; where ρ(A) is above it the step must also pull the model back below b,
+    and only where that is infeasible within the radius is b = 1.02 ρ(A) (the least
+    bound the unchanged A meets)."""
+    floor = 1.02 * spectral_radius(A)
+    R = lyapunov_factor(A, max(bound, floor))
+    n, r = len(A), len(dA)
+    Rinv = np.linalg.inv(R)
+    M0 = Rinv @ A @ R
+    Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, n * n)
+    seconds = 0.0
+    for b in [bound] + ([floor] if floor > bound else []):
+        dc = cp.Variable(r)
+        M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
+        lmi = cp.bmat([[b * np.eye(n), M], [M.T, b * np.eye(n)]])
+        problem = cp.Problem(
+            cp.Minimize(cp.norm(k + dk.T @ dc)),
+            [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
+        )
+        status, sec = solve(problem, solver)
+        seconds += sec
+        if dc.value is not None and status in ("optimal", "optimal_inaccurate"):
+            return np.asarray(dc.value).ravel(), status, seconds
+    return np.zeros(r), status, seconds
+
+
+def model_bound(rho_max: float, trials: list[Trial]) -> float:
+    """The bound on the Taylor model's ρ in :func:`kick_step`: ``rho_max`` divided by the
+    largest ratio of true to modelled ρ the trials so far have met (at least 1.02, at
+    most 1/``KICK_MARGIN``, which is also the ratio assumed before the first trial).
+
+    Why: the eigenvalues of a near-nilpotent A22 move much faster than its Taylor model
+    says. A bound that follows 1.02 ρ(A) instead lets accepted steps ratchet ρ up to
+    ``rho_max``, where every longer step fails and κ stalls. Where the model is exact (an
+    affine family) the ratio is 1 and the bound is nearly rho_max."""
+    ratios = [
+        t.rho / t.rho_model
+        for t in trials
+        if t.rho is not None and t.rho_model is not None and np.isfinite(t.rho)
+        and t.rho_model > 0
+    ]  # fmt: skip
+    safety = max(ratios) if ratios else 1 / KICK_MARGIN
+    return rho_max / min(max(safety, 1.02), 1 / KICK_MARGIN)
+
+
+@dataclass(frozen=True)
+class KickStep:
+    """The kick subproblem: :func:`kick_step` with b = :func:`model_bound` of every trial
+    so far; it predicts κ and the model's ρ after the step."""
+
+    rho_max: float
+
+    def __call__(self, model: KickModel, radius: float, seen: list[Trial]) -> Proposal:
+        bound = model_bound(self.rho_max, seen)
+        dc, status, seconds = kick_step(model.A, model.dA, model.k, model.dk, radius, bound)
+        predicted = float(np.linalg.norm(model.k_model(dc)))
+        rho_model = spectral_radius(model.A_model(dc))
+        return Proposal(dc, predicted, status, seconds, rho_model=rho_model)
+
+
+@dataclass(frozen=True)
+class Kick:
+    """The objective κ(p) = ‖k(p)‖ with ρ(A(p)) ≤ ``rho_max``: ``evaluate(p)`` → (A(p),
+    k(p)), where k may be None when ρ(A(p)) > ``rho_max`` already rejects p (it is the
+    costlier part); ``sensitivity(p)`` → (A, ∂A/∂p (P, n, n), k, ∂k/∂p (P, K));
+    ``scale(p)`` → the scales S (P,)."""
+
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]
+    sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+    scale: Callable[[np.ndarray], np.ndarray]
+    rho_max: float
+    name = "κ"
+    seconds_key = "true"
+
+    def model(self, p: np.ndarray) -> KickModel:
+        """B spans the scaled directions that move A or k."""
+        A, dA, k, dk = self.sensitivity(p)
+        S = self.scale(p)
+        stacked = np.concatenate((dA.reshape(len(dA), -1), dk), axis=1)
+        B = reduced_basis(stacked[:, :, None], S)
+        BS = B * S[:, None]
+        dA_red = np.einsum("pr,pab->rab", BS, dA)
+        kick, rho = float(np.linalg.norm(k)), spectral_radius(A)
+        return KickModel(p, kick, rho, A, dA_red, S, B, k, BS.T @ dk)
+
+    def attempt(self, model: KickModel, proposal: Proposal, radius: float) -> Attempt:
+        """Accepted when the true κ falls and the true ρ(A) stays ≤ ``rho_max``."""
+        start = time.perf_counter()
+        p = model.point(proposal.dc)
+        kick = rho = np.inf
+        A = None
+        if proposal.size > 0:
+            A, k = self.evaluate(p)
+            rho = spectral_radius(A)
+            kick = np.inf if k is None else float(np.linalg.norm(k))
+        seconds = time.perf_counter() - start
+        accepted = kick < model.value and rho <= self.rho_max
+        note = "" if accepted or proposal.size == 0 else (
+            f"ρ(A22) {rho:.3g} > {self.rho_max:g}" if rho > self.rho_max
+            else f"κ did not fall ({kick:.4g})"
+        )  # fmt: skip
+        trial = Trial(radius, proposal.predicted, kick, rho, proposal.rho_model)
+        return Attempt(proposal, p, trial, bool(accepted), note, seconds, rho, A)
+
+    def fit(self, model: KickModel, trial: Trial) -> Fit:
+        """By the ratio of the true to the predicted fall of κ: "good" from 3/4, "poor"
+        under 1/4 (a fall where none was predicted counts as good)."""
+        ratio = (model.value - trial.true) / max(model.value - trial.predicted, 1e-300)
+        return "good" if ratio >= 0.75 else ("poor" if ratio < 0.25 else "fair")
+
+    def record(
+        self, index: int, model: KickModel, attempts: list[Attempt], value: float,
+        seconds: dict,
+    ) -> KickIteration:  # fmt: skip
+        last = attempts[-1]
+        return KickIteration(
+            index=index,
+            kick=value,
+            kick_predicted=last.proposal.predicted,
+            kick_trial=last.trial.true,
+            rho=last.rho if last.accepted else model.rho,
+            rho_trial=last.rho,
+            accepted=last.accepted,
+            step_norm=last.proposal.size,
+            radius=last.trial.radius,
+            solver_status=last.proposal.status,
+            seconds=seconds,
+            note=last.note,
+            trials=[a.trial for a in attempts],
+        )
+
+
+def kick_design(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]],
+    sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    p0: np.ndarray,
+    scale: Callable[[np.ndarray], np.ndarray],
+    *,
+    rho_max: float,
+    target: float,
+    max_iter: int = 16,
+    radius: float = 0.3,
+    resume: DesignState[KickIteration] | None = None,
+    checkpoint: Callable[[DesignState[KickIteration]], None] = lambda state: None,
+    progress: Callable[[KickIteration], None] = lambda it: None,
+    min_radius: float = 1e-3,
+) -> DesignState[KickIteration]:
+    """Shrink a stable observer's first-step kick κ = ‖k(p)‖ from p0 (or from ``resume``)
+    while ρ(A(p)) ≤ ``rho_max``, until κ ≤ ``target``, ``max_iter`` iterations or a trust
+    region below ``min_radius`` (first trust radius ``radius``); the arguments as for
+    :class:`Kick` and :func:`~hybridstab.design.trust_region.trust_region_design`. The
+    state's ``value`` is κ. Raises ValueError when ρ(A(p0)) > ``rho_max``."""
+    if resume is None:
+        p0 = np.asarray(p0, dtype=float)
+        A, k = evaluate(p0)
+        if spectral_radius(A) > rho_max:
+            raise ValueError(
+                f"kick design: ρ(A) = {spectral_radius(A):.4g} at the start is above "
+                f"rho_max = {rho_max:g}; stabilize first"
+            )
+        if k is None:
+            raise ValueError("kick design: evaluate(p0) gave no kick where ρ(A) ≤ rho_max")
+        resume = DesignState(p0, float(np.linalg.norm(k)), radius)
+    return trust_region_design(
+        Kick(evaluate, sensitivity, scale, rho_max), KickStep(rho_max), resume,
+        target=target, max_iter=max_iter, min_radius=min_radius, checkpoint=checkpoint,
+        progress=progress,
+    )  # fmt: skip
