@@ -79,8 +79,8 @@ def augmented_jacobian(
     """A(ξ, η) on the nonlinear augmented loop (see the module docstring).
 
     Finite differences step ``h[0]`` in x and ``h[1]`` in e: the error dynamics are the
-    more nonlinear (on RABBIT with the default observer, the central-difference error of the
-    e-columns fell like h², 5.7e-3 → 5.8e-5 → 5.8e-7 relative for h = 1e-5, 1e-6, 1e-7)."""
+    more nonlinear (the high-gain observer's), so their central differences, whose error
+    falls like h², need the smaller step."""
     loop = augmented_loop(nominal, H, gain)
     n = loop.nx
     x_star = nominal.x_star

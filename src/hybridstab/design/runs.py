@@ -84,8 +84,8 @@ class DesignPlan:
     ``omega`` 20 gives the paper's kind of start, an unstable η0 that the observer design
     must stabilize; the transient refinement then shrinks the designed observer's
     first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
-    for the controller and BMI steps for the observer are the combination the main job's
-    acceptance figures are measured with (``docs``/the README)."""
+    for the controller and BMI steps for the observer are the main job's combination, the
+    one the acceptance figures of ``docs`` and the README are for."""
 
     controller_method: str = "spectral"
     observer_method: str = "bmi"

@@ -137,8 +137,8 @@ class OrbitLinearization:
         self.x0 = base.Delta(x_star)
         self.edges = self._piece_edges()
         # Per piece, q_d's polynomials between its ends, extrapolated: a stage a rounding
-        # error past a kink would otherwise see J jump (on the humanoid half the steps of a
-        # controller pass were rejected steps shrinking onto the kinks).
+        # error past a kink would otherwise see J jump, and the integrator would reject and
+        # shrink its steps onto the kinks.
         theta = self.nominal.dense.sol(self.edges)[: self.nq].T @ nominal.c
         self.stretches = list(itertools.pairwise(theta))
         # The last forward passes: a design's true-ρ check at a trial point is the forward
@@ -156,7 +156,7 @@ class OrbitLinearization:
 
     def _loops(self, H: np.ndarray | None) -> list:
         """The closed loop at H (H0 if None), one copy per piece with its stretch of q_d
-        (numeric copies of the H0 loop: building a loop symbolically costs ~0.3 s)."""
+        (numeric copies of the H0 loop: building a loop symbolically costs far more)."""
         loop = self._base
         if H is not None:
             H = np.array(H, dtype=float)  # a copy: kept passes must not change with the caller's
@@ -411,9 +411,9 @@ class OrbitLinearization:
         p ± h e_r, h = ``step`` · max(1, |p_r|); ``kind`` is "controller" (params = ξ) or
         "observer" (params = η). With ``richardson`` the differences at h and 2h are
         combined, (4 D(h) − D(2h))/3, cancelling the h² error (four passes per parameter).
-        On the humanoid with tol = 1e-12 they agree with the exact sensitivities to ≤ 9.1e-7
-        (controller) and ≤ 2e-7 (observer) relative at the default step; at step 1e-3 the
-        controller's were noisier (3.5e-6).
+        The default step balances that truncation error against the integration error
+        (``tol``) that a smaller step amplifies; tests compare these with the exact
+        sensitivities.
         """
         if kind not in ("controller", "observer"):
             raise ValueError(f"kind: expected 'controller' or 'observer', got {kind!r}")

@@ -4,7 +4,7 @@
   selector; the true A11(ξ) and its exact sensitivities come from
   :class:`~hybridstab.design.sensitivity.OrbitLinearization`; a step is admissible only if
   the decoupling matrix stays invertible with condition number ≤ ``decoupling_limit``
-  along the orbit (a prototype's torques exploded as it grew from ~170 to ~6e3).
+  along the orbit (the torques u = Γ(x) grow with that condition number).
 * Observer: p = (vec L0, log ε) (271), from η0 = ``control.default_gain``; ε moves through
   log ε (∂/∂log ε = ε ∂/∂ε), and the L0 entries are scaled by their RMS, so that a trust
   region on ‖Δc‖ is a relative change of the gain.
@@ -13,10 +13,9 @@
   columns of E are the velocity errors in proportion to the orbit's post-impact velocities
   (E = [0; diag q̇*(0⁺)]), so the paper's 90% error e0 = 0.9 E 1 is among the directions
   weighed. Why: ρ(A22) says how fast e dies step to step, not how hard it pushes the plant
-  while dying. Measured on the humanoid (designed ξ, ρ(A11) 0.594): the BMI observer from
-  ω = 20 (ρ(A22) 0.00154) has κ 2.44, and its 90% walk slips at step 3; the default gain at
-  ω = 48 (ρ(A22) 1.3e-6) has κ 0.36 and its walk converges. ‖K e‖ predicts the nonlinear
-  first-step section error for small e to 1% (0.0025466 vs 0.0025258 at a 0.1% error).
+  while dying, and a large first push can make a walk slip before the error has died;
+  ‖K e‖ is the first-order first-step section error of the nonlinear loop
+  (``OrbitLinearization.kick``).
 """
 
 from __future__ import annotations
@@ -47,11 +46,9 @@ def design_controller(
 ) -> DesignState[Iteration]:
     """Stabilize A11 from H0; the state's ``p`` is ξ = vec H.
 
-    The first trust region ``radius`` (in ξ, whose entries are O(1)) matters: on the
-    humanoid's reference gait the spectral steps reached ρ(A11) 0.594 in 5 iterations
-    from 0.6, but needed 9 iterations to 0.760 from 0.3, and from 1.0 were still at 1.008
-    after 5 (their long first steps left the region where the Taylor model holds); since
-    the passes integrate stretch by stretch of q_d they reach 0.368 in 6 from 0.6."""
+    The first trust region ``radius`` is in ξ, whose entries are O(1): large enough to
+    reach the target in few iterations, small enough that the first steps stay where the
+    Taylor model of A11 holds."""
     nominal: NominalOrbit = lin.nominal
     m = nominal.m
 
@@ -144,16 +141,13 @@ def design_observer_transient(
     **options,
 ) -> DesignState[KickIteration]:
     """Shrink κ(η) = ‖K E‖_F from a stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the
-    module docstring); the state's ``p`` is (vec L0, log ε) and its ``value`` is κ.
-
-    ``target`` 0.2: below the ω = 48 gain's 0.36, whose 90% walk converges; measured walks
-    converged after refinements to 0.1985 and 0.1778."""
+    module docstring); the state's ``p`` is (vec L0, log ε) and its ``value`` is κ."""
     n = lin.n
     E = kick_directions(lin)
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        # The observer's own pass (0.5 s on the humanoid) screens ρ(A22) before the kick's
-        # (1.0 s): most rejected trials fail on ρ.
+        # The observer's own pass (one block of Φ where the kick's has two) screens ρ(A22)
+        # first: most rejected trials fail on ρ.
         gain = observer_gain(p, n)
         A22 = lin.observer(gain, sensitivities=False).A22
         if spectral_radius(A22) > rho_max:
