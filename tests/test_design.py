@@ -81,9 +81,7 @@ def test_a_kept_forward_pass_gives_the_same_sensitivities(rabbit):
     assert not np.allclose(other.A22, fresh.A22)  # another gain is a new pass
 
 
-def test_kick_is_A12_predicts_the_first_step_and_has_exact_sensitivities(
-    rabbit, rabbit_augmented
-):
+def test_kick_is_A12_predicts_the_first_step_and_has_exact_sensitivities(rabbit, rabbit_augmented):
     """K = Π Φ12(T*, 0) against three independent references: the 2n-state variational
     equation's A12 block (A12 = liftᵀ K D), the nonlinear first step of a walk from a
     0.1% velocity error, and central differences of K in η (measured on the humanoid:
