@@ -149,12 +149,22 @@ class NominalOrbit:
         return self.robot.m
 
     def closed_loop(self, H: np.ndarray) -> HybridSystem:
-        """Σ_ξ^cl of paper eq. (4) with z = H (q − q_d(θ)); the plant keeps its sensors."""
+        """Σ_ξ^cl of paper eq. (4) with z = H (q − q_d(θ)); the plant keeps its sensors.
+        The loop of the H last asked for is kept (building one forms its symbolic flow, and
+        a study walks one H thousands of times)."""
         H = np.array(H, dtype=float)  # a copy: the loop must not change with the caller's H
         if H.shape != (self.m, self.robot.nq):
             raise ControlError(
                 f"H: expected shape ({self.m}, {self.robot.nq}) (m × nq), got {H.shape}"
             )
+        kept = self.__dict__.get("_last_loop")
+        if kept is not None and kept[0] == H.tobytes():
+            return kept[1]
+        loop = self._closed_loop(H)
+        object.__setattr__(self, "_last_loop", (H.tobytes(), loop))
+        return loop
+
+    def _closed_loop(self, H: np.ndarray) -> HybridSystem:
         plant = self.robot.hybrid_system(self.sensors)
         constraints = PhaseConstraints(self.c, H, self.reference, self.k0, self.k1)
         loop = plant.phase_constrained(constraints, name=f"{self.robot.desc.name}-vc")

@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
 
@@ -47,6 +48,13 @@ from ..hybrid.simulate import ATOL, RTOL
 from ..models.robot import Robot
 from .constraints import ControlError, NominalOrbit
 from .observer import AugmentedLoop, ObserverGain
+
+#: One stance phase from y (plant and estimate) at a step index: its times, states (k × 2n),
+#: inputs (k × m), stance-foot reactions (k × 3), pre-impact state and its reset.
+Stance: TypeAlias = Callable[
+    [np.ndarray, int],
+    tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+]
 
 #: ``Walk.cause`` of a fall: the fall condition (torso too low), no impact within the
 #: model's time limit, the integrator failing, the stance foot lifting (normal force ≤ 0),
@@ -68,6 +76,8 @@ class Walk:
     min_normal_force: list = field(default_factory=list)
     max_friction_ratio: list = field(default_factory=list)
     peak_torque: list = field(default_factory=list)
+    rms_torque: list = field(default_factory=list)
+    rms_estimation_error: list = field(default_factory=list)
     section_x: list = field(default_factory=list)
     section_x_hat: list = field(default_factory=list)
     t: np.ndarray | None = None
@@ -91,6 +101,8 @@ class Walk:
             "min_normal_force_per_weight": self.min_normal_force,
             "max_friction_ratio": self.max_friction_ratio,
             "peak_torque": self.peak_torque,
+            "rms_torque": self.rms_torque,
+            "rms_estimation_error": self.rms_estimation_error,
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -147,6 +159,8 @@ def walk(
     progress: Callable[[Walk], None] = lambda walk: None,
     *,
     tol: float | None = None,
+    dt: float | None = None,
+    noise: Noise | None = None,
     plant: Robot | None = None,
     x_hat0: np.ndarray | None = None,
     ground: np.ndarray | None = None,
@@ -155,12 +169,14 @@ def walk(
     ``keep`` steps (t, x, x̂, u) are kept for figures; ``progress`` sees the walk after
     every step.
 
-    ``tol``: the solver's rtol = atol (default 1e-12). ``plant``: the robot the plant is
-    (default the nominal robot; another one for model mismatch, same coordinates, inputs
-    and sensors); the contact forces are then the plant's. ``x_hat0``: the initial estimate
-    itself, in place of the one ``velocity_error`` gives. ``ground``: per step, the height
-    (m) of the foothold it lands on above its stance foot (uneven terrain; at least
-    ``steps`` entries)."""
+    ``tol``: the solver's rtol = atol (default 1e-12). ``dt``: walk by compiled RK4 steps
+    of ``dt`` seconds instead (:mod:`.fixed_step`: for studies; ``tol`` then has no use).
+    ``noise``: the observer sees sampled, noisy measurements (:class:`Noise`; needs ``dt``).
+    ``plant``: the robot the plant is (default the nominal robot; another one for model
+    mismatch, same coordinates, inputs and sensors); the contact forces are then the
+    plant's. ``x_hat0``: the initial estimate itself, in place of the one
+    ``velocity_error`` gives. ``ground``: per step, the height (m) of the foothold it
+    lands on above its stance foot (uneven terrain; at least ``steps`` entries)."""
     if steps < 1:
         raise ValueError(f"steps: expected a positive number, got {steps}")
     if ground is not None and (len(ground) < steps or not np.all(np.isfinite(ground))):
@@ -169,6 +185,8 @@ def walk(
         raise ValueError(f"velocity_error: expected a fraction ≥ 0, got {velocity_error}")
     if tol is not None and not (np.isfinite(tol) and 0 < tol < 1):
         raise ValueError(f"tol: expected a number in (0, 1), got {tol}")
+    if noise is not None and dt is None:
+        raise ValueError("noise: sampled measurements need the fixed-step walk (give dt)")
     rtol, atol = (RTOL, ATOL) if tol is None else (float(tol), float(tol))
     loop = numeric(nominal.closed_loop(H))
     robot = nominal.robot
@@ -182,8 +200,7 @@ def walk(
         plant_loop = dataclasses.replace(nominal, robot=plant).closed_loop(H)
         aug = AugmentedLoop(loop, gain, plant=numeric(plant_loop))
         body = plant
-    plant_num = aug.plant
-    n, nq = robot.n, robot.nq
+    n = robot.n
     x0 = loop.Delta(nominal.x_star) + (0 if offset is None else np.asarray(offset, float))
     if x_hat0 is None:
         x_hat = initial_estimate(x0, velocity_error)
@@ -191,12 +208,78 @@ def walk(
         x_hat = np.asarray(x_hat0, dtype=float).reshape(-1)
         if x_hat.shape != (n,):
             raise ValueError(f"x_hat0: expected {n} states, got {x_hat.size}")
-    y = np.concatenate((x0, x_hat))
+    if dt is None:
+        phase = _adaptive_phases(aug, body, rtol, atol)
+    else:
+        phase = _fixed_phases(aug, body, dt, noise)
+    return _walk(nominal, aug, body, phase, np.concatenate((x0, x_hat)), steps, mu, keep,
+                 progress, ground)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Sampled measurements: the observer sees h(x(t_k)) + σ n_k at t_k = k/``rate`` (Hz),
+    held until the next sample (zero-order hold), with n_k standard normal per channel
+    from a generator seeded by ``seed``. ``sigma`` is in the measurements' units (rad for
+    IMU angles)."""
+
+    rate: float
+    sigma: float
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"noise: rate: expected a positive number of Hz, got {self.rate}")
+        if not (np.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"noise: sigma: expected a number ≥ 0, got {self.sigma}")
+
+
+def _adaptive_phases(aug: AugmentedLoop, body: Robot, rtol: float, atol: float) -> Stance:
+    """Stance phases by :func:`~hybridstab.hybrid.simulate` (DOP853), with Γ(x̂) and the
+    stance foot's reaction at the solver's points (one call of the mapped inverse
+    dynamics)."""
+    n, nq = aug.nx, body.nq
+    loop, plant = aug.loop, aug.plant
+    inverse = body.trajectory_functions["inverse_dynamics"]
+
+    def phase(y: np.ndarray, step: int):
+        record = simulate(aug, y, 1, rtol=rtol, atol=atol)[0]
+        X = record.x
+        u = np.array([loop.feedback(yk[n:])[1] for yk in X])
+        qdd = np.array([plant.plant(yk[:n], uk)[nq:] for yk, uk in zip(X, u, strict=True)])
+        grf = np.array(inverse.map(len(X))(X[:, :nq].T, X[:, nq:n].T, qdd.T)[1]).T
+        return record.t, X, u, grf, record.x_minus, record.x_plus
+
+    return phase
+
+
+def _fixed_phases(aug: AugmentedLoop, body: Robot, dt: float, noise: Noise | None) -> Stance:
+    """Stance phases by compiled RK4 steps (:class:`~.fixed_step.FixedStepLoop`)."""
+    from .fixed_step import FixedStepLoop
+
+    stepper = FixedStepLoop(aug, body, dt)
+    if noise is None:
+        sample = None
+    else:
+        rng = np.random.default_rng(noise.seed)
+
+        def sample(y: np.ndarray) -> np.ndarray:
+            return y + noise.sigma * rng.standard_normal(y.shape)
+
+    def phase(y: np.ndarray, step: int):
+        p = stepper.phase(y, step, sample, None if noise is None else noise.rate)
+        return p.t, p.y, p.u, p.grf, p.y_minus, p.y_plus
+
+    return phase
+
+
+def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Walk:
+    """The walk's loop over stance phases (see :func:`walk`)."""
+    n, nq = body.n, body.nq
     weight = body.desc.total_mass * body.desc.gravity
-    axes = list(robot.world_axes)
+    axes = list(body.world_axes)
     iz = axes.index("z")
     tangential = [k for k in range(len(axes)) if k != iz]
-    inverse = body.trajectory_functions["inverse_dynamics"]
     result = Walk(0, False, "", float(np.linalg.norm(y[:n] - y[n:])))
     dense_t, dense_x, dense_xh, dense_u = [], [], [], []
     path_t, path_x, path_step = [], [], []
@@ -204,7 +287,7 @@ def walk(
     for k in range(steps):
         aug.ground = 0.0 if ground is None else float(ground[k])
         try:
-            record = simulate(aug, y, 1, rtol=rtol, atol=atol)[0]
+            t, X, torque, grf, x_minus, x_plus = phase(y, k)
         except SimulationError as exc:
             speed = float(np.abs(exc.x[nq:n]).max())
             result.cause = _cause(exc)
@@ -216,28 +299,23 @@ def walk(
                 ),
             )
             break
-        X = record.x
-        # The input Γ(x̂) and the plant's q̈ at the solver's points, then the stance
-        # foot's reaction at all of them in one call of the mapped inverse dynamics.
-        torque = np.array([loop.feedback(yk[n:])[1] for yk in X])
-        qdd = np.array([plant_num.plant(yk[:n], uk)[nq:] for yk, uk in zip(X, torque, strict=True)])
-        grf = np.array(inverse.map(len(X))(X[:, :nq].T, X[:, nq:n].T, qdd.T)[1])
-        normal = grf[iz] / weight
-        friction = np.linalg.norm(grf[tangential], axis=0) / np.maximum(grf[iz], 1e-12)
+        normal = grf[:, iz] / weight
+        friction = np.linalg.norm(grf[:, tangential], axis=1) / np.maximum(grf[:, iz], 1e-12)
         result.min_normal_force.append(float(min(normal)))
         result.max_friction_ratio.append(float(max(friction)))
         result.peak_torque.append(float(np.abs(torque).max()))
-        x_minus = record.x_minus
+        result.rms_torque.append(_rms(t, np.linalg.norm(torque, axis=1)))
+        result.rms_estimation_error.append(_rms(t, np.linalg.norm(X[:, :n] - X[:, n:], axis=1)))
         result.section_x.append(x_minus[:n])
         result.section_x_hat.append(x_minus[n:])
         result.section_error.append(float(np.linalg.norm(x_minus[:n] - nominal.x_star)))
         result.estimation_error.append(float(np.linalg.norm(x_minus[:n] - x_minus[n:])))
-        result.impact_times.append(float(t0 + record.t[-1]))
-        path_t.append(t0 + record.t)
+        result.impact_times.append(float(t0 + t[-1]))
+        path_t.append(t0 + t)
         path_x.append(X[:, :n])
         path_step.append(np.full(len(X), k, dtype=np.int32))
         if k < keep:
-            dense_t.append(t0 + record.t)
+            dense_t.append(t0 + t)
             dense_x.append(X[:, :n])
             dense_xh.append(X[:, n:])
             dense_u.append(np.array(torque))
@@ -254,8 +332,8 @@ def walk(
             result.cause = "friction"
             break
         progress(result)
-        t0 += record.t[-1]
-        y = record.x_plus
+        t0 += t[-1]
+        y = x_plus
     if path_t:
         result.path_t = np.concatenate(path_t)
         result.path_x = np.vstack(path_x)
@@ -266,3 +344,11 @@ def walk(
         result.x_hat = np.vstack(dense_xh)
         result.u = np.vstack(dense_u)
     return result
+
+
+def _rms(t: np.ndarray, v: np.ndarray) -> float:
+    """The root mean square of v(t) over the phase (trapezoid rule on its points)."""
+    span = float(t[-1] - t[0])
+    if span <= 0:
+        return float(np.sqrt(np.mean(v**2)))
+    return float(np.sqrt(np.trapezoid(v**2, t) / span))

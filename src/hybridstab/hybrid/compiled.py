@@ -29,7 +29,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-_CFLAGS = ("-O1", "-shared", "-fPIC")
+_CFLAGS = ("-shared", "-fPIC")
 _LOADED: dict[str, ctypes.CDLL] = {}
 
 
@@ -112,18 +112,25 @@ class VMFunction:
 
 
 def _densified(fn: ca.Function) -> ca.Function:
-    """An SX copy of ``fn`` whose outputs are dense, so C writes plain column-major arrays."""
-    sx = fn.expand() if fn.is_a("MXFunction") else fn
-    args = sx.sx_in()
-    outs = sx.call(args)
-    return ca.Function(fn.name(), args, [ca.densify(o) for o in outs])
+    """A copy of ``fn`` whose outputs are dense, so C writes plain column-major arrays: an
+    SX copy, except for an MX function with nodes SX cannot hold (e.g. a linear solver's
+    factorization, which stays one node in C instead of a symbolic elimination)."""
+    if fn.is_a("MXFunction"):
+        try:
+            fn = fn.expand()
+        except RuntimeError:
+            args = fn.mx_in()
+            return ca.Function(fn.name(), args, [ca.densify(o) for o in fn.call(args)])
+    args = fn.sx_in()
+    return ca.Function(fn.name(), args, [ca.densify(o) for o in fn.call(args)])
 
 
-def _compile(source: str, label: str) -> Path | None:
+def _compile(source: str, label: str, optimize: str = "-O1") -> Path | None:
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None or os.environ.get("HYBRIDSTAB_NO_COMPILE") == "1":
         return None
-    key = hashlib.sha256("\0".join((source, cc, *_CFLAGS)).encode()).hexdigest()[:24]
+    flags = (optimize, *_CFLAGS)
+    key = hashlib.sha256("\0".join((source, cc, *flags)).encode()).hexdigest()[:24]
     target = cache_dir() / f"{label}-{key}.so"
     if target.exists():
         return target
@@ -134,7 +141,7 @@ def _compile(source: str, label: str) -> Path | None:
         so_tmp = Path(tmp) / "lib.so"
         try:
             proc = subprocess.run(
-                [cc, *_CFLAGS, str(c_file), "-o", str(so_tmp), "-lm"],
+                [cc, *flags, str(c_file), "-o", str(so_tmp), "-lm"],
                 capture_output=True,
                 text=True,
             )
@@ -154,9 +161,11 @@ def _compile(source: str, label: str) -> Path | None:
 
 
 def compile_functions(
-    functions: Sequence[ca.Function], label: str
+    functions: Sequence[ca.Function], label: str, optimize: str = "-O1"
 ) -> dict[str, NativeFunction | VMFunction]:
     """Compile ``functions`` (unique names) into one cached library; return callables by name.
+    ``optimize``: the compiler's optimization flag (-O1 by default: the models' large
+    expressions compile in seconds; a library called in a tight loop may pay for -O2).
 
     Each callable takes NumPy arrays shaped like the function's inputs and returns a tuple
     of dense NumPy arrays: 1-D for column-vector outputs, (rows, cols) for matrices.
@@ -168,7 +177,7 @@ def compile_functions(
     gen = ca.CodeGenerator(f"{label}.c", {"with_header": False})
     for fn in dense:
         gen.add(fn)
-    path = _compile(gen.dump(), label)
+    path = _compile(gen.dump(), label, optimize)
     if path is None:
         return {fn.name(): VMFunction(fn) for fn in dense}
     lib = _LOADED.get(str(path))

@@ -21,6 +21,7 @@ with LAPACK and gets the exact Jacobians by implicit differentiation:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Protocol
@@ -82,24 +83,54 @@ class PhaseConstraints:
         return ca.mtimes(ca.DM(self.H), q - self.reference.symbolic(ca.dot(ca.DM(self.c), q)))
 
 
-def phase_error(q, dq, qdd, jet, c, gains):
-    """ν(x, q̈) of :class:`PhaseConstraints` with the jet (4×nq: q_d … q_d‴ at θ = c·q) as
-    data, and its total ∂ν/∂x at fixed q̈ (the jet moves with θ: ∂q_d⁽ʲ⁾/∂q = q_d⁽ʲ⁺¹⁾ cᵀ)."""
+def phase_error_value(q, dq, qdd, jet, c, gains):
+    """ν(x, q̈) of :class:`PhaseConstraints`, with the jet (rows q_d, q_d′, q_d″ at θ = c·q,
+    more rows ignored) as data."""
     rate, accel = ca.dot(c, dq), ca.dot(c, qdd)
-    psi = [jet[j, :].T for j in range(4)]
-    nu = (
+    psi = [jet[j, :].T for j in range(3)]
+    return (
         qdd
         - psi[1] * accel
         - psi[2] * rate**2
         + gains[1] * (dq - psi[1] * rate)
         + gains[0] * (q - psi[0])
     )
+
+
+def phase_error(q, dq, qdd, jet, c, gains):
+    """ν(x, q̈) of :class:`PhaseConstraints` with the jet (4×nq: q_d … q_d‴ at θ = c·q) as
+    data, and its total ∂ν/∂x at fixed q̈ (the jet moves with θ: ∂q_d⁽ʲ⁾/∂q = q_d⁽ʲ⁺¹⁾ cᵀ)."""
+    nu = phase_error_value(q, dq, qdd, jet, c, gains)
+    psi = [jet[j, :].T for j in range(4)]
     x = ca.vertcat(q, dq)
     dtheta = ca.vertcat(c, ca.SX.zeros(c.size1())).T
     nu_x = ca.jacobian(nu, x)
     for j in range(3):
         nu_x += ca.mtimes(ca.jacobian(nu, psi[j]), ca.mtimes(psi[j + 1], dtheta))
     return nu, nu_x
+
+
+def window_jet(theta, knots, coefficients, nq: int, order: int = 2):
+    """(q_d, q_d′, …, q_d⁽ᵒʳᵈᵉʳ⁾)(θ) as an SX expression ((order + 1)×nq) of a piecewise
+    polynomial whose numbers are symbols: ``knots`` (W + 1) and ``coefficients``
+    ((d + 1)·nq × W; column k is the piece on [knots[k], knots[k + 1]] in powers of
+    θ − knots[k], its entry i·nq + j the power i of coordinate j). The end pieces
+    extrapolate, as ``gait.PiecewisePolynomial``'s do. SX has no branches, so every piece is
+    evaluated: W is meant to be a window of the pieces near θ."""
+    degree = coefficients.size1() // nq - 1
+    value = None
+    for k in reversed(range(knots.numel() - 1)):
+        d = theta - knots[k]
+        C = ca.reshape(coefficients[:, k], nq, degree + 1).T
+        rows = []
+        for j in range(order + 1):
+            row = ca.SX.zeros(1, nq)
+            for i in range(degree, j - 1, -1):
+                row = row * d + math.perm(i, j) * C[i, :]
+            rows.append(row)
+        piece = ca.vertcat(*rows)
+        value = piece if value is None else ca.if_else(theta < knots[k + 1], piece, value)
+    return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,6 +218,21 @@ class Mechanics:
         )
         return A, b, residual
 
+    def constrained_system(self, q, dq, jet, H, c, gains):
+        """(A, b) of the phase-constrained flow: A (q̈, u) = b with A = [D, −B; H N, 0] and
+        b = (−H_bias, −H ν(x, 0)) (see :class:`PhaseConstraints`), the jet and the
+        constraints' numbers as given (symbols or data)."""
+        nq = self.nq
+        m = self.B.size_out(0)[1]
+        qdd = ca.SX.sym("qdd", nq)
+        tau = self.tau(q, dq, qdd)
+        nu = phase_error_value(q, dq, qdd, jet, c, gains)
+        zero = ca.SX.zeros(nq)
+        N = ca.jacobian(nu, qdd)
+        A = ca.blockcat([[ca.jacobian(tau, qdd), -self.B(q)], [ca.mtimes(H, N), ca.SX.zeros(m, m)]])
+        b = ca.vertcat(-ca.substitute(tau, qdd, zero), -ca.mtimes(H, ca.substitute(nu, qdd, zero)))
+        return A, b
+
     def functions(self) -> list[ca.Function]:
         """The SX functions the numeric layer compiles (names prefixed ``hs_``).
 
@@ -230,13 +276,8 @@ class Mechanics:
                 ca.SX.sym("c", nq),
                 ca.SX.sym("k", 2),
             )
-            nu, nu_x = phase_error(q, dq, qdd, jet, c, k)
-            N = ca.jacobian(nu, qdd)
-            nu0 = ca.substitute(nu, qdd, ca.SX.zeros(nq))
-            A = ca.blockcat(
-                [[ca.jacobian(tau, qdd), -self.B(q)], [ca.mtimes(H, N), ca.SX.zeros(m, m)]]
-            )
-            b = ca.vertcat(-bias, -ca.mtimes(H, nu0))
+            nu_x = phase_error(q, dq, qdd, jet, c, k)[1]
+            A, b = self.constrained_system(q, dq, jet, H, c, k)
             dyn_x = ca.jacobian(tau - ca.mtimes(self.B(q), u), x)
             flow = [
                 ca.Function("hs_pc", [x, jet, H, c, k], [A, b]),

@@ -14,7 +14,7 @@ import copy
 import dataclasses
 import gc
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import casadi as ca
 import numpy as np
@@ -64,6 +64,17 @@ def compiled_scope() -> Iterator[None]:
         gc.collect()  # CasADi graphs sit in reference cycles
 
 
+def cached_functions(sources: tuple, build: Callable[[], dict]) -> dict:
+    """The compiled functions ``build()`` makes, once per process for the same ``sources``
+    (objects whose identities key them; kept alive with the entry, so ids stay unique).
+    :func:`compiled_scope` forgets entries added within it."""
+    key = tuple(id(v) for v in sources)
+    cached = _COMPILED.get(key)
+    if cached is None:
+        cached = _COMPILED[key] = (sources, build())
+    return cached[1]
+
+
 def _functions(system: HybridSystem) -> list[ca.Function]:
     """The CasADi functions a :class:`NumericSystem` compiles."""
     mech = system.mechanics
@@ -108,12 +119,8 @@ class NumericSystem:
             sources += (self.mech.feedback, self.mech.outputs, self.mech.constraints is None)
         else:
             sources += (system.f, system.Delta)
-        key = tuple(id(v) for v in sources)
-        cached = _COMPILED.get(key)
-        if cached is None:
-            label = re.sub(r"[^A-Za-z0-9_]+", "_", system.name).strip("_") or "system"
-            cached = _COMPILED[key] = (sources, compile_functions(_functions(system), label))
-        self._fn = cached[1]
+        label = re.sub(r"[^A-Za-z0-9_]+", "_", system.name).strip("_") or "system"
+        self._fn = cached_functions(sources, lambda: compile_functions(_functions(system), label))
         self._s = self._fn["hs_s"]
         self._fall = self._fn.get("hs_fall")
 

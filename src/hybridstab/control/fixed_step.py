@@ -1,0 +1,334 @@
+"""Fixed-step walks of the plant-plus-observer loop in compiled code (for studies).
+
+:func:`~.walk.walk` integrates the augmented loop with DOP853 from Python, one call of the
+vector field per stage, and stretch by stretch between the kinks of q_d: exact to 1e-12,
+and ~3 walk steps per second on the humanoid. A robustness study walks thousands of steps
+and asks only whether they walk. Here the whole step of the classical four-stage
+Runge–Kutta method is one compiled function, eight steps per call:
+
+* the vector field of :class:`~.observer.AugmentedLoop` as one CasADi MX graph: the
+  phase-constrained system A (q̈, u) = b at x̂ (:meth:`~hybridstab.hybrid.mechanics.
+  Mechanics.constrained_system`), the plant's D q̈ = B u − H at x, both solved by CasADi's
+  sparse QR (``linsol`` "qr", one node in C instead of a symbolic elimination), and the
+  innovation L (y − h(x̂));
+* q_d(θ) from a window of W pieces around the current θ(x̂)
+  (:func:`~hybridstab.hybrid.mechanics.window_jet`), the window's numbers being inputs, so
+  one library serves every gait, H and L of a robot (cached on disk like the others);
+* after every step, what the walk checks: the guard s(x) − ground and σ(x), the fall
+  condition, u = Γ(x̂), the stance foot's reaction (the plant's inverse dynamics at its
+  q̈) and the plant's measurements h(x).
+
+Impacts are located between two steps by Brent's method on the step length (one RK4 step
+from the last state before the crossing); the RK4 steps themselves do not stop at the
+kinks of q_d, so the accuracy is that of RK4 at ``dt`` with O(dt²) local errors at the
+kinks: outcomes, not digits. ``bench/robustness.py`` measures the agreement with the
+1e-12 reference.
+
+Measurements may be sampled: ``noise`` = (rate in Hz, σ in rad) makes the observer see
+h(x(t_k)) + σ n_k (n_k standard normal per channel) held from sample t_k to the next
+(zero-order hold); the RK4 step is then the sample period over ⌈period/dt⌉.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import brentq
+
+from ..hybrid import FallError, IntegrationError, NoImpactError
+from ..hybrid.compiled import compile_functions
+from ..hybrid.mechanics import window_jet
+from ..hybrid.numeric import cached_functions
+from ..models.robot import Robot
+from .observer import AugmentedLoop
+
+#: RK4 steps per compiled call.
+CHUNK = 8
+#: Pieces of q_d the compiled vector field sees (the window starts two pieces behind θ).
+WINDOW = 12
+BEHIND = 2
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What the walk checks after each RK4 step (columns: steps)."""
+
+    s: np.ndarray  # guard s(x) (the ground height not subtracted)
+    sigma: np.ndarray
+    fall: np.ndarray  # the fall condition (> 0: fallen), zeros without one
+    u: np.ndarray  # m × k inputs Γ(x̂)
+    grf: np.ndarray  # 3 × k stance-foot reaction (or 2 × k on a planar robot)
+    theta: np.ndarray  # θ(x̂)
+    y: np.ndarray  # ν × k plant measurements h(x)
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One stance phase: times (from its start), states (k × 2n), inputs (k × m), the
+    stance foot's reactions (k × 3), the pre-impact state and its reset."""
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    grf: np.ndarray
+    y_minus: np.ndarray
+    y_plus: np.ndarray
+
+
+def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function]:
+    """``step`` (one RK4 step + its probe) and ``chunk`` (:data:`CHUNK` of them)."""
+    loop, plant = aug.loop, aug.plant
+    mech, pmech, psys = loop.mech, plant.mech, plant.system
+    nq, n, nu = mech.nq, loop.n, loop.system.nu
+    m = mech.B.size_out(0)[1]
+    degree = mech.constraints.reference.coefficients.shape[1] - 1
+    # SX pieces (small, expanded); the solves stay MX nodes.
+    xs = ca.SX.sym("x", n)
+    H, c, k = ca.SX.sym("H", m, nq), ca.SX.sym("c", nq), ca.SX.sym("k", 2)
+    knots, coef = ca.SX.sym("knots", window + 1), ca.SX.sym("coef", (degree + 1) * nq, window)
+    theta = ca.dot(c, xs[:nq])
+    jet = window_jet(theta, knots, coef, nq)
+    pc = ca.Function(
+        "pc", [xs, H, c, k, knots, coef], [*mech.constrained_system(xs[:nq], xs[nq:], jet, H, c, k)]
+    )
+    qdd = ca.SX.sym("qdd", nq)
+    tau = pmech.tau(xs[:nq], xs[nq:], qdd)
+    dyn = ca.Function(
+        "dyn",
+        [xs],
+        [ca.jacobian(tau, qdd), ca.substitute(tau, qdd, ca.SX.zeros(nq)), pmech.B(xs[:nq])],
+    )
+    h_loop = ca.Function("h_loop", [xs], [loop.system.h(xs)])
+    h_plant = ca.Function("h_plant", [xs], [psys.h(xs)])
+    fall = psys.fall(xs) if psys.fall is not None else ca.SX(0)
+    guard = ca.Function("guard", [xs], [psys.s(xs), psys.sigma(xs), fall])
+    inverse = body.trajectory_functions["inverse_dynamics"]
+
+    y = ca.MX.sym("y", 2 * n)
+    L = ca.MX.sym("L", n, nu)
+    HM, cM, kM = ca.MX.sym("H", m, nq), ca.MX.sym("c", nq), ca.MX.sym("k", 2)
+    kn, co = ca.MX.sym("knots", window + 1), ca.MX.sym("coef", (degree + 1) * nq, window)
+    held, use_held, dt = ca.MX.sym("held", nu), ca.MX.sym("use_held"), ca.MX.sym("dt")
+    params = [L, HM, cM, kM, kn, co, held, use_held]
+
+    def flow(Y):
+        x, xh = Y[:n], Y[n:]
+        A, b = pc(xh, HM, cM, kM, kn, co)
+        w = ca.solve(A, b, "qr")
+        D, bias, B = dyn(x)
+        u = w[nq:]
+        qdd_plant = ca.solve(D, ca.mtimes(B, u) - bias, "qr")
+        seen = (1 - use_held) * h_plant(x) + use_held * held
+        observer = ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, seen - h_loop(xh))
+        return ca.vertcat(x[nq:], qdd_plant, observer), u, qdd_plant
+
+    flow_fn = ca.Function("flow", [y, *params], list(flow(y)))
+
+    def probe(Y, u, qdd_plant):
+        x = Y[:n]
+        s, sigma, fallen = guard(x)
+        grf = inverse(x[:nq], x[nq:], qdd_plant)[1]
+        return [s, sigma, fallen, u, grf, ca.dot(cM, Y[n : n + nq]), h_plant(x)]
+
+    def rk4(Y, k1):
+        """One RK4 step from Y whose first stage k1 = F(Y) is given; the state reached, its
+        F and its probe (F there is the next step's first stage)."""
+        k2 = flow_fn(Y + dt / 2 * k1, *params)[0]
+        k3 = flow_fn(Y + dt / 2 * k2, *params)[0]
+        k4 = flow_fn(Y + dt * k3, *params)[0]
+        Y1 = Y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        F1, u1, qdd1 = flow_fn(Y1, *params)
+        return Y1, F1, probe(Y1, u1, qdd1)
+
+    k1 = flow_fn(y, *params)[0]
+    one, _, looked = rk4(y, k1)
+    step = ca.Function("step", [y, *params, dt], [one, *looked])
+    states, probes, Y, F = [], [], y, k1
+    for _ in range(CHUNK):
+        Y, F, looked = rk4(Y, F)
+        states.append(Y)
+        probes.append(looked)
+    outs = [ca.horzcat(*states)] + [ca.horzcat(*col) for col in zip(*probes, strict=True)]
+    chunk = ca.Function("chunk", [y, *params, dt], outs)
+    return [step, chunk]
+
+
+class FixedStepLoop:
+    """The augmented loop ``aug`` walked by compiled RK4 steps of length ``dt`` (see the
+    module docstring); ``body`` is the plant's robot (its inverse dynamics give the stance
+    foot's reaction)."""
+
+    def __init__(self, aug: AugmentedLoop, body: Robot, dt: float) -> None:
+        if not (math.isfinite(dt) and 0 < dt <= aug.max_step_time / 10):
+            raise ValueError(f"dt: expected a step in (0, {aug.max_step_time / 10:g}] s, got {dt}")
+        self.aug = aug
+        self.dt = float(dt)
+        loop = aug.loop
+        reference = loop.mech.constraints.reference
+        self._knots = np.asarray(reference.knots, dtype=float)
+        pieces = len(self._knots) - 1
+        self.window = min(WINDOW, pieces)
+        # Column k: piece k's coefficients, power i of coordinate j at row i·nq + j.
+        self._coef = np.stack([c.reshape(-1) for c in reference.coefficients], axis=1)
+        plant = aug.plant
+        sources = (loop.mech.tau, loop.mech.B, loop.system.h, plant.mech.tau,
+                   plant.mech.B, plant.system.s, plant.system.h, plant.system.fall, body,
+                   self.window)  # fmt: skip
+        label = re.sub(r"[^A-Za-z0-9_]+", "_", f"{body.desc.name}_fixed_step")
+        self._fn = cached_functions(
+            sources, lambda: compile_functions(_functions(aug, body, self.window), label, "-O2")
+        )
+        vc = loop.mech.constraints
+        self._fixed = [aug.L, vc.H, vc.c, vc.gains]
+        self._lo = self._hi = None
+        self._params: list = []
+        self._nu = loop.system.nu
+        self._c = vc.c
+        self._xh = slice(aug.nx, aug.nx + loop.mech.nq)
+
+    # -- the compiled calls -----------------------------------------------------------------
+    def _window(self, theta: float) -> None:
+        """Centre the q_d window on θ (if θ has left its inner pieces)."""
+        knots, w = self._knots, self.window
+        first = int(np.searchsorted(knots, theta, side="right")) - 1 - BEHIND
+        first = min(max(first, 0), len(knots) - 1 - w)
+        last = first + w
+        self._lo = -np.inf if first == 0 else knots[first + 1]
+        self._hi = np.inf if last == len(knots) - 1 else knots[last - 1]
+        self._params = [*self._fixed, knots[first : last + 1], self._coef[:, first:last]]
+
+    def _follow(self, y: np.ndarray) -> float:
+        """θ(x̂) of y, the window moved there if θ has left it."""
+        theta = float(self._c @ y[self._xh])
+        if self._lo is None or not self._lo <= theta <= self._hi:
+            self._window(theta)
+        return theta
+
+    def _inside(self, theta: np.ndarray) -> bool:
+        return bool(np.all((theta >= self._lo) & (theta <= self._hi)))
+
+    def _call(self, name: str, y: np.ndarray, held, dt: float):
+        use = 0.0 if held is None else 1.0
+        held = np.zeros(self._nu) if held is None else held
+        out = self._fn[name](y, *self._params, held, use, dt)
+        Y = out[0].reshape(len(y), -1).T
+        probe = Probe(*(v.reshape(-1, 1) if v.ndim == 1 else v for v in out[1:]))
+        return Y, probe
+
+    def advance(self, y: np.ndarray, dt: float, held=None, whole: bool = True):
+        """:data:`CHUNK` RK4 steps (``whole``) or one, from y: (states k × 2n, probe),
+        the q_d window moved along where θ(x̂) leaves it."""
+        name = "chunk" if whole else "step"
+        theta0 = float(
+            self.aug.loop.mech.constraints.c @ y[self.aug.nx : self.aug.nx + self.aug.loop.mech.nq]
+        )
+        if self._lo is None or not self._lo <= theta0 <= self._hi:
+            self._window(theta0)
+        Y, probe = self._call(name, y, held, dt)
+        if not self._inside(probe.theta[0]):
+            self._window(theta0)
+            Y, probe = self._call(name, y, held, dt)
+            if not self._inside(probe.theta[0]):
+                # θ(x̂) swept past the whole window within one call: single steps.
+                return self.advance(y, dt, held, whole=False) if whole else (Y, probe)
+        return Y, probe
+
+    # -- one phase ----------------------------------------------------------------------------
+    def phase(
+        self,
+        y0: np.ndarray,
+        step: int,
+        sample: Callable[[np.ndarray], np.ndarray] | None = None,
+        rate: float | None = None,
+    ) -> Phase:
+        """Walk from y0 to the plant's next impact. With ``sample`` (and its ``rate`` in
+        Hz), the observer sees ``sample(h(x))`` taken every 1/rate s and held."""
+        aug, n = self.aug, self.aug.nx
+        ground = aug.ground
+        t_max = aug.max_step_time
+        if sample is None:
+            dt, per_call = self.dt, CHUNK
+        else:
+            period = 1.0 / rate
+            per_call = math.ceil(period / self.dt - 1e-9)
+            dt = period / per_call
+        y = np.asarray(y0, dtype=float)
+        first = self.probe(y)
+        s0 = float(first.s[0, 0]) - ground
+        ts, ys, us, grfs = [0.0], [y], [first.u[:, 0]], [first.grf[:, 0]]
+        t = 0.0
+        while True:
+            held = None if sample is None else sample(self.probe(y).y[:, 0])
+            if sample is None:
+                Y, probe = self.advance(y, dt, held)
+            else:
+                Y, probe = self._steps(y, dt, held, per_call)
+            if not np.all(np.isfinite(Y)):
+                bad = int(np.argmin(np.all(np.isfinite(Y), axis=1)))
+                raise IntegrationError(
+                    "non-finite state in a fixed step", step=step, t=t + (bad + 1) * dt,
+                    x=(Y[bad - 1] if bad else y)[:n],
+                )  # fmt: skip
+            s = probe.s[0] - ground
+            s_prev = np.concatenate(([s0], s[:-1]))
+            crossing = np.flatnonzero((s_prev > 0) & (s <= 0) & (probe.sigma[0] < 0))
+            fallen = np.flatnonzero(probe.fall[0] > 0)
+            end = crossing[0] if len(crossing) else len(s)
+            if len(fallen) and fallen[0] < end:
+                j = int(fallen[0])
+                raise FallError(
+                    "fall condition fall(x) > 0", step=step, t=t + (j + 1) * dt, x=Y[j, :n]
+                )
+            if len(crossing):
+                j = int(crossing[0])
+                base = y if j == 0 else Y[j - 1]
+                tau = brentq(self._guard_gap, 0.0, dt, args=(base, held, ground),
+                             xtol=1e-12, rtol=1e-12)  # fmt: skip
+                y_minus, hit = self.step(base, tau, held)
+                ts += list(t + dt * np.arange(1, j + 1)) + [t + j * dt + tau]
+                ys += list(Y[:j]) + [y_minus]
+                us += list(probe.u.T[:j]) + [hit.u[:, 0]]
+                grfs += list(probe.grf.T[:j]) + [hit.grf[:, 0]]
+                return Phase(np.array(ts), np.array(ys), np.array(us), np.array(grfs),
+                             y_minus, aug.Delta(y_minus))  # fmt: skip
+            ts += list(t + dt * np.arange(1, len(s) + 1))
+            ys += list(Y)
+            us += list(probe.u.T)
+            grfs += list(probe.grf.T)
+            t = ts[-1]
+            s0, y = float(s[-1]), Y[-1]
+            if t >= t_max:
+                raise NoImpactError(
+                    f"no impact within max_step_time = {t_max:g}", step=step, t=t, x=y[:n]
+                )
+
+    def _guard_gap(self, h: float, base: np.ndarray, held, ground: float) -> float:
+        """s(x) − ground one RK4 step of length h after ``base``."""
+        return float(self.step(base, h, held)[1].s[0, 0]) - ground
+
+    def step(self, y: np.ndarray, h: float, held=None) -> tuple[np.ndarray, Probe]:
+        """One RK4 step of length h from y: the state reached and its probe."""
+        self._follow(y)
+        Y, probe = self._call("step", y, held, h)
+        return Y[0], probe
+
+    def probe(self, y: np.ndarray) -> Probe:
+        """The probe of the state y itself (an RK4 step of length 0)."""
+        return self.step(y, 0.0)[1]
+
+    def _steps(self, y, dt, held, count):
+        states, probes = [], []
+        for _ in range(count):
+            Y, probe = self.advance(y, dt, held, whole=False)
+            states.append(Y)
+            probes.append(probe)
+            y = Y[-1]
+        merged = Probe(
+            *(np.hstack([getattr(p, f) for p in probes]) for f in Probe.__dataclass_fields__)
+        )
+        return np.vstack(states), merged
