@@ -1,23 +1,26 @@
-"""Benchmark: the robustness study's tolerance against the 1e-12 reference, and its scaling.
+"""Benchmark: the robustness study's walks against the 1e-12 reference, and their scaling.
 
-Run: ``python bench/robustness.py [--folder DIR] [--scenarios N] [--steps K] [--tol T]``.
-On the humanoid main job's design (``runs/humanoid``, made with ``hybridstab reproduce``
-when absent, ~3 min; or ``--folder``) it walks N random scenarios (default 100, split over
-``estimation`` at 0.5 and 1 × the paper's error norm and ``offset`` at 0.05 and 0.1, plus
-the paper-direction rows), all measured side by side in this one run:
+Run: ``python bench/robustness.py [--folder DIR] [--scenarios N] [--steps K] [--dt DT]
+[--tol T]``. On the humanoid main job's design (``runs/humanoid``, made with ``hybridstab
+reproduce`` when absent, ~2 min; or ``--folder``) it walks N random scenarios (default
+100, split over ``estimation`` at 0.5 and 1 × the paper's error norm, ``offset`` at 0.05
+and 0.1 and ``terrain`` at ±1 cm, plus the paper-direction rows), all measured side by side
+in this one run, three ways:
 
-1. the study at the reference tolerance (1e-12, the walk's default) on 2 local workers;
-2. the same scenarios at the study tolerance (``--tol``, default the study's 1e-8);
-3. the agreement of their outcomes: whether each scenario fell, and at which step (with
-   the largest relative difference of the final section error where both walked on);
-4. walk steps per second per core at each tolerance (steps completed / walk seconds,
-   summed over the scenarios; a fall's last step costs time but is not counted, so this is
-   also given over the scenarios that walked all their steps), and seconds per scenario;
-5. the 1 → 2 worker scaling: the wall time of the first M scenarios (``--scaling``,
-   default 20) on a warm 1-worker cluster over that on a warm 2-worker cluster.
+1. the reference: the adaptive DOP853 walk at 1e-12 (the walk's default), 2 local workers;
+2. the adaptive walk at ``--tol`` (default 1e-8);
+3. the study's default: compiled RK4 steps of ``--dt`` (default 2 ms, ``control/fixed_step``);
 
-Workers are started and warmed (folder loaded) before any timing. The last line is the
-same as JSON.
+then, for 2 and 3: the agreement of their outcomes with the reference (whether each
+scenario fell, and at which step; the largest relative difference of the final section
+error where both walked on); walk steps per second per core (steps completed / walk
+seconds, summed over the scenarios; a fall's last step costs time but is not counted, so
+also over the scenarios that walked all their steps) and its ratio to the reference's; the
+1 → 2 worker scaling of the study's default: the wall time of the first M scenarios
+(``--scaling``, default 20) on a warm 1-worker cluster over that on a warm 2-worker one.
+
+Workers are started and warmed (folder loaded, fixed-step code compiled) before any
+timing. The last line is the same as JSON.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import tempfile
 from pathlib import Path
 
 from hybridstab.study.robustness import (
+    STUDY_DT,
     STUDY_TOL,
     generate_scenarios,
     load_context,
@@ -40,7 +44,7 @@ from hybridstab.study.robustness import (
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_FOLDER = ROOT / "runs" / "humanoid"
-MAGNITUDES = {"estimation": [0.5, 1.0], "offset": [0.05, 0.1]}
+MAGNITUDES = {"estimation": [0.5, 1.0], "offset": [0.05, 0.1], "terrain": [0.01]}
 REFERENCE_TOL = 1e-12
 
 
@@ -56,24 +60,30 @@ def ensure_folder(folder: Path) -> Path:
     return folder  # a walk that fell still leaves a design to study
 
 
-def _warm(folder: str) -> str:
-    return load_context(folder).digest
+def _warm(folder: str, dt: float) -> str:
+    """Load the folder and compile the fixed-step walk (one step) in this process."""
+    from hybridstab.control.walk import walk
+
+    context = load_context(folder)
+    walk(context.nominal, context.H, context.gain, steps=1, keep=0, dt=dt)
+    return context.digest
 
 
-def warm_client(workers: int, folder: Path):
+def warm_client(workers: int, folder: Path, dt: float):
     from dask.distributed import Client, LocalCluster
 
     cluster = LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
     )
     client = Client(cluster, set_as_default=False)
-    client.run(_warm, str(folder))  # every worker loads the folder once
+    client.run(_warm, str(folder), dt)  # every worker loads the folder once
     return client, cluster
 
 
-def study(folder, client, out, tol, scenarios, steps, seed):
+def study(folder, client, out, walk, scenarios, steps, seed):
+    """The study with the walk options ``walk`` (dt, tol)."""
     result = run_study(
-        folder, client=client, out=out, tol=tol, scenarios=scenarios, steps=steps, seed=seed,
+        folder, client=client, out=out, scenarios=scenarios, steps=steps, seed=seed, **walk,
         families=list(MAGNITUDES), magnitudes=MAGNITUDES, show_progress=False, figures=False,
     )  # fmt: skip
     return result
@@ -94,11 +104,29 @@ def causes(outcomes) -> dict[str, int]:
     return dict(sorted(counts.items()))
 
 
+def compare(ref, other) -> tuple[int, list[str], float]:
+    """(scenarios whose outcome agrees with the reference's, the others, the largest
+    relative difference of the final section error where both walked all steps)."""
+    by_key = {o.key: o for o in other.outcomes}
+    agree, differ, section = 0, [], 0.0
+    for o in ref.outcomes:
+        f = by_key[o.key]
+        if (o.fell, o.failure_step, o.status) == (f.fell, f.failure_step, f.status):
+            agree += 1
+        else:
+            differ.append(f"{o.key}: {o.status} {o.failure_step} vs {f.status} {f.failure_step}")
+        if o.status == f.status == "walked" and o.final_section_error:
+            rel = abs(f.final_section_error - o.final_section_error) / o.final_section_error
+            section = max(section, rel)
+    return agree, differ, section
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--folder", type=Path, default=DEFAULT_FOLDER)
     parser.add_argument("--scenarios", type=int, default=100, help="random scenarios in all")
     parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--dt", type=float, default=STUDY_DT)
     parser.add_argument("--tol", type=float, default=STUDY_TOL)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scaling", type=int, default=20, help="scenarios of the scaling run")
@@ -115,97 +143,76 @@ def main() -> None:
         f"cores {os.cpu_count()}",
         flush=True,
     )
+    walks = {
+        f"DOP853 {REFERENCE_TOL:g}": {"dt": 0.0, "tol": REFERENCE_TOL},
+        f"DOP853 {opts.tol:g}": {"dt": 0.0, "tol": opts.tol},
+        f"RK4 dt {opts.dt:g} s": {"dt": opts.dt},
+    }
+    names = list(walks)
+    default = names[-1]
+    results = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        client2, cluster2 = warm_client(2, folder)
+        client2, cluster2 = warm_client(2, folder, opts.dt)
         try:
-            ref = study(folder, client2, tmp / "ref", REFERENCE_TOL, per_group, opts.steps,
-                        opts.seed)  # fmt: skip
-            fast = study(folder, client2, tmp / "fast", opts.tol, per_group, opts.steps,
-                         opts.seed)  # fmt: skip
-            two = study(folder, client2, tmp / "two", opts.tol, scaling_per_group, opts.steps,
-                        opts.seed)  # fmt: skip
+            for k, (name, walk) in enumerate(walks.items()):
+                results[name] = study(folder, client2, tmp / f"w{k}", walk, per_group,
+                                      opts.steps, opts.seed)  # fmt: skip
+                print(f"  {name}: {results[name].summary['wall_seconds']:.1f} s", flush=True)
+            two = study(folder, client2, tmp / "two", walks[default], scaling_per_group,
+                        opts.steps, opts.seed)  # fmt: skip
         finally:
             client2.close()
             cluster2.close()
-        client1, cluster1 = warm_client(1, folder)
+        client1, cluster1 = warm_client(1, folder, opts.dt)
         try:
-            one = study(folder, client1, tmp / "one", opts.tol, scaling_per_group, opts.steps,
-                        opts.seed)  # fmt: skip
+            one = study(folder, client1, tmp / "one", walks[default], scaling_per_group,
+                        opts.steps, opts.seed)  # fmt: skip
         finally:
             client1.close()
             cluster1.close()
-    by_key = {o.key: o for o in fast.outcomes}
-    agree, differ, section = 0, [], 0.0
-    for o in ref.outcomes:
-        f = by_key[o.key]
-        if (o.fell, o.failure_step, o.status) == (f.fell, f.failure_step, f.status):
-            agree += 1
-        else:
-            differ.append(f"{o.key}: {o.status} {o.failure_step} vs {f.status} {f.failure_step}")
-        if o.status == f.status == "walked" and o.final_section_error:
-            rel = abs(f.final_section_error - o.final_section_error) / o.final_section_error
-            section = max(section, rel)
+    ref = results[names[0]]
     n = len(ref.outcomes)
-    rates = {REFERENCE_TOL: throughput(ref.outcomes), opts.tol: throughput(fast.outcomes)}
-    walking = {
-        REFERENCE_TOL: throughput(ref.outcomes, ("walked",)),
-        opts.tol: throughput(fast.outcomes, ("walked",)),
-    }
-    scenario_seconds = {
-        REFERENCE_TOL: sum(o.seconds for o in ref.outcomes) / n,
-        opts.tol: sum(o.seconds for o in fast.outcomes) / n,
-    }
-    wall1, wall2 = one.summary["wall_seconds"], two.summary["wall_seconds"]
-    falls = {
-        "reference": sum(o.fell for o in ref.outcomes),
-        "study": sum(o.fell for o in fast.outcomes),
-    }
-    print(f"  outcomes agree (fell, failure step): {agree}/{n} = {agree / n:.3f}")
-    for line in differ:
-        print(f"    differs: {line}")
-    print(
-        f"  falls: {falls['reference']} at {REFERENCE_TOL:g} {causes(ref.outcomes)}, "
-        f"{falls['study']} at {opts.tol:g} {causes(fast.outcomes)}"
-    )
-    print(f"  largest relative difference of the final section error (both walked): {section:.2e}")
-    for tol, rate in rates.items():
+    report: dict = {"model": context.robot.desc.name, "scenarios": n, "steps": opts.steps,
+                    "walks": {}}  # fmt: skip
+    base = throughput(ref.outcomes)
+    for name in names:
+        res = results[name]
+        entry = {
+            "steps_per_second_per_core": throughput(res.outcomes),
+            "steps_per_second_per_core_walked": throughput(res.outcomes, ("walked",)),
+            "seconds_per_scenario": sum(o.seconds for o in res.outcomes) / n,
+            "falls": sum(o.fell for o in res.outcomes),
+            "causes": causes(res.outcomes),
+        }
+        entry["speed_ratio_to_reference"] = entry["steps_per_second_per_core"] / base
+        if name != names[0]:
+            agree, differ, section = compare(ref, res)
+            entry |= {"agreement": agree / n, "disagreements": differ,
+                      "max_section_error_rel_diff": section}  # fmt: skip
+        report["walks"][name] = entry
         print(
-            f"  tol {tol:g}: {rate:.2f} walk steps/s per core (all scenarios; the failing "
-            f"step's time counted, not the step), {walking[tol]:.2f} over the scenarios "
-            f"that walked all steps; {scenario_seconds[tol]:.2f} s per scenario"
+            f"  {name}: {entry['steps_per_second_per_core']:.2f} walk steps/s per core "
+            f"({entry['speed_ratio_to_reference']:.2f}× the reference; "
+            f"{entry['steps_per_second_per_core_walked']:.2f} over the scenarios that walked "
+            f"all steps), {entry['seconds_per_scenario']:.2f} s per scenario, "
+            f"{entry['falls']} falls {entry['causes']}"
         )
-    print(f"  speed-up of tol {opts.tol:g} over {REFERENCE_TOL:g}: "
-          f"{rates[opts.tol] / rates[REFERENCE_TOL]:.2f}×")  # fmt: skip
+        if "agreement" in entry:
+            print(f"    outcomes agree with the reference (fell, failure step): "
+                  f"{entry['agreement'] * n:.0f}/{n} = {entry['agreement']:.3f}; largest "
+                  f"relative difference of the final section error "
+                  f"{entry['max_section_error_rel_diff']:.2e}")  # fmt: skip
+            for line in entry["disagreements"]:
+                print(f"      differs: {line}")
+    wall1, wall2 = one.summary["wall_seconds"], two.summary["wall_seconds"]
     print(
-        f"  scaling ({len(one.outcomes)} scenarios at {opts.tol:g}): 1 worker {wall1:.1f} s, "
+        f"  scaling ({len(one.outcomes)} scenarios, {default}): 1 worker {wall1:.1f} s, "
         f"2 workers {wall2:.1f} s, ratio {wall1 / wall2:.2f}"
     )
-    print(
-        json.dumps(
-            {
-                "model": context.robot.desc.name,
-                "scenarios": n,
-                "steps": opts.steps,
-                "tol": opts.tol,
-                "reference_tol": REFERENCE_TOL,
-                "agreement": agree / n,
-                "disagreements": differ,
-                "falls": falls,
-                "max_section_error_rel_diff": section,
-                "steps_per_second_per_core": {f"{k:g}": v for k, v in rates.items()},
-                "steps_per_second_per_core_walked": {f"{k:g}": v for k, v in walking.items()},
-                "seconds_per_scenario": {f"{k:g}": v for k, v in scenario_seconds.items()},
-                "causes": {"reference": causes(ref.outcomes), "study": causes(fast.outcomes)},
-                "scaling": {
-                    "scenarios": len(one.outcomes),
-                    "wall_1": wall1,
-                    "wall_2": wall2,
-                    "ratio": wall1 / wall2,
-                },  # fmt: skip
-            }
-        )
-    )
+    report["scaling"] = {"walk": default, "scenarios": len(one.outcomes), "wall_1": wall1,
+                         "wall_2": wall2, "ratio": wall1 / wall2}  # fmt: skip
+    print(json.dumps(report))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The robustness study (issue 17): scenarios, walks, results file, resume, Dask clusters.
 
 One RABBIT quick folder is made per module; the studies walk 4 steps, 2 scenarios per
-family and magnitude (10 scenarios in all), on a local cluster of 2 single-threaded
+family and magnitude (12 scenarios in all), on a local cluster of 2 single-threaded
 workers and on a real ``dask scheduler`` + ``dask worker`` started here.
 """
 
@@ -37,7 +37,7 @@ from hybridstab.study.robustness import RESULTS, mismatched_robot
 
 STEPS = 4
 TOL = 1e-8
-MAGNITUDES = {"estimation": [1.0, 2.0], "offset": [0.05], "mismatch": [0.1]}
+MAGNITUDES = {"estimation": [1.0, 2.0], "offset": [0.05], "mismatch": [0.1], "noise": [1.0]}
 STUDY = {"families": list(MAGNITUDES), "scenarios": 2, "steps": STEPS, "magnitudes": MAGNITUDES,
          "seed": 3, "tol": TOL}  # fmt: skip
 DASK = Path(sys.executable).with_name("dask")
@@ -111,7 +111,7 @@ def test_same_seed_same_scenarios_and_each_family_as_specified(context):
     # A family's rows do not depend on which other families or magnitudes a study has.
     alone = generate_scenarios(context, ["offset"], {"offset": [0.05]}, 5, seed=7)
     assert [s.to_json() for s in alone] == [s.to_json() for s in a if s.family == "offset"]
-    assert len({s.key for s in a}) == len(a) == 2 * 6 + 5 + 5
+    assert len({s.key for s in a}) == len(a) == 2 * 6 + 5 + 5 + 5
     robot, x0, e90 = context.robot, context.x0, context.reference_norm
     nq = robot.nq
     assert e90 == pytest.approx(0.9 * np.linalg.norm(x0[nq:]))
@@ -129,6 +129,8 @@ def test_same_seed_same_scenarios_and_each_family_as_specified(context):
             assert abs(height) < 1e-12  # the swing foot starts on the ground
             assert np.linalg.norm(delta) == pytest.approx(s.magnitude, rel=0.05)
             assert p["liftoff_rate"] >= 0
+        elif s.family == "noise":
+            assert p["sigma_deg"] == s.magnitude and p["rate"] == 1000.0
         else:
             factors = np.array(p["mass_factors"] + p["inertia_factors"])
             assert factors.size == 2 * len(robot.desc.links)
@@ -143,7 +145,7 @@ def test_walk_options_keep_the_walk_and_a_plant_equal_to_the_model_changes_nothi
     # The paper-direction row at magnitude 1 is walk(velocity_error=0.9) itself.
     row = next(s for s in generate_scenarios(context, ["estimation"], {"estimation": [1.0]}, 1, 0)
                if s.index < 0)  # fmt: skip
-    outcome = run_scenario(str(context.folder), context.digest, row.to_json(), 2, TOL)
+    outcome = run_scenario(str(context.folder), context.digest, row.to_json(), 2, TOL, dt=0.0)
     assert outcome["final_section_error"] == paper.section_error[-1]
     assert outcome["final_estimation_error"] == paper.estimation_error[-1]
     # The same error through x_hat0 walks the same.
@@ -180,15 +182,20 @@ def test_local_study_records_summarizes_and_draws(folder, local, context):
     header = json.loads(lines[0])
     assert header["format"] == "hybridstab-robustness/1"
     assert header["settings"]["steps"] == STEPS and header["settings"]["tol"] == TOL
-    assert len(lines) == 1 + 10 == 1 + len(result.outcomes)
-    assert [p.done for p in seen] == list(range(1, 11)) and seen[-1].total == 10
+    assert len(lines) == 1 + 12 == 1 + len(result.outcomes)
+    assert [p.done for p in seen] == list(range(1, 13)) and seen[-1].total == 12
     assert all(o.status != "error" for o in result.outcomes), [o.error for o in result.outcomes]
     summary = json.loads(result.summary_path.read_text())
     assert summary == json.loads(json.dumps(result.summary))
     rows = summary["results"]
     assert [(r["family"], r["magnitude"]) for r in rows] == [
-        ("estimation", 1.0), ("estimation", 2.0), ("offset", 0.05), ("mismatch", 0.1)
+        ("estimation", 1.0), ("estimation", 2.0), ("offset", 0.05), ("mismatch", 0.1),
+        ("noise", 1.0),
     ]  # fmt: skip
+    # The noise family records its RMS estimation error and torques; the walks were fixed-step.
+    noise = [o for o in result.outcomes if o.family == "noise"]
+    assert all(o.rms_estimation_error > 0 and o.rms_torque > 0 for o in noise)
+    assert header["settings"]["dt"] == 0.002 and rows[-1]["median_rms_torque"] > 0
     for row in rows:
         assert row["walked"] == row["recorded"] == 2
         assert row["success_rate"] == row["successes"] / 2
@@ -224,7 +231,7 @@ def test_resume_after_a_killed_study_loses_nothing_and_redoes_nothing(folder, lo
     assert text.startswith(kept)
     assert _essentials(tmp_path / RESULTS) == _essentials(result.results_path)
     assert resumed.summary["results"] == result.summary["results"]
-    assert resumed.summary["scenarios"]["walked_now"] == 6
+    assert resumed.summary["scenarios"]["walked_now"] == 8
     # Nothing left to do: no cluster, nothing walked, nothing appended.
     again = run_study(folder, out=tmp_path, resume=True, show_progress=False, figures=False,
                       workers=1, **STUDY)  # fmt: skip
@@ -241,7 +248,9 @@ def test_resume_after_a_killed_study_loses_nothing_and_redoes_nothing(folder, lo
     ("options", "message"),
     [
         ({"families": ["walking"]}, "family: expected one of estimation, offset, mismatch"),
-        ({"families": ["noise"]}, "family 'noise': not built yet"),
+        ({"families": ["noise"], "dt": 0.0}, "noise: sampled measurements need the fixed-step"),
+        ({"dt": 0.5}, "dt: expected 0 (adaptive) or a step in (0, 0.05] s, got 0.5"),
+        ({"noise_rate": 0.0}, "noise rate: expected a positive number of Hz, got 0.0"),
         ({"magnitudes": {"estimation": [0.0]}}, "expected finite numbers > 0, got 0.0"),
         ({"magnitudes": {"offset": [-1.0]}}, "expected finite numbers > 0, got -1.0"),
         ({"magnitudes": {"offset": [math.nan]}}, "expected finite numbers > 0, got nan"),
@@ -350,12 +359,12 @@ def test_a_study_on_a_running_dask_cluster_equals_the_local_one(folder, local, c
     shutil.copytree(folder, copy, ignore=shutil.ignore_patterns("robustness*", ".lock"))
     args = [str(copy), "--scheduler", cluster, "--scenarios", "2", "--steps", str(STEPS),
             "--seed", "3", "--tol", str(TOL), "--quiet", "--magnitudes", "estimation=1,2",
-            "--magnitudes", "offset=0.05", "--magnitudes", "mismatch=0.1",
-            *[a for f in MAGNITUDES for a in ("--family", f)]]  # fmt: skip
+            "--magnitudes", "offset=0.05", "--magnitudes", "mismatch=0.1", "--magnitudes",
+            "noise=1", *[a for f in MAGNITUDES for a in ("--family", f)]]  # fmt: skip
     run = CliRunner().invoke(robustness, args)
     assert run.exit_code == 0, run.output
     lines = [x for x in run.stdout.splitlines() if x.strip()]
-    assert len(lines) == 4 and lines[0].startswith("estimation 1 ")
+    assert len(lines) == 5 and lines[0].startswith("estimation 1 ")
     assert _essentials(copy / RESULTS) == _essentials(result.results_path)
     workers = {json.loads(x)["worker"] for x in (copy / RESULTS).read_text().splitlines()[1:]}
     assert len(workers) == 1  # the one worker process of the cluster
@@ -405,7 +414,16 @@ def test_terrain_walks_on_level_ground_like_the_nominal_walk_and_falls_on_steep_
     rows = {row["magnitude"]: row for row in result.summary["results"]}
     assert rows[1e-6]["successes"] == 3 and rows[1e-6]["mean_steps"] == 3
     assert rows[0.08]["successes"] == 0 and rows[0.08]["mean_steps"] < 3
-    again = run_study(folder, families=["terrain"], scenarios=3,
-                      magnitudes={"terrain": [1e-6, 0.08]}, steps=3, seed=1,
-                      out=tmp_path / "again", workers=1, show_progress=False, figures=False)
+    again = run_study(
+        folder,
+        families=["terrain"],
+        scenarios=3,
+        magnitudes={"terrain": [1e-6, 0.08]},
+        steps=3,
+        seed=1,
+        out=tmp_path / "again",
+        workers=1,
+        show_progress=False,
+        figures=False,
+    )
     assert [o.essentials() for o in again.outcomes] == [o.essentials() for o in result.outcomes]

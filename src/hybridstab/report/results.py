@@ -89,7 +89,7 @@ ROBUSTNESS_SCHEMA = obj(
         "format": {"const": "hybridstab-robustness-summary/1"},
         "model": STRING,
         "settings": obj({"folder_digest": STRING, "steps": INTEGER, "tol": NUMBER,
-                         "seed": INTEGER, "scenarios": INTEGER}),
+                         "seed": INTEGER, "scenarios": INTEGER}, {"dt": NUMBER}),
         "results": {"type": "array", "items": obj({
             "family": STRING, "magnitude": NUMBER, "walked": INTEGER, "successes": INTEGER,
             "errors": INTEGER, "success_rate": nullable(NUMBER), "wilson_95": numbers(2),
@@ -97,7 +97,7 @@ ROBUSTNESS_SCHEMA = obj(
             "causes": {"type": "object", "additionalProperties": INTEGER},
         })},
     },
-    {"wall_seconds": NUMBER, "not_built": {"type": "array", "items": STRING}},
+    {"wall_seconds": NUMBER},
 )  # fmt: skip
 SIMULATION_ARRAYS = {
     "t": ArraySpec(("samples",)),

@@ -15,10 +15,11 @@ import click
 
 from ..storage import FolderError, FolderLock
 from .robustness import (
+    DEFAULT_NOISE_RATE,
     DEFAULT_SCENARIOS,
     DEFAULT_STEPS,
     FAMILIES,
-    NOT_BUILT,
+    STUDY_DT,
     STUDY_TOL,
     SUBSPACES,
     StudyError,
@@ -63,8 +64,8 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
 @click.argument("folder", metavar="DIR", type=click.Path(path_type=Path, file_okay=False))
 @click.option(
     "--family", "families", multiple=True,
-    type=click.Choice(FAMILIES + NOT_BUILT),
-    help=f"Scenario family (repeatable; default all built: {', '.join(FAMILIES)}).",
+    type=click.Choice(FAMILIES),
+    help=f"Scenario family (repeatable; default all: {', '.join(FAMILIES)}).",
 )  # fmt: skip
 @click.option(
     "--scenarios", type=int, default=DEFAULT_SCENARIOS, show_default=True,
@@ -73,7 +74,8 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
 @click.option(
     "--magnitudes", multiple=True, metavar="LIST",
     help="Comma-separated magnitudes, for every family or as FAMILY=LIST (repeatable); "
-    "estimation: × the paper's 90% error norm, offset: ‖δ‖, mismatch: ±δ.",
+    "estimation: × the paper's 90% error norm, offset: ‖δ‖, mismatch: ±δ, terrain: ±h "
+    "(m), noise: σ (degrees).",
 )  # fmt: skip
 @click.option("--steps", type=int, default=DEFAULT_STEPS, show_default=True,
               help="Steps each scenario walks.")  # fmt: skip
@@ -86,8 +88,16 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
     "else a local cluster.",
 )  # fmt: skip
 @click.option(
+    "--dt", type=float, default=STUDY_DT, show_default=True,
+    help="Step (s) of the walks' compiled RK4; 0: the adaptive DOP853 at --tol.",
+)  # fmt: skip
+@click.option(
     "--tol", type=float, default=STUDY_TOL, show_default=True,
-    help="Solver rtol = atol of the walks (the walk's own default is 1e-12).",
+    help="With --dt 0: DOP853's rtol = atol (the walk's own default is 1e-12).",
+)  # fmt: skip
+@click.option(
+    "--noise-rate", type=float, default=DEFAULT_NOISE_RATE, show_default=True,
+    help="noise: the measurements' sample rate (Hz, zero-order hold).",
 )  # fmt: skip
 @click.option(
     "--subspace", type=click.Choice(SUBSPACES), default="velocity", show_default=True,
@@ -99,8 +109,8 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
 @click.option("--json", "as_json", is_flag=True, help="Print robustness.json to stdout.")
 def robustness(
     folder: Path, families: tuple[str, ...], scenarios: int, magnitudes: tuple[str, ...],
-    steps: int, seed: int, workers: int | None, scheduler: str | None, tol: float,
-    subspace: str, resume: bool, restart: bool, quiet: bool, as_json: bool,
+    steps: int, seed: int, workers: int | None, scheduler: str | None, dt: float, tol: float,
+    noise_rate: float, subspace: str, resume: bool, restart: bool, quiet: bool, as_json: bool,
 ) -> None:  # fmt: skip
     """Monte-Carlo robustness study of the designed run folder DIR: walk SCENARIOS perturbed
     starts per family and magnitude on Dask, appending each outcome to
@@ -116,8 +126,9 @@ def robustness(
         with FolderLock(folder, "robustness"):
             result = run_study(
                 folder, families=chosen, scenarios=scenarios, magnitudes=parsed,
-                steps=steps, seed=seed, workers=workers, scheduler=scheduler, tol=tol,
-                subspace=subspace, resume=resume, restart=restart, show_progress=not quiet,
+                steps=steps, seed=seed, workers=workers, scheduler=scheduler, dt=dt, tol=tol,
+                noise_rate=noise_rate, subspace=subspace, resume=resume, restart=restart,
+                show_progress=not quiet,
             )  # fmt: skip
     except StudyError as exc:
         raise StudyInputError(f"robustness: {exc}") from None

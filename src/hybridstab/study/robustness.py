@@ -60,30 +60,34 @@ import numpy as np
 
 from ..storage import atomic_write, sha256_file, write_json
 
-#: The families built so far (``noise`` is not); new ones go at the end (their index seeds
-#: the scenarios).
-FAMILIES = ("estimation", "offset", "mismatch", "terrain")
-NOT_BUILT = ("noise",)
+#: The families; new ones go at the end (their index seeds the scenarios).
+FAMILIES = ("estimation", "offset", "mismatch", "terrain", "noise")
 #: Default magnitudes: estimation in units of E90, offset in state units, mismatch as δ.
 DEFAULT_MAGNITUDES = {
     "estimation": (0.1, 0.25, 0.5, 1.0, 2.0),
     "offset": (0.02, 0.05, 0.1, 0.2),
     "mismatch": (0.05, 0.1, 0.2, 0.3),
     "terrain": (0.005, 0.01, 0.02, 0.04),
+    "noise": (0.1, 0.5, 1.0, 2.0),
 }
 #: Largest magnitude per family (estimation: the paper-direction row's velocity_error
 #: 0.9 × magnitude must stay below the walk's limit of 10; mismatch: factors stay > 0).
-MAX_MAGNITUDE = {"estimation": 10.0, "offset": 100.0, "mismatch": 1.0, "terrain": 0.5}
+MAX_MAGNITUDE = {
+    "estimation": 10.0, "offset": 100.0, "mismatch": 1.0, "terrain": 0.5, "noise": 90.0,
+}  # fmt: skip
 SUBSPACES = ("velocity", "state")
-#: The study's default solver tolerance (rtol = atol); the walk's own default is 1e-12.
-#: At 1e-8 the RABBIT and humanoid study walks measured had the same outcomes as at 1e-12
-#: (walked or fell, the step and cause of the fall) at 1.7–2.3× their speed, more where a
-#: walk fails in the integrator; see docs/robustness.md and bench/robustness.py.
+#: The study's walk: compiled RK4 steps of this many seconds
+#: (:mod:`hybridstab.control.fixed_step`); ``dt = 0`` walks with the adaptive DOP853 at
+#: ``tol`` instead. bench/robustness.py measures both against the 1e-12 reference.
+STUDY_DT = 0.002
+#: The adaptive walk's tolerance (rtol = atol) where ``dt = 0``.
 STUDY_TOL = 1e-8
 DEFAULT_STEPS = 30
 DEFAULT_SCENARIOS = 20
 #: The walk's friction limit (as the ``simulate`` stage uses it).
 DEFAULT_MU = 0.6
+#: The sample rate (Hz) of the ``noise`` family's measurements.
+DEFAULT_NOISE_RATE = 1000.0
 #: The paper's initial velocity estimation error (a fraction).
 PAPER_VELOCITY_ERROR = 0.9
 #: Seconds to reach a scheduler, and to wait for its first worker.
@@ -181,6 +185,8 @@ class Outcome:
     peak_friction_ratio: float | None = None
     min_normal_force: float | None = None
     peak_torque: float | None = None
+    rms_torque: float | None = None
+    rms_estimation_error: float | None = None
     seconds: float = 0.0
     load_seconds: float = 0.0
     error: str = ""
@@ -321,6 +327,7 @@ def generate_scenarios(
     scenarios: int,
     seed: int,
     subspace: str = "velocity",
+    noise_rate: float = DEFAULT_NOISE_RATE,
 ) -> list[Scenario]:
     """``scenarios`` random rows per family and magnitude (plus the paper-direction row of
     each ``estimation`` magnitude), in the order families × magnitudes × rows."""
@@ -352,6 +359,11 @@ def generate_scenarios(
                 for i in range(scenarios):  # the heights themselves are drawn per step
                     rows.append(Scenario(family, m, i, seed, {
                         "height": m, "draw": int(rng.integers(2**63 - 1)),
+                    }))  # fmt: skip
+            elif family == "noise":
+                for i in range(scenarios):
+                    rows.append(Scenario(family, m, i, seed, {
+                        "sigma_deg": m, "rate": noise_rate, "draw": int(rng.integers(2**63 - 1)),
                     }))  # fmt: skip
             elif family == "mismatch":
                 links = len(robot.desc.links)
@@ -439,11 +451,12 @@ def run_scenario(
     steps: int,
     tol: float,
     mu: float = DEFAULT_MU,
+    dt: float = STUDY_DT,
 ) -> dict:
     """Walk one scenario (a :meth:`Scenario.to_json` dict) and return its
     :class:`Outcome` as a dict; never raises for the scenario's own failures (an exception
     is recorded as status ``"error"`` with its message)."""
-    from ..control.walk import walk
+    from ..control.walk import Noise, walk
 
     sc = Scenario.from_json(scenario)
     record = Outcome(sc.key, sc.family, sc.magnitude, sc.index, sc.seed, sc.parameters, "error")
@@ -467,6 +480,10 @@ def run_scenario(
             options["velocity_error"] = 0.0
             h = float(p["height"])
             options["ground"] = np.random.default_rng(int(p["draw"])).uniform(-h, h, steps)
+        elif sc.family == "noise":  # on the orbit, the estimate exact: the sensors alone
+            options["velocity_error"] = 0.0
+            sigma = math.radians(float(p["sigma_deg"]))
+            options["noise"] = Noise(float(p["rate"]), sigma, int(p["draw"]))
         elif sc.family == "mismatch":
             options["plant"] = mismatched_robot(
                 context.robot, p["mass_factors"], p["inertia_factors"]
@@ -474,11 +491,14 @@ def run_scenario(
         else:
             raise StudyError(f"family: expected one of {', '.join(FAMILIES)}, got {sc.family!r}")
         begin = time.perf_counter()
+        if dt > 0:
+            options["dt"] = dt
+        else:
+            options["tol"] = tol
         with _forget_compiled(sc.family == "mismatch"):
             result = walk(
-                context.nominal, context.H, context.gain, steps=steps, mu=mu, keep=0, tol=tol,
-                **options,
-            )  # fmt: skip
+                context.nominal, context.H, context.gain, steps=steps, mu=mu, keep=0, **options
+            )
         record.seconds = time.perf_counter() - begin
     except Exception as exc:  # noqa: BLE001 — a scenario's failure is its outcome
         record.error = _one_line(exc)
@@ -501,6 +521,11 @@ def run_scenario(
         record.peak_friction_ratio = _number(max(result.max_friction_ratio))
         record.min_normal_force = _number(min(result.min_normal_force))
         record.peak_torque = _number(max(result.peak_torque))
+        durations = np.diff(np.concatenate(([0.0], result.impact_times)))
+        for name in ("rms_torque", "rms_estimation_error"):
+            per_step = np.asarray(getattr(result, name))
+            value = math.sqrt(float(per_step**2 @ durations) / float(durations.sum()))
+            setattr(record, name, _number(value))
     return record.to_json()
 
 
@@ -560,6 +585,9 @@ def summarize(outcomes: Iterable[Outcome], settings: Mapping) -> list[dict]:
                 "mean_steps": statistics.mean(o.steps for o in walked) if walked else None,
                 "causes": causes,
             }
+            for name in ("rms_estimation_error", "rms_torque", "peak_torque"):
+                values = [getattr(o, name) for o in walked if getattr(o, name) is not None]
+                row[f"median_{name}"] = statistics.median(values) if values else None
             if family == "estimation":
                 ref = paper.get((family, float(magnitude)))
                 row["paper_direction"] = None if ref is None else {
@@ -586,6 +614,12 @@ def result_line(row: Mapping) -> str:
             text += f"; median failure step {row['median_failure_step']:g} ({causes})"
         if row["family"] == "terrain" and row.get("mean_steps") is not None:
             text += f"; mean steps walked {row['mean_steps']:.3g}"
+        if row["family"] == "noise" and row.get("median_rms_torque") is not None:
+            text += (
+                f"; median RMS estimation error {row['median_rms_estimation_error']:.3g}, "
+                f"RMS torque {row['median_rms_torque']:.3g} N·m, "
+                f"peak {row['median_peak_torque']:.3g} N·m"
+            )
     if row["errors"]:
         text += f"; {row['errors']} errors"
     ref = row.get("paper_direction")
@@ -599,12 +633,10 @@ def result_line(row: Mapping) -> str:
 
 # -- settings and the results file -----------------------------------------------------------
 def _check_inputs(
-    families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers
+    families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers, dt, noise_rate
 ) -> tuple[tuple[str, ...], dict[str, tuple[float, ...]]]:
     families = tuple(dict.fromkeys(families or FAMILIES))
     for f in families:
-        if f in NOT_BUILT:
-            raise StudyError(f"family {f!r}: not built yet (built: {', '.join(FAMILIES)})")
         if f not in FAMILIES:
             raise StudyError(f"family: expected one of {', '.join(FAMILIES)}, got {f!r}")
     given = dict(magnitudes or {})
@@ -635,6 +667,12 @@ def _check_inputs(
         raise StudyError(f"seed: expected an integer ≥ 0, got {seed!r}")
     if not (isinstance(tol, int | float) and math.isfinite(tol) and 0 < tol < 1):
         raise StudyError(f"tol: expected a number in (0, 1), got {tol!r}")
+    if not (isinstance(dt, int | float) and math.isfinite(dt) and 0 <= dt <= 0.05):
+        raise StudyError(f"dt: expected 0 (adaptive) or a step in (0, 0.05] s, got {dt!r}")
+    if "noise" in families and dt == 0:
+        raise StudyError("noise: sampled measurements need the fixed-step walk (dt > 0)")
+    if not (isinstance(noise_rate, int | float) and math.isfinite(noise_rate) and noise_rate > 0):
+        raise StudyError(f"noise rate: expected a positive number of Hz, got {noise_rate!r}")
     if not (isinstance(mu, int | float) and math.isfinite(mu) and mu > 0):
         raise StudyError(f"mu: expected a positive number, got {mu!r}")
     if subspace not in SUBSPACES:
@@ -779,6 +817,8 @@ def run_study(
     workers: int | None = None,
     scheduler: str | None = None,
     tol: float = STUDY_TOL,
+    dt: float = STUDY_DT,
+    noise_rate: float = DEFAULT_NOISE_RATE,
     mu: float = DEFAULT_MU,
     subspace: str = "velocity",
     resume: bool = False,
@@ -792,15 +832,17 @@ def run_study(
     """Run a robustness study of the designed run ``folder`` (see the module docstring).
 
     ``scenarios`` random rows per family and magnitude (``magnitudes``: per family, the
-    defaults :data:`DEFAULT_MAGNITUDES` for a family left out), ``steps`` steps each at
-    solver tolerance ``tol``. Results go to ``out`` (default ``folder``): with ``resume``
-    the scenarios already in ``robustness.jsonl`` are kept and not walked again (the file
-    must have been made with the same settings); without it an existing file with results
+    defaults :data:`DEFAULT_MAGNITUDES` for a family left out), ``steps`` steps each, by
+    compiled RK4 steps of ``dt`` s (``dt = 0``: the adaptive DOP853 at tolerance ``tol``);
+    the ``noise`` family samples at ``noise_rate`` Hz. Results go to ``out`` (default
+    ``folder``): with ``resume`` the scenarios already in ``robustness.jsonl`` are kept and
+    not walked again (the file must have been made with the same settings); without it an
+    existing file with results
     is refused unless ``restart``. ``client``: an existing ``dask.distributed`` client to
     use (else :func:`connect` with ``scheduler`` and ``workers``). ``progress`` is called
     after each scenario; ``show_progress`` draws a tqdm bar on stderr."""
     families, chosen = _check_inputs(
-        families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers
+        families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers, dt, noise_rate
     )
     folder = Path(folder)
     out = Path(out) if out is not None else folder
@@ -817,7 +859,9 @@ def run_study(
         client, cluster = connect(address)
     try:
         context = load_context(folder)
-        plan = generate_scenarios(context, families, chosen, scenarios, seed, subspace)
+        plan = generate_scenarios(
+            context, families, chosen, scenarios, seed, subspace, float(noise_rate)
+        )
         settings = {
             "folder_digest": context.digest,
             "families": list(families),
@@ -826,6 +870,7 @@ def run_study(
             "steps": steps,
             "seed": seed,
             "tol": float(tol),
+            "dt": float(dt),
             "mu": float(mu),
             "subspace": subspace,
             "velocity_error": PAPER_VELOCITY_ERROR,
@@ -901,7 +946,8 @@ def _execute(client, context, pending, settings, path, recorded, total, progress
     for sc in pending:
         future = client.submit(
             run_scenario, context.folder, context.digest, sc.to_json(), settings["steps"],
-            settings["tol"], settings["mu"], key=f"robustness-{tag}-{sc.key}", pure=False,
+            settings["tol"], settings["mu"], settings["dt"], key=f"robustness-{tag}-{sc.key}",
+            pure=False,
         )  # fmt: skip
         futures[future] = sc
     failures = sum(o.fell for o in recorded)
@@ -954,7 +1000,6 @@ def _summary(context, settings, outcomes, elapsed, walked_now) -> dict:
             "walked_now": walked_now,
         },
         "results": summarize(outcomes, settings),
-        "not_built": list(NOT_BUILT),
         "wall_seconds": elapsed,
         "walk_steps": steps,
         "walk_steps_per_second_per_worker": steps / seconds if seconds > 0 else None,
@@ -967,6 +1012,7 @@ _UNITS = {
     "offset": "initial plant offset ‖δ‖ (state units)",
     "mismatch": "mass and inertia scaling ±δ",
     "terrain": "ground height change per step ±h (m)",
+    "noise": "measurement noise σ (degrees)",
 }
 
 
@@ -1012,7 +1058,9 @@ def plot(summary: Mapping, folder: Path) -> list[Path]:
         if len(rows) or refs:
             ax.legend(fontsize=7, loc="lower left")
     axes[0][0].set_ylabel(f"success rate ({summary['settings']['steps']} steps)")
-    fig.suptitle(f"{summary['model']}: robustness (tol {summary['settings']['tol']:g})")
+    settings = summary["settings"]
+    walk = f"RK4 dt {settings['dt']:g} s" if settings.get("dt") else f"tol {settings['tol']:g}"
+    fig.suptitle(f"{summary['model']}: robustness ({walk})")
     fig.tight_layout()
     written = []
     for ext in ("png", "svg"):
