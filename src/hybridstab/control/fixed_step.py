@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import casadi as ca
 import numpy as np
@@ -42,9 +42,10 @@ from scipy.optimize import brentq
 
 from ..hybrid import FallError, IntegrationError, NoImpactError
 from ..hybrid.compiled import compile_functions
-from ..hybrid.mechanics import window_jet
-from ..hybrid.numeric import cached_functions
+from ..hybrid.mechanics import PiecewiseReference, window_jet
+from ..hybrid.numeric import NumericSystem, cached_functions
 from ..models.robot import Robot
+from .constraints import ControlError
 from .observer import AugmentedLoop
 
 #: RK4 steps per compiled call.
@@ -83,10 +84,10 @@ class Phase:
 def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function]:
     """``step`` (one RK4 step + its probe) and ``chunk`` (:data:`CHUNK` of them)."""
     loop, plant = aug.loop, aug.plant
-    mech, pmech, psys = loop.mech, plant.mech, plant.system
+    mech, pmech, psys = loop.mechanics, plant.mechanics, plant.system
     nq, n, nu = mech.nq, loop.n, loop.system.nu
     m = mech.B.size_out(0)[1]
-    degree = mech.constraints.reference.coefficients.shape[1] - 1
+    degree = _reference(loop).coefficients.shape[1] - 1
     # SX pieces (small, expanded); the solves stay MX nodes.
     xs = ca.SX.sym("x", n)
     H, c, k = ca.SX.sym("H", m, nq), ca.SX.sym("c", nq), ca.SX.sym("k", 2)
@@ -158,6 +159,13 @@ def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function
     return [step, chunk]
 
 
+def _reference(loop: NumericSystem) -> PiecewiseReference:
+    reference = loop.constraints.reference
+    if not isinstance(reference, PiecewiseReference):
+        raise ControlError("fixed-step walk: q_d must be a piecewise polynomial")
+    return reference
+
+
 class FixedStepLoop:
     """The augmented loop ``aug`` walked by compiled RK4 steps of length ``dt`` (see the
     module docstring); ``body`` is the plant's robot (its inverse dynamics give the stance
@@ -168,104 +176,125 @@ class FixedStepLoop:
             raise ValueError(f"dt: expected a step in (0, {aug.max_step_time / 10:g}] s, got {dt}")
         self.aug = aug
         self.dt = float(dt)
-        loop = aug.loop
-        reference = loop.mech.constraints.reference
-        self._knots = np.asarray(reference.knots, dtype=float)
-        pieces = len(self._knots) - 1
-        self.window = min(WINDOW, pieces)
+        loop, plant = aug.loop, aug.plant
+        reference = _reference(loop)
+        self._knots = np.asarray(reference.knots, dtype=np.float64)
+        self.window = min(WINDOW, len(self._knots) - 1)
         # Column k: piece k's coefficients, power i of coordinate j at row i·nq + j.
         self._coef = np.stack([c.reshape(-1) for c in reference.coefficients], axis=1)
-        plant = aug.plant
-        sources = (loop.mech.tau, loop.mech.B, loop.system.h, plant.mech.tau,
-                   plant.mech.B, plant.system.s, plant.system.h, plant.system.fall, body,
-                   self.window)  # fmt: skip
+        mech, pmech = loop.mechanics, plant.mechanics
+        sources = (mech.tau, mech.B, loop.system.h, pmech.tau, pmech.B, plant.system.s,
+                   plant.system.h, plant.system.fall, body, self.window)  # fmt: skip
         label = re.sub(r"[^A-Za-z0-9_]+", "_", f"{body.desc.name}_fixed_step")
         self._fn = cached_functions(
             sources, lambda: compile_functions(_functions(aug, body, self.window), label, "-O2")
         )
-        vc = loop.mech.constraints
+        vc = loop.constraints
         self._fixed = [aug.L, vc.H, vc.c, vc.gains]
-        self._lo = self._hi = None
-        self._params: list = []
+        self._lo, self._hi = np.inf, -np.inf  # the window's inner θ range (none yet)
+        self._params: list[np.ndarray] = []
         self._nu = loop.system.nu
         self._c = vc.c
-        self._xh = slice(aug.nx, aug.nx + loop.mech.nq)
+        self._xh = slice(aug.nx, aug.nx + mech.nq)
 
     # -- the compiled calls -----------------------------------------------------------------
     def _window(self, theta: float) -> None:
-        """Centre the q_d window on θ (if θ has left its inner pieces)."""
+        """Centre the q_d window on θ (:data:`BEHIND` pieces behind it)."""
         knots, w = self._knots, self.window
         first = int(np.searchsorted(knots, theta, side="right")) - 1 - BEHIND
         first = min(max(first, 0), len(knots) - 1 - w)
         last = first + w
-        self._lo = -np.inf if first == 0 else knots[first + 1]
-        self._hi = np.inf if last == len(knots) - 1 else knots[last - 1]
+        self._lo = -np.inf if first == 0 else float(knots[first + 1])
+        self._hi = np.inf if last == len(knots) - 1 else float(knots[last - 1])
         self._params = [*self._fixed, knots[first : last + 1], self._coef[:, first:last]]
 
-    def _follow(self, y: np.ndarray) -> float:
-        """θ(x̂) of y, the window moved there if θ has left it."""
+    def _follow(self, y: np.ndarray) -> None:
+        """Move the window to θ(x̂) of y if θ has left its inner pieces."""
         theta = float(self._c @ y[self._xh])
-        if self._lo is None or not self._lo <= theta <= self._hi:
+        if not self._lo <= theta <= self._hi:
             self._window(theta)
-        return theta
 
     def _inside(self, theta: np.ndarray) -> bool:
         return bool(np.all((theta >= self._lo) & (theta <= self._hi)))
 
-    def _call(self, name: str, y: np.ndarray, held, dt: float):
+    def _call(
+        self, name: str, y: np.ndarray, held: np.ndarray | None, dt: float
+    ) -> tuple[np.ndarray, Probe]:
         use = 0.0 if held is None else 1.0
-        held = np.zeros(self._nu) if held is None else held
-        out = self._fn[name](y, *self._params, held, use, dt)
+        seen = np.zeros(self._nu) if held is None else held
+        out = self._fn[name](y, *self._params, seen, use, dt)
         Y = out[0].reshape(len(y), -1).T
         probe = Probe(*(v.reshape(-1, 1) if v.ndim == 1 else v for v in out[1:]))
         return Y, probe
 
-    def advance(self, y: np.ndarray, dt: float, held=None, whole: bool = True):
+    def advance(
+        self, y: np.ndarray, dt: float, held: np.ndarray | None = None, whole: bool = True
+    ) -> tuple[np.ndarray, Probe]:
         """:data:`CHUNK` RK4 steps (``whole``) or one, from y: (states k × 2n, probe),
         the q_d window moved along where θ(x̂) leaves it."""
         name = "chunk" if whole else "step"
-        theta0 = float(
-            self.aug.loop.mech.constraints.c @ y[self.aug.nx : self.aug.nx + self.aug.loop.mech.nq]
-        )
-        if self._lo is None or not self._lo <= theta0 <= self._hi:
-            self._window(theta0)
+        self._follow(y)
         Y, probe = self._call(name, y, held, dt)
         if not self._inside(probe.theta[0]):
-            self._window(theta0)
+            self._window(float(self._c @ y[self._xh]))
             Y, probe = self._call(name, y, held, dt)
-            if not self._inside(probe.theta[0]):
-                # θ(x̂) swept past the whole window within one call: single steps.
-                return self.advance(y, dt, held, whole=False) if whole else (Y, probe)
+            if whole and not self._inside(probe.theta[0]):
+                # θ(x̂) swept past the whole window within one call: one step at a time.
+                return self._steps(y, dt, held, CHUNK)
         return Y, probe
+
+    def _steps(
+        self, y: np.ndarray, dt: float, held: np.ndarray | None, count: int
+    ) -> tuple[np.ndarray, Probe]:
+        """``count`` single RK4 steps from y: (states, probe)."""
+        states, probes = [], []
+        for _ in range(count):
+            Y, probe = self.advance(y, dt, held, whole=False)
+            states.append(Y)
+            probes.append(probe)
+            y = Y[-1]
+        merged = Probe(*(np.hstack([getattr(p, f.name) for p in probes]) for f in fields(Probe)))
+        return np.vstack(states), merged
+
+    def step(
+        self, y: np.ndarray, h: float, held: np.ndarray | None = None
+    ) -> tuple[np.ndarray, Probe]:
+        """One RK4 step of length h from y: the state reached and its probe."""
+        self._follow(y)
+        Y, probe = self._call("step", y, held, h)
+        return Y[0], probe
+
+    def probe(self, y: np.ndarray) -> Probe:
+        """The probe of the state y itself (an RK4 step of length 0)."""
+        return self.step(y, 0.0)[1]
 
     # -- one phase ----------------------------------------------------------------------------
     def phase(
         self,
         y0: np.ndarray,
         step: int,
-        sample: Callable[[np.ndarray], np.ndarray] | None = None,
-        rate: float | None = None,
+        sampler: tuple[float, Callable[[np.ndarray], np.ndarray]] | None = None,
     ) -> Phase:
-        """Walk from y0 to the plant's next impact. With ``sample`` (and its ``rate`` in
-        Hz), the observer sees ``sample(h(x))`` taken every 1/rate s and held."""
+        """Walk from y0 to the plant's next impact. With ``sampler`` = (rate in Hz,
+        sample), the observer sees ``sample(h(x))`` taken every 1/rate s and held."""
         aug, n = self.aug, self.aug.nx
         ground = aug.ground
         t_max = aug.max_step_time
-        if sample is None:
+        if sampler is None:
             dt, per_call = self.dt, CHUNK
         else:
-            period = 1.0 / rate
-            per_call = math.ceil(period / self.dt - 1e-9)
-            dt = period / per_call
+            rate, sample = sampler
+            per_call = math.ceil(1.0 / (rate * self.dt) - 1e-9)
+            dt = 1.0 / (rate * per_call)
         y = np.asarray(y0, dtype=float)
         first = self.probe(y)
         s0 = float(first.s[0, 0]) - ground
         ts, ys, us, grfs = [0.0], [y], [first.u[:, 0]], [first.grf[:, 0]]
         t = 0.0
         while True:
-            held = None if sample is None else sample(self.probe(y).y[:, 0])
-            if sample is None:
-                Y, probe = self.advance(y, dt, held)
+            held = None if sampler is None else sample(self.probe(y).y[:, 0])
+            if held is None:
+                Y, probe = self.advance(y, dt)
             else:
                 Y, probe = self._steps(y, dt, held, per_call)
             if not np.all(np.isfinite(Y)):
@@ -307,28 +336,8 @@ class FixedStepLoop:
                     f"no impact within max_step_time = {t_max:g}", step=step, t=t, x=y[:n]
                 )
 
-    def _guard_gap(self, h: float, base: np.ndarray, held, ground: float) -> float:
+    def _guard_gap(
+        self, h: float, base: np.ndarray, held: np.ndarray | None, ground: float
+    ) -> float:
         """s(x) − ground one RK4 step of length h after ``base``."""
         return float(self.step(base, h, held)[1].s[0, 0]) - ground
-
-    def step(self, y: np.ndarray, h: float, held=None) -> tuple[np.ndarray, Probe]:
-        """One RK4 step of length h from y: the state reached and its probe."""
-        self._follow(y)
-        Y, probe = self._call("step", y, held, h)
-        return Y[0], probe
-
-    def probe(self, y: np.ndarray) -> Probe:
-        """The probe of the state y itself (an RK4 step of length 0)."""
-        return self.step(y, 0.0)[1]
-
-    def _steps(self, y, dt, held, count):
-        states, probes = [], []
-        for _ in range(count):
-            Y, probe = self.advance(y, dt, held, whole=False)
-            states.append(Y)
-            probes.append(probe)
-            y = Y[-1]
-        merged = Probe(
-            *(np.hstack([getattr(p, f) for p in probes]) for f in Probe.__dataclass_fields__)
-        )
-        return np.vstack(states), merged

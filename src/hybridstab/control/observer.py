@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..hybrid import Breaks, NumericSystem, numeric
+from ..hybrid.numeric import saltation
 from .constraints import ControlError, NominalOrbit, selector
 
 
@@ -81,7 +82,7 @@ def to_error(n: int) -> np.ndarray:
     return np.block([[eye, np.zeros((n, n))], [eye, -eye]])
 
 
-class AugmentedLoop(NumericSystem):
+class AugmentedLoop:
     """Plant and observer (paper eqs. 1 and 3) as one autonomous hybrid system in (x, x̂).
 
     ===========  =====  ==========================================================
@@ -127,8 +128,6 @@ class AugmentedLoop(NumericSystem):
         self.ground = 0.0  # height of the next foothold above the stance foot (terrain)
         self.gain = gain
         self.L = gain.L
-        self.system = loop.system
-        self.mech = None
         self.n = 2 * n
         self.nx = n
         b = loop.breaks
@@ -141,7 +140,7 @@ class AugmentedLoop(NumericSystem):
         return self.loop.max_step_time
 
     @property
-    def breaks(self):
+    def breaks(self) -> Breaks | None:
         return self._breaks
 
     @property
@@ -158,12 +157,9 @@ class AugmentedLoop(NumericSystem):
     def F(self, y: np.ndarray) -> np.ndarray:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]
-        w = loop._constrained_flow(xh, False)
-        nq = n // 2
-        u = w[nq:]
+        Fh, u = loop.feedback(xh)
         innovation = self.plant.output(x)[0] - loop.output(xh)[0]
-        obs = np.concatenate((xh[nq:], w[:nq])) + self.L @ innovation
-        return np.concatenate((self.plant.plant(x, u), obs))
+        return np.concatenate((self.plant.plant(x, u), Fh + self.L @ innovation))
 
     def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, loop = self.nx, self.loop
@@ -205,3 +201,7 @@ class AugmentedLoop(NumericSystem):
 
     def control(self, y: np.ndarray) -> np.ndarray:
         return self.loop.control(y[self.nx :])
+
+    def saltation(self, y_minus: np.ndarray) -> np.ndarray:
+        """Saltation matrix Π of paper eq. (17) at the plant's impact."""
+        return saltation(self, y_minus)

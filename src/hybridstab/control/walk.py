@@ -266,8 +266,10 @@ def _fixed_phases(aug: AugmentedLoop, body: Robot, dt: float, noise: Noise | Non
         def sample(y: np.ndarray) -> np.ndarray:
             return y + noise.sigma * rng.standard_normal(y.shape)
 
+    sampler = None if noise is None else (noise.rate, sample)
+
     def phase(y: np.ndarray, step: int):
-        p = stepper.phase(y, step, sample, None if noise is None else noise.rate)
+        p = stepper.phase(y, step, sampler)
         return p.t, p.y, p.u, p.grf, p.y_minus, p.y_plus
 
     return phase

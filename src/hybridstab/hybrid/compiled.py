@@ -119,8 +119,8 @@ def _densified(fn: ca.Function) -> ca.Function:
         try:
             fn = fn.expand()
         except RuntimeError:
-            args = fn.mx_in()
-            return ca.Function(fn.name(), args, [ca.densify(o) for o in fn.call(args)])
+            mx = fn.mx_in()
+            return ca.Function(fn.name(), mx, [ca.densify(o) for o in fn.call(mx)])
     args = fn.sx_in()
     return ca.Function(fn.name(), args, [ca.densify(o) for o in fn.call(args)])
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -41,6 +41,19 @@ class PhaseReference(Protocol):
 
     def symbolic(self, theta: ca.SX) -> ca.SX:
         """q_d(θ) as an expression (for the symbolic f)."""
+        ...
+
+
+@runtime_checkable
+class PiecewiseReference(PhaseReference, Protocol):
+    """A q_d(θ) of polynomial pieces between knots (``gait.PiecewisePolynomial``): what
+    integrating stretch by stretch, and the compiled fixed-step walk, need of it."""
+
+    knots: np.ndarray
+    coefficients: np.ndarray  # (pieces, degree + 1, nq) in powers of θ − knots[k]
+
+    def between(self, lo: float, hi: float) -> PiecewiseReference:
+        """The pieces overlapping (lo, hi), extrapolated beyond them."""
         ...
 
 
@@ -201,6 +214,8 @@ class Mechanics:
 
     def io_linearization(self, q, dq, qdd, u):
         """(A, b, residual b − A (q̈, u)) of the input–output linearizing loop."""
+        if self.outputs is None:
+            raise HybridSystemError("mechanics: input–output linearization needs outputs")
         nq = self.nq
         m = self.B.size_out(0)[1]
         tau = self.tau(q, dq, qdd)
@@ -251,8 +266,7 @@ class Mechanics:
         x = ca.vertcat(q, dq)
         z = ca.SX.sym("z", self.K.size_out(0)[0])
         tau = self.tau(q, dq, qdd)
-        no_input = self.feedback is None
-        Bu = ca.SX.zeros(nq) if no_input else ca.mtimes(self.B(q), self.feedback(x))
+        Bu = ca.SX.zeros(nq) if self.feedback is None else ca.mtimes(self.B(q), self.feedback(x))
         bias = ca.substitute(tau, qdd, ca.SX.zeros(nq))
         r = self.r(q, dq)
         if self.outputs is not None:

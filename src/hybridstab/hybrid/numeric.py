@@ -4,7 +4,9 @@ One :class:`NumericSystem` per :class:`HybridSystem` holds compiled F(x), the Ja
 J(x) = ∂F/∂x, s and ∂s/∂x, σ, Δ and D(x) = ∂Δ/∂x (all exact, by CasADi AD), and the
 optional fall condition. For a system with ``mechanics`` the flow and reset come from its
 compiled pieces and LAPACK solves (see :mod:`.mechanics`) rather than from f and Δ.
-The simulator and the Poincaré-map code use only this object.
+The simulator and the Poincaré-map code use only the :class:`HybridFlow` interface, which
+a :class:`NumericSystem` implements, and so does the plant-plus-observer loop
+(``control.AugmentedLoop``) by composition of two of them.
 """
 
 from __future__ import annotations
@@ -15,13 +17,64 @@ import dataclasses
 import gc
 import re
 from collections.abc import Callable, Iterator
+from typing import Protocol, Self, TypeVar, overload
 
 import casadi as ca
 import numpy as np
 from scipy.linalg.lapack import dgesv, dgetrf, dgetrs
 
 from .compiled import compile_functions
-from .system import HybridSystem
+from .mechanics import Mechanics, PhaseConstraints, PiecewiseReference
+from .system import Breaks, HybridSystem
+
+
+class HybridFlow(Protocol):
+    """What :func:`~.simulate.simulate`, :func:`~.poincare.poincare_map` and the
+    along-orbit passes use of an autonomous hybrid system with state x (n,): the flow ẋ =
+    F(x) and its Jacobian, the guard s(x) = 0 (crossed downwards where σ(x) < 0), the reset
+    x⁺ = Δ(x⁻) and its Jacobian D, the fall check, the kinks of F (``breaks``, or None),
+    and, where ``can_stretch``, the flow restricted to one stretch between two kinks."""
+
+    n: int
+
+    @property
+    def max_step_time(self) -> float: ...
+
+    @property
+    def breaks(self) -> Breaks | None: ...
+
+    @property
+    def can_stretch(self) -> bool: ...
+
+    def stretch(self, lo: float, hi: float) -> Self: ...
+
+    def F(self, x: np.ndarray) -> np.ndarray: ...
+
+    def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def Delta(self, x: np.ndarray) -> np.ndarray: ...
+
+    def D(self, x: np.ndarray) -> np.ndarray: ...
+
+    def s(self, x: np.ndarray) -> float: ...
+
+    def s_sigma(self, x: np.ndarray) -> tuple[float, float]: ...
+
+    def ds(self, x: np.ndarray) -> np.ndarray: ...
+
+    def fallen(self, x: np.ndarray) -> bool: ...
+
+    def saltation(self, x_minus: np.ndarray) -> np.ndarray: ...
+
+
+def saltation(system: HybridFlow, x_minus: np.ndarray) -> np.ndarray:
+    """Saltation matrix Π = I − F(x⁻) ∂s/∂x / (∂s/∂x F(x⁻)) of paper eq. (17)."""
+    F = system.F(x_minus)
+    ds = system.ds(x_minus)
+    rate = float(ds @ F)
+    if rate == 0.0:
+        raise ValueError("saltation: the flow is tangent to the guard (ds/dx · F = 0)")
+    return np.eye(system.n) - np.outer(F, ds) / rate
 
 
 def _lu(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -113,7 +166,7 @@ class NumericSystem:
         self.mech = system.mechanics
         # Systems that differ only in numeric data (phase constraints) share the compiled
         # functions; the key holds the CasADi functions themselves, so ids stay unique.
-        sources = (system.s, system.sigma, system.fall, system.h)
+        sources: tuple[object, ...] = (system.s, system.sigma, system.fall, system.h)
         if self.mech is not None:
             sources += (self.mech.tau, self.mech.B, self.mech.K, self.mech.r)
             sources += (self.mech.feedback, self.mech.outputs, self.mech.constraints is None)
@@ -125,10 +178,25 @@ class NumericSystem:
         self._fall = self._fn.get("hs_fall")
 
     @property
+    def mechanics(self) -> Mechanics:
+        """The system's mechanical structure (for the methods that need one)."""
+        if self.mech is None:
+            raise ValueError(f"{self.system.name}: not a mechanical system")
+        return self.mech
+
+    @property
+    def constraints(self) -> PhaseConstraints:
+        """The phase constraints of a phase-constrained loop."""
+        vc = self.mechanics.constraints
+        if vc is None:
+            raise ValueError(f"{self.system.name}: has no phase constraints")
+        return vc
+
+    @property
     def can_stretch(self) -> bool:
         """Whether :meth:`stretch` applies: phase constraints whose q_d has ``between``."""
         vc = None if self.mech is None else self.mech.constraints
-        return vc is not None and hasattr(vc.reference, "between")
+        return vc is not None and isinstance(vc.reference, PiecewiseReference)
 
     def stretch(self, lo: float, hi: float) -> NumericSystem:
         """This loop on lo ≤ θ ≤ hi (two kinks of q_d, or ±inf), with q_d's pieces there
@@ -136,18 +204,21 @@ class NumericSystem:
         the Jacobian jump."""
         if not self.can_stretch:
             raise ValueError(f"stretch: {self.system.name} has no piecewise phase constraints")
-        return self.with_constraints(reference=self.mech.constraints.reference.between(lo, hi))
+        reference = self.constraints.reference
+        if not isinstance(reference, PiecewiseReference):
+            raise ValueError(f"stretch: {self.system.name}'s q_d has no pieces")
+        return self.with_constraints(reference=reference.between(lo, hi))
 
     def with_constraints(self, **changes) -> NumericSystem:
         """This phase-constrained loop with some of its constraints' numbers changed (``H``,
         ``reference``, …), sharing the compiled functions: the numeric layer assembles the
         feedback from them, so nothing is rebuilt (``system`` keeps the original loop's
         symbolic f, which the numeric methods of a mechanical system do not use)."""
-        vc = None if self.mech is None else self.mech.constraints
-        if vc is None:
-            raise ValueError(f"with_constraints: {self.system.name} has no phase constraints")
+        vc = self.constraints
         other = copy.copy(self)
-        other.mech = dataclasses.replace(self.mech, constraints=dataclasses.replace(vc, **changes))
+        other.mech = dataclasses.replace(
+            self.mechanics, constraints=dataclasses.replace(vc, **changes)
+        )
         return other
 
     @property
@@ -155,7 +226,7 @@ class NumericSystem:
         return self.system.max_step_time
 
     @property
-    def breaks(self):
+    def breaks(self) -> Breaks | None:
         return self.system.breaks
 
     def output(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -166,8 +237,8 @@ class NumericSystem:
     def _constrained_flow(self, x: np.ndarray, jacobian: bool):
         """w = (q̈, u) under phase constraints and, with ``jacobian``, ∂w/∂x (plus the LU
         of the system matrix, the jet and ∂ν/∂x, for :meth:`constraint_sensitivity`)."""
-        vc = self.mech.constraints
-        nq = self.mech.nq
+        vc = self.constraints
+        nq = self.mechanics.nq
         jet = vc.reference.jet(float(vc.c @ x[:nq]))
         A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
         if not jacobian:
@@ -180,8 +251,9 @@ class NumericSystem:
         return w, _lu_solve(lu, R_x), lu, jet, nu_x
 
     def _mechanical_flow(self, x: np.ndarray, jacobian: bool):
-        nq = self.mech.nq
-        if self.mech.constraints is not None:
+        mech = self.mechanics
+        nq = mech.nq
+        if mech.constraints is not None:
             if not jacobian:
                 return np.concatenate((x[nq:], self._constrained_flow(x, False)[:nq]))
             return self.feedback_jacobian(x)[:2]
@@ -208,18 +280,14 @@ class NumericSystem:
 
     def feedback(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(F, u) of a phase-constrained loop: the vector field and the input u = Γ(x)."""
-        if self.mech is None or self.mech.constraints is None:
-            raise ValueError(f"feedback: {self.system.name} has no phase constraints")
-        nq = self.mech.nq
+        nq = self.mechanics.nq
         w = self._constrained_flow(x, False)
         return np.concatenate((x[nq:], w[:nq])), w[nq:]
 
     def feedback_jacobian(self, x: np.ndarray):
         """(F, ∂F/∂x, u, ∂u/∂x) of a phase-constrained loop: the vector field, the input
         u = Γ(x) and their Jacobians, from one linear solve."""
-        if self.mech is None or self.mech.constraints is None:
-            raise ValueError(f"feedback_jacobian: {self.system.name} has no phase constraints")
-        nq = self.mech.nq
+        nq = self.mechanics.nq
         w, w_x = self._constrained_flow(x, True)[:2]
         J = np.zeros((self.n, self.n))
         J[:nq, nq:] = np.eye(nq)
@@ -237,8 +305,8 @@ class NumericSystem:
         ∂w/∂H = 0): ∂(∂q̈/∂x)/∂H_ij = −G[:, i] ρ[j, :], where G = (A⁻¹)[:nq, nq:] (nq×m) and
         ρ = ∂ν/∂x + N ∂q̈/∂x (nq×n) is the total derivative of ν(x, q̈(x)).
         """
-        vc = self.mech.constraints
-        nq, m = self.mech.nq, vc.H.shape[0]
+        vc = self.constraints
+        nq, m = self.mechanics.nq, vc.H.shape[0]
         _, w_x, lu, jet, nu_x = self._constrained_flow(x, True)
         G = _lu_solve(lu, np.eye(nq + m)[:, nq:])[:nq]
         N = np.eye(nq) - np.outer(jet[1], vc.c)
@@ -247,7 +315,7 @@ class NumericSystem:
     def plant(self, x: np.ndarray, u: np.ndarray, jacobian: bool = False):
         """The open-loop flow f(x) + g(x) u at a given input; with ``jacobian`` also
         ∂/∂x at fixed u (n×n) and g(x) = ∂/∂u (n×m)."""
-        nq = self.mech.nq
+        nq = self.mechanics.nq
         M, bias, B = self._fn["hs_dyn"](x)
         if not jacobian:
             return np.concatenate((x[nq:], _solve(M, B @ u - bias)))
@@ -262,16 +330,17 @@ class NumericSystem:
 
     def control(self, x: np.ndarray) -> np.ndarray:
         """The input u the closed loop applies at x (empty for a passive system)."""
-        if self.mech is None:
+        mech = self.mech
+        if mech is None:
             return np.zeros(0)
-        if self.mech.constraints is not None:
-            return self._constrained_flow(x, False)[self.mech.nq :]
+        if mech.constraints is not None:
+            return self._constrained_flow(x, False)[mech.nq :]
         if "hs_vc" in self._fn:
             A, b = self._fn["hs_vc"](x)
-            return _solve(A, b)[self.mech.nq :]
-        if self.mech.feedback is None:
-            return np.zeros(self.mech.B.size_out(0)[1])
-        return np.array(self.mech.feedback(x)).ravel()
+            return _solve(A, b)[mech.nq :]
+        if mech.feedback is None:
+            return np.zeros(mech.B.size_out(0)[1])
+        return np.array(mech.feedback(x)).ravel()
 
     def F(self, x: np.ndarray) -> np.ndarray:
         """Autonomous vector field F(x) (n,)."""
@@ -287,25 +356,27 @@ class NumericSystem:
 
     # -- reset --------------------------------------------------------------------------------
     def _impact_solution(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        nq = self.mech.nq
+        nq = self.mechanics.nq
         K, r = self._fn["hs_K"](x[:nq], x[nq:])
         return K, _solve(K, r)
 
     def Delta(self, x: np.ndarray) -> np.ndarray:
-        if self.mech is None:
+        mech = self.mech
+        if mech is None:
             return self._fn["hs_Delta"](x)[0]
         _, z = self._impact_solution(x)
-        return self.mech.Eq @ x[: self.mech.nq] + self.mech.Ez @ z
+        return mech.Eq @ x[: mech.nq] + mech.Ez @ z
 
     def D(self, x: np.ndarray) -> np.ndarray:
         """Reset-map Jacobian D(x) = ∂Δ/∂x (n×n)."""
-        if self.mech is None:
+        mech = self.mech
+        if mech is None:
             return self._fn["hs_D"](x)[0]
-        nq = self.mech.nq
+        nq = mech.nq
         K, z = self._impact_solution(x)
         dz = _solve(K, self._fn["hs_K_x"](x[:nq], x[nq:], z)[0])
-        D = self.mech.Ez @ dz
-        D[:, :nq] += self.mech.Eq
+        D = mech.Ez @ dz
+        D[:, :nq] += mech.Eq
         return D
 
     def s_sigma(self, x: np.ndarray) -> tuple[float, float]:
@@ -324,19 +395,26 @@ class NumericSystem:
         return self._fall is not None and float(self._fall(x)[0][0]) > 0.0
 
     def saltation(self, x_minus: np.ndarray) -> np.ndarray:
-        """Saltation matrix Π = I − F(x⁻) ∂s/∂x / (∂s/∂x F(x⁻)) of paper eq. (17)."""
-        F = self.F(x_minus)
-        ds = self.ds(x_minus)
-        rate = float(ds @ F)
-        if rate == 0.0:
-            raise ValueError("saltation: the flow is tangent to the guard (ds/dx · F = 0)")
-        return np.eye(self.n) - np.outer(F, ds) / rate
+        """Saltation matrix Π of paper eq. (17) (:func:`saltation`)."""
+        return saltation(self, x_minus)
 
 
-def numeric(system: HybridSystem | NumericSystem) -> NumericSystem:
-    """The (cached) :class:`NumericSystem` of an autonomous ``system`` (a numeric system,
-    e.g. an observer-augmented loop, is returned as it is)."""
-    if isinstance(system, NumericSystem):
+FlowT = TypeVar("FlowT", bound=HybridFlow)
+
+
+@overload
+def numeric(system: HybridSystem) -> NumericSystem: ...
+
+
+@overload
+def numeric(system: FlowT) -> FlowT: ...
+
+
+def numeric(system):
+    """The (cached) :class:`NumericSystem` of an autonomous ``system``; a system that is
+    numeric already (a :class:`HybridFlow`, e.g. an observer-augmented loop) is returned
+    as it is."""
+    if not isinstance(system, HybridSystem):
         return system
     cached = system.__dict__.get("_numeric")
     if cached is None:

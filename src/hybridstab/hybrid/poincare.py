@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import ShootingError
-from .numeric import NumericSystem, numeric
+from .numeric import HybridFlow, numeric
 from .simulate import ATOL, RTOL, flow_to_guard
 from .system import HybridSystem
 
@@ -40,9 +40,16 @@ class MapValue:
     Phi: np.ndarray | None = None
     D: np.ndarray | None = None
 
+    @property
+    def dP(self) -> np.ndarray:
+        """∂P/∂x (a map evaluated with the variational equation)."""
+        if self.jacobian is None:
+            raise ValueError("∂P/∂x: the map was evaluated without the variational equation")
+        return self.jacobian
+
 
 def poincare_map(
-    system: HybridSystem | NumericSystem,
+    system: HybridSystem | HybridFlow,
     x: np.ndarray,
     *,
     variational: bool = False,
@@ -59,7 +66,7 @@ def poincare_map(
         hit = flow_to_guard(num, x_plus, lambda _t, y, sys: sys.F(y), rtol=rtol, atol=atol)
         return MapValue(hit.y_minus.copy(), hit.T)
 
-    def rhs(_t: float, y: np.ndarray, system: NumericSystem) -> np.ndarray:
+    def rhs(_t: float, y: np.ndarray, system: HybridFlow) -> np.ndarray:
         F, J = system.FJ(y[:n])
         return np.concatenate((F, (J @ y[n:].reshape(n, n)).reshape(-1)))
 
@@ -107,13 +114,13 @@ class PoincareJacobian:
         return float(np.max(np.abs(self.eigenvalues)))
 
 
-def tangent_lift(num: NumericSystem, x: np.ndarray) -> np.ndarray:
+def tangent_lift(num: HybridFlow, x: np.ndarray) -> np.ndarray:
     """π_lift: an orthonormal basis (n×(n−1)) of ker ∂s/∂x(x)."""
     return scipy.linalg.null_space(num.ds(x)[None, :])
 
 
 def poincare_jacobian(
-    system: HybridSystem | NumericSystem,
+    system: HybridSystem | HybridFlow,
     x_star: np.ndarray,
     *,
     method: Literal["variational", "finite-difference"] = "variational",
@@ -131,7 +138,7 @@ def poincare_jacobian(
     lift = tangent_lift(num, x_star)
     if method == "variational":
         mv = poincare_map(system, x_star, variational=True, rtol=rtol, atol=atol)
-        full = mv.jacobian
+        full = mv.dP
         extra = {"Pi": mv.Pi, "Phi": mv.Phi, "D": mv.D}
     elif method == "finite-difference":
         full = np.empty((num.n, num.n))
@@ -177,7 +184,7 @@ def accuracy_floor(x: np.ndarray, P: np.ndarray, rtol: float, atol: float) -> fl
 
 
 def find_periodic_orbit(
-    system: HybridSystem | NumericSystem,
+    system: HybridSystem | HybridFlow,
     x_guess: np.ndarray,
     *,
     tol: float = 1e-12,
@@ -212,7 +219,7 @@ def find_periodic_orbit(
 
     def newton_matrix(x: np.ndarray) -> np.ndarray:
         mv = poincare_map(system, x, variational=True, rtol=rtol, atol=atol)
-        return mv.jacobian - np.eye(n)
+        return mv.dP - np.eye(n)
 
     def found() -> PeriodicOrbit:
         return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)
@@ -250,7 +257,7 @@ def find_periodic_orbit(
                 trial_r = trial.P - (x + lam * dx)
                 trial_res = float(np.linalg.norm(trial_r))
             except RuntimeError:  # the trial state fell or missed the guard
-                trial, trial_res = None, np.inf
+                trial_res = np.inf  # (trial is only used after a decrease)
             if trial_res < res:
                 break
             lam /= 2

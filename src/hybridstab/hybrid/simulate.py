@@ -30,7 +30,7 @@ from scipy.optimize import brentq
 from threadpoolctl import threadpool_limits
 
 from .errors import FallError, IntegrationError, NoImpactError
-from .numeric import NumericSystem, numeric
+from .numeric import HybridFlow, numeric
 from .system import Breaks, HybridSystem
 
 METHODS = {"DOP853": DOP853, "RK45": RK45, "LSODA": LSODA, "Radau": Radau}
@@ -80,9 +80,9 @@ class GuardHit:
 
 
 def flow_to_guard(
-    num: NumericSystem,
+    num: HybridFlow,
     y0: np.ndarray,
-    rhs: Callable[[float, np.ndarray, NumericSystem], np.ndarray],
+    rhs: Callable[[float, np.ndarray, HybridFlow], np.ndarray],
     *,
     step: int = 0,
     t0: float = 0.0,
@@ -240,7 +240,7 @@ def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol, cap) -> GuardHit:
             solver = start(t_new, y_new.copy(), h_next, ahead=beyond)
 
 
-def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray) -> float:
+def _next_break_time(breaks: Breaks, num: HybridFlow, t: float, x: np.ndarray) -> float:
     """When w·x next reaches a break value, predicted to second order along the flow; inf
     if it does not move towards one (the caller then predicts again later).
 
@@ -251,7 +251,7 @@ def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray
     """
     w, values = breaks.weights, breaks.values
     dx = num.F(x)
-    eps = 1e-7 * (1 + np.linalg.norm(x)) / max(np.linalg.norm(dx), 1e-300)
+    eps = 1e-7 * (1 + float(np.linalg.norm(x))) / max(float(np.linalg.norm(dx)), 1e-300)
     b, rate = w @ x, w @ dx
     accel = w @ (num.F(x + eps * dx) - dx) / eps
     spacing = np.diff(values).min() if len(values) > 1 else 1.0
@@ -278,7 +278,7 @@ def _next_break_time(breaks: Breaks, num: NumericSystem, t: float, x: np.ndarray
 
 
 def simulate(
-    system: HybridSystem | NumericSystem,
+    system: HybridSystem | HybridFlow,
     x0: np.ndarray,
     steps: int,
     *,
@@ -298,7 +298,7 @@ def simulate(
     if x.shape != (num.n,):
         raise ValueError(f"x0: expected {num.n} states, got {x.size}")
 
-    def rhs(_t: float, y: np.ndarray, system: NumericSystem) -> np.ndarray:
+    def rhs(_t: float, y: np.ndarray, system: HybridFlow) -> np.ndarray:
         return system.F(y)
 
     records: list[Step] = []

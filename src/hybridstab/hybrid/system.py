@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -207,7 +208,9 @@ class HybridSystem:
         h = sym(0, 1) if h is None else h
 
         def fn(label: str, expr: ca.SX | ca.MX) -> ca.Function:
-            return ca.Function(label, [x], [ca.densify(expr)], ["x"], [label])
+            inputs: list[Any] = [x]  # x's kind, SX or MX, as the outputs'
+            outputs: list[Any] = [ca.densify(expr)]
+            return ca.Function(label, inputs, outputs, ["x"], [label])
 
         return cls(
             f=fn("f", f),

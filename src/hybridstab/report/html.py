@@ -30,6 +30,7 @@ import importlib.metadata
 import json
 import platform
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -161,7 +162,11 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
     elif res.robustness is not None:
         study = res.robustness
         summary["robustness"] = {
-            "settings": {k: study["settings"][k] for k in ("steps", "tol", "seed", "scenarios")},
+            "settings": {
+                k: study["settings"][k]
+                for k in ("steps", "dt", "tol", "seed", "scenarios")
+                if k in study["settings"]
+            },
             "results": [
                 {
                     k: row[k]
@@ -379,7 +384,7 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         parts += [
             "<h2>Robustness</h2>",
             f"<p>Monte-Carlo walks of {st['steps']} steps from perturbed starts (`hybridstab "
-            f"robustness`, seed {st['seed']}, solver tolerance {st['tol']:g}); success means "
+            f"robustness`, seed {st['seed']}, {_study_walk(st)}); success means "
             "no fall. Estimation magnitudes are multiples of the paper's 90% error norm.</p>",
             _table(
                 [
@@ -462,3 +467,10 @@ def _json(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"not JSON-serializable: {type(value).__name__}")
+
+
+def _study_walk(settings: Mapping) -> str:
+    """How a study's walks were integrated, in words."""
+    if settings.get("dt"):
+        return f"compiled RK4 steps of {1000 * settings['dt']:g} ms"
+    return f"DOP853 at tolerance {settings['tol']:g}"

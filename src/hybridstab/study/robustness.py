@@ -55,10 +55,16 @@ import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..storage import atomic_write, sha256_file, write_json
+
+if TYPE_CHECKING:  # the workers import the numerics when they load a folder
+    from ..control import NominalOrbit, ObserverGain
+    from ..hybrid import NumericSystem
+    from ..models.robot import Robot
 
 #: The families; new ones go at the end (their index seeds the scenarios).
 FAMILIES = ("estimation", "offset", "mismatch", "terrain", "noise")
@@ -237,15 +243,15 @@ class Context:
 
     folder: str
     digest: str
-    nominal: object
+    nominal: NominalOrbit
     H: np.ndarray
-    gain: object
+    gain: ObserverGain
     x0: np.ndarray
     reference_norm: float
-    loop: object
+    loop: NumericSystem
 
     @property
-    def robot(self):
+    def robot(self) -> Robot:
         return self.nominal.robot
 
     def guard(self, x: np.ndarray) -> tuple[float, np.ndarray]:
@@ -579,7 +585,7 @@ def summarize(outcomes: Iterable[Outcome], settings: Mapping) -> list[dict]:
                 "success_rate": successes / len(walked) if walked else None,
                 "wilson_95": list(wilson_interval(successes, len(walked))) if walked else None,
                 "median_failure_step": (
-                    statistics.median(o.failure_step for o in fell) if fell else None
+                    statistics.median(o.failure_step or 0 for o in fell) if fell else None
                 ),
                 # Censored at the study's steps: a lower bound of the mean first passage.
                 "mean_steps": statistics.mean(o.steps for o in walked) if walked else None,
@@ -1065,7 +1071,11 @@ def plot(summary: Mapping, folder: Path) -> list[Path]:
     written = []
     for ext in ("png", "svg"):
         path = Path(folder) / f"{FIGURE}.{ext}"
-        atomic_write(path, lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=120))
+
+        def save(tmp: str, ext: str = ext) -> None:
+            fig.savefig(tmp, format=ext, dpi=120)
+
+        atomic_write(path, save)
         written.append(path)
     plt.close(fig)
     return written
