@@ -12,8 +12,9 @@ in this one run, three ways:
 3. the study's default: compiled RK4 steps of ``--dt`` (default 2 ms, ``control/fixed_step``);
 
 then, for 2 and 3: the agreement of their outcomes with the reference (whether each
-scenario fell, and at which step; the largest relative difference of the final section
-error where both walked on); walk steps per second per core (steps completed / walk
+scenario fell, and at which step; whether for the same cause; the largest absolute
+difference of the final section error where both walked on, and relative one of the peak
+friction ratio); walk steps per second per core (steps completed / walk
 seconds, summed over the scenarios; a fall's last step costs time but is not counted, so
 also over the scenarios that walked all their steps) and its ratio to the reference's; the
 1 → 2 worker scaling of the study's default: the wall time of the first M scenarios
@@ -104,21 +105,28 @@ def causes(outcomes) -> dict[str, int]:
     return dict(sorted(counts.items()))
 
 
-def compare(ref, other) -> tuple[int, list[str], float]:
-    """(scenarios whose outcome agrees with the reference's, the others, the largest
-    relative difference of the final section error where both walked all steps)."""
+def compare(ref, other) -> dict:
+    """How ``other``'s outcomes agree with the reference's: scenarios with the same
+    (fell, failure step) and those that differ, those with the same cause too, and where
+    both walked the first step, the largest absolute difference of the final section
+    error (both walked all steps) and relative one of the peak friction ratio."""
     by_key = {o.key: o for o in other.outcomes}
-    agree, differ, section = 0, [], 0.0
+    agree, same_cause, differ, section, friction = 0, 0, [], 0.0, 0.0
     for o in ref.outcomes:
         f = by_key[o.key]
         if (o.fell, o.failure_step, o.status) == (f.fell, f.failure_step, f.status):
             agree += 1
+            same_cause += o.cause == f.cause
         else:
             differ.append(f"{o.key}: {o.status} {o.failure_step} vs {f.status} {f.failure_step}")
-        if o.status == f.status == "walked" and o.final_section_error:
-            rel = abs(f.final_section_error - o.final_section_error) / o.final_section_error
-            section = max(section, rel)
-    return agree, differ, section
+        if o.status == f.status == "walked" and o.final_section_error is not None:
+            section = max(section, abs(f.final_section_error - o.final_section_error))
+        if o.peak_friction_ratio and f.peak_friction_ratio:
+            rel = abs(f.peak_friction_ratio - o.peak_friction_ratio) / o.peak_friction_ratio
+            friction = max(friction, rel)
+    return {"agreement": agree / len(ref.outcomes), "same_cause": same_cause,
+            "disagreements": differ, "max_final_section_error_abs_diff": section,
+            "max_peak_friction_rel_diff": friction}  # fmt: skip
 
 
 def main() -> None:
@@ -187,9 +195,7 @@ def main() -> None:
         }
         entry["speed_ratio_to_reference"] = entry["steps_per_second_per_core"] / base
         if name != names[0]:
-            agree, differ, section = compare(ref, res)
-            entry |= {"agreement": agree / n, "disagreements": differ,
-                      "max_section_error_rel_diff": section}  # fmt: skip
+            entry |= compare(ref, res)
         report["walks"][name] = entry
         print(
             f"  {name}: {entry['steps_per_second_per_core']:.2f} walk steps/s per core "
@@ -200,9 +206,11 @@ def main() -> None:
         )
         if "agreement" in entry:
             print(f"    outcomes agree with the reference (fell, failure step): "
-                  f"{entry['agreement'] * n:.0f}/{n} = {entry['agreement']:.3f}; largest "
-                  f"relative difference of the final section error "
-                  f"{entry['max_section_error_rel_diff']:.2e}")  # fmt: skip
+                  f"{entry['agreement'] * n:.0f}/{n} = {entry['agreement']:.3f}, the cause "
+                  f"too in {entry['same_cause']}; largest difference of the final section "
+                  f"error {entry['max_final_section_error_abs_diff']:.2e} (absolute), of the "
+                  f"peak friction ratio {entry['max_peak_friction_rel_diff']:.2e} "
+                  f"(relative)")  # fmt: skip
             for line in entry["disagreements"]:
                 print(f"      differs: {line}")
     wall1, wall2 = one.summary["wall_seconds"], two.summary["wall_seconds"]

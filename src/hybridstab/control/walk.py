@@ -279,9 +279,6 @@ def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Wa
     """The walk's loop over stance phases (see :func:`walk`)."""
     n, nq = body.n, body.nq
     weight = body.desc.total_mass * body.desc.gravity
-    axes = list(body.world_axes)
-    iz = axes.index("z")
-    tangential = [k for k in range(len(axes)) if k != iz]
     result = Walk(0, False, "", float(np.linalg.norm(y[:n] - y[n:])))
     dense_t, dense_x, dense_xh, dense_u = [], [], [], []
     path_t, path_x, path_step = [], [], []
@@ -301,8 +298,9 @@ def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Wa
                 ),
             )
             break
-        normal = grf[:, iz] / weight
-        friction = np.linalg.norm(grf[:, tangential], axis=1) / np.maximum(grf[:, iz], 1e-12)
+        force, tangential = body.contact_split(grf)
+        normal = force / weight
+        friction = tangential / np.maximum(force, 1e-12)
         result.min_normal_force.append(float(min(normal)))
         result.max_friction_ratio.append(float(max(friction)))
         result.peak_torque.append(float(np.abs(torque).max()))

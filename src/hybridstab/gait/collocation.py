@@ -306,8 +306,7 @@ def design_step(
     fns = robot.trajectory_functions
     N, nq, m = spec.intervals, robot.nq, robot.m
     n_pts = 2 * N + 1
-    axes = robot._world_axes()
-    iz = axes.index(GRAVITY_INDEX)
+    iz, tangential = robot.contact_axes
     mass = robot.desc.total_mass
     weight = mass * robot.desc.gravity
     leg = _leg_length(robot)
@@ -339,7 +338,6 @@ def design_step(
     constrain("dynamics", ca.vec(tau - ca.mtimes(ca.DM(robot.input_matrix(np.zeros(nq))), U)) == 0)
     fn_z = grf[iz, :]
     constrain("stance normal force ≥ 0", fn_z >= 0)
-    tangential = [k for k in range(len(axes)) if k != iz]
     ft2 = sum(grf[k, :] ** 2 for k in tangential)
     constrain("stance friction cone (mu)", ca.vec(ft2 - spec.mu**2 * fn_z**2) <= 0)
 

@@ -434,11 +434,8 @@ def orbit_profile(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> Orbit
     grf = np.array(
         [np.array(fns["inverse_dynamics"](x[:nq], x[nq:], num.F(x)[nq:])[1]).ravel() for x in X]
     )
-    axes = list(robot.world_axes)
-    iz = axes.index("z")
-    tangential = [k for k in range(len(axes)) if k != iz]
-    normal = grf[:, iz]
-    friction = np.linalg.norm(grf[:, tangential], axis=1) / np.maximum(normal, 1e-12)
+    normal, tangential = robot.contact_split(grf)
+    friction = tangential / np.maximum(normal, 1e-12)
     weight = robot.desc.total_mass * robot.desc.gravity
     return OrbitProfile(t, X, U, X[:, :nq] @ exact.controller.c, normal / weight, friction)
 
@@ -455,10 +452,7 @@ def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[
     fns = robot.trajectory_functions
     swing_end = np.array(fns["swing_foot"](orbit.x_star[:nq], orbit.x_star[nq:])[0]).ravel()
     step_length = float(swing_end[0])
-    axes = list(robot.world_axes)
-    iz = axes.index("z")
-    tangential = [k for k in range(len(axes)) if k != iz]
-    impulse = robot.impact_impulse(orbit.x_star)
+    impulse_normal, impulse_tangential = robot.contact_split(robot.impact_impulse(orbit.x_star))
     work = simpson(power.sum(axis=1), T)
     loss = robot.energy(orbit.x_star) - robot.energy(orbit.x0)
     theta_rate = X[:, nq:] @ exact.controller.c
@@ -476,10 +470,8 @@ def orbit_figures(robot: Robot, exact: ExactOrbit, samples: int = 2001) -> dict[
         "min_normal_force_per_weight": float(profile.normal_per_weight.min()),
         "peak_normal_force_per_weight": float(profile.normal_per_weight.max()),
         "max_friction_ratio": float(profile.friction_ratio.max()),
-        "impact_normal_impulse": float(impulse[iz]),
-        "impact_friction_ratio": float(
-            np.linalg.norm(impulse[tangential]) / max(impulse[iz], 1e-12)
-        ),
+        "impact_normal_impulse": float(impulse_normal),
+        "impact_friction_ratio": float(impulse_tangential / max(impulse_normal, 1e-12)),
         "liftoff_velocity": float(lift),
         "min_theta_rate": float(theta_rate.min()),
     }

@@ -137,6 +137,21 @@ class Robot:
         return tuple("xyz"[a] for a in self._world_axes())
 
     @cached_property
+    def contact_axes(self) -> tuple[int, list[int]]:
+        """(the vertical component, the tangential ones) of a contact force or impulse in
+        :attr:`world_axes`."""
+        axes = list(self.world_axes)
+        iz = axes.index("z")
+        return iz, [k for k in range(len(axes)) if k != iz]
+
+    def contact_split(self, force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(normal component, tangential magnitude) of contact forces whose last axis is
+        :attr:`world_axes` (one force, or a k × axes array of them)."""
+        iz, tangential = self.contact_axes
+        force = np.asarray(force, dtype=float)
+        return force[..., iz], np.linalg.norm(force[..., tangential], axis=-1)
+
+    @cached_property
     def trajectory_functions(self) -> dict[str, ca.Function]:
         """Symbolic pieces for trajectory optimization (stance foot at the origin):
 
