@@ -188,7 +188,7 @@ class NominalOrbit:
         return t, self.dense.sol(t).T
 
     def check_decoupling(self, H: np.ndarray, count: int = 201, limit: float = 1e8) -> float:
-        """The largest condition number of the decoupling matrix L_g L_f z = H N D⁻¹ B along
+        """The largest condition number of the decoupling matrix L_g L_f z = H N M⁻¹ B along
         the orbit; raises :class:`ControlError` (with where) when it is singular or above
         ``limit``."""
         num = numeric(self.closed_loop(H))

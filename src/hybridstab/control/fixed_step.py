@@ -8,7 +8,7 @@ Runge–Kutta method is one compiled function, eight steps per call:
 
 * the vector field of :class:`~.observer.AugmentedLoop` as one CasADi MX graph: the
   phase-constrained system A (q̈, u) = b at x̂ (:meth:`~hybridstab.hybrid.mechanics.
-  Mechanics.constrained_system`), the plant's D q̈ = B u − H at x, both solved by CasADi's
+  Mechanics.constrained_system`), the plant's M q̈ = B u − bias at x, both solved by CasADi's
   sparse QR (``linsol`` "qr", one node in C instead of a symbolic elimination), and the
   innovation L (y − h(x̂));
 * q_d(θ) from a window of W pieces around the current θ(x̂)

@@ -1,20 +1,20 @@
 """Structure of a mechanical hybrid system, for fast exact numerics.
 
-For x = (q, q̇) with D(q) q̈ + H(q, q̇) = B(q) u, forming f = (q̇, D⁻¹(Bu − H)) symbolically
+For x = (q, q̇) with M(q) q̈ + bias(q, q̇) = B(q) u, forming f = (q̇, M⁻¹(Bu − bias)) symbolically
 and differentiating it makes expressions that take minutes to compile for 9 DOF. The
 structure below keeps the pieces separate, so the numeric layer solves the linear systems
 with LAPACK and gets the exact Jacobians by implicit differentiation:
 
-* flow: with τ(q, q̇, q̈) = D q̈ + H (inverse dynamics), D = ∂τ/∂q̈ and
-  ∂q̈/∂x = D⁻¹ (∂(B u)/∂x − ∂τ/∂x) with u = Γ(x), all at the current q̈;
+* flow: with τ(q, q̇, q̈) = M q̈ + bias (inverse dynamics), M = ∂τ/∂q̈ and
+  ∂q̈/∂x = M⁻¹ (∂(B u)/∂x − ∂τ/∂x) with u = Γ(x), all at the current q̈;
 * reset: the post-impact state is x⁺ = E_q q + E_z z, where z solves K(q) z = r(q, q̇)
   (e.g. the impact's KKT system for velocities and impulse), so
   ∂z/∂x = K⁻¹ (∂r/∂x − ∂(K z)/∂x) at fixed z;
 * input–output linearization of outputs y(q) (relative degree 2, paper eq. 6): q̈ and u
-  solve one linear system, [D, −B; ∂y/∂q, 0] (q̈, u) = (−H, −(∂(ẏ)/∂q) q̇ − k1 ẏ − k0 y),
+  solve one linear system, [M, −B; ∂y/∂q, 0] (q̈, u) = (−bias, −(∂(ẏ)/∂q) q̇ − k1 ẏ − k0 y),
   so ÿ + k1 ẏ + k0 y = 0, and the same implicit differentiation gives ∂(q̈, u)/∂x;
 * phase constraints z = H (q − q_d(θ)), θ = c·q (paper eq. 31, :class:`PhaseConstraints`):
-  the same linear system, assembled numerically from the robot's compiled D, H_bias, B and
+  the same linear system, assembled numerically from the robot's compiled M, bias, B and
   the reference's jet (q_d, q_d′, q_d″, q_d‴)(θ), so the compiled code depends on the robot
   only: one library serves every gait, every H and every observer.
 """
@@ -65,7 +65,7 @@ class PhaseConstraints:
     With ν(x, q̈) = (q̈ − q_d′ θ̈ − q_d″ θ̇²) + k1 (q̇ − q_d′ θ̇) + k0 (q − q_d) (the
     full-coordinate error dynamics), the feedback solves H ν = 0 together with the
     dynamics: ν is affine in q̈ with ∂ν/∂q̈ = N = I − q_d′ cᵀ, and the decoupling matrix
-    is H N D⁻¹ B. ν = 0 along the reference, whatever H.
+    is H N M⁻¹ B. ν = 0 along the reference, whatever H.
     """
 
     c: np.ndarray
@@ -234,8 +234,8 @@ class Mechanics:
         return A, b, residual
 
     def constrained_system(self, q, dq, jet, H, c, gains):
-        """(A, b) of the phase-constrained flow: A (q̈, u) = b with A = [D, −B; H N, 0] and
-        b = (−H_bias, −H ν(x, 0)) (see :class:`PhaseConstraints`), the jet and the
+        """(A, b) of the phase-constrained flow: A (q̈, u) = b with A = [M, −B; H N, 0] and
+        b = (−bias, −H ν(x, 0)) (see :class:`PhaseConstraints`), the jet and the
         constraints' numbers as given (symbols or data)."""
         nq = self.nq
         m = self.B.size_out(0)[1]
@@ -251,13 +251,13 @@ class Mechanics:
     def functions(self) -> list[ca.Function]:
         """The SX functions the numeric layer compiles (names prefixed ``hs_``).
 
-        ``hs_flow(x)`` → (D, H, B u) with u = Γ(x) (zero without feedback);
-        ``hs_flow_x(x, q̈)`` → ∂(τ − B u)/∂x at fixed q̈, so ∂q̈/∂x = −D⁻¹ hs_flow_x;
+        ``hs_flow(x)`` → (M, bias, B u) with u = Γ(x) (zero without feedback);
+        ``hs_flow_x(x, q̈)`` → ∂(τ − B u)/∂x at fixed q̈, so ∂q̈/∂x = −M⁻¹ hs_flow_x;
         with outputs instead: ``hs_vc(x)`` → (A, b), ``hs_vc_x(x, w)`` → ∂(b − A w)/∂x;
-        with constraints: ``hs_pc(x, jet, H, c, k)`` → (A, b) of [D, −B; H N, 0] (q̈, u) =
-        (−H_bias, −H ν(x, 0)), ``hs_pc_x(x, w, jet, H, c, k)`` → (∂(τ − B u)/∂x at fixed
+        with constraints: ``hs_pc(x, jet, H, c, k)`` → (A, b) of [M, −B; H N, 0] (q̈, u) =
+        (−bias, −H ν(x, 0)), ``hs_pc_x(x, w, jet, H, c, k)`` → (∂(τ − B u)/∂x at fixed
         (q̈, u), total ∂ν/∂x at fixed q̈) — the constraints' numbers are inputs;
-        always (for observers and open-loop inputs): ``hs_dyn(x)`` → (D, H, B) and
+        always (for observers and open-loop inputs): ``hs_dyn(x)`` → (M, bias, B) and
         ``hs_dyn_x(x, q̈, u)`` → ∂(τ − B u)/∂x at fixed (q̈, u);
         ``hs_K(q, q̇)`` → (K, r); ``hs_K_x(q, q̇, z)`` → ∂(r − K z)/∂x at fixed z.
         """

@@ -295,7 +295,7 @@ class NumericSystem:
         return np.concatenate((x[nq:], w[:nq])), J, w[nq:], w_x[nq:]
 
     def dyn(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(D(q), H(q, q̇), B(q)) of D q̈ + H = B u."""
+        """(M(q), bias(q, q̇), B(q)) of M q̈ + bias = B u."""
         return self._fn["hs_dyn"](x)
 
     def constraint_sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

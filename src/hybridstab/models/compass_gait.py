@@ -9,7 +9,7 @@ the swing leg (θ₂), each measured from its foot to the hip, positive when the
 (downhill) of that foot. World frame: x downhill horizontal, y up, stance foot at the
 origin; the ground is the line y = −x tan γ.
 
-* Swing: Euler–Lagrange equations D(q) q̈ + H(q, q̇) = 0 from the kinetic and potential
+* Swing: Euler–Lagrange equations M(q) q̈ + bias(q, q̇) = 0 from the kinetic and potential
   energy of the three point masses (CasADi AD).
 * Guard: s = height of the swing foot above the slope, decreasing through 0, with the swing
   foot at least ``min_step`` ahead of the stance foot along the slope (σ < 0). Straight
@@ -72,7 +72,7 @@ def build(
         (0.5 * mass * ca.sumsqr(ca.jtimes(pts[name], qe, dqe)) for name, mass in masses), zero
     )
     potential = sum((mass * GRAVITY * pts[name][1] for name, mass in masses), zero)
-    De = ca.hessian(kinetic, dqe)[0]
+    Me = ca.hessian(kinetic, dqe)[0]
 
     # Swing dynamics in q = (θ₁, θ₂) with the stance foot pinned at the origin.
     x = ca.SX.sym("x", 4)
@@ -81,18 +81,18 @@ def build(
     def on_stance(expr: ca.SX) -> ca.SX:
         return ca.substitute([expr], [qe, dqe], [ca.vertcat(q, 0, 0), ca.vertcat(dq, 0, 0)])[0]
 
-    D = on_stance(De[0:2, 0:2])
+    M = on_stance(Me[0:2, 0:2])
     L_q = on_stance(ca.gradient(kinetic - potential, qe)[0:2])
-    Ddq = on_stance(ca.mtimes(De[0:2, 0:2], dqe[0:2]))
-    H = ca.mtimes(ca.jacobian(Ddq, q), dq) - L_q
-    ddq = ca.solve(D, -H)
+    Mdq = on_stance(ca.mtimes(Me[0:2, 0:2], dqe[0:2]))
+    bias = ca.mtimes(ca.jacobian(Mdq, q), dq) - L_q
+    ddq = ca.solve(M, -bias)
 
     # Impact in extended coordinates, then relabelling.
     E = on_stance(ca.jacobian(pts["swing_foot"], qe))
-    De_q = on_stance(De)
+    Me_q = on_stance(Me)
     dqe_minus = ca.vertcat(dq, 0, 0)
-    kkt = ca.blockcat([[De_q, -E.T], [E, ca.SX.zeros(2, 2)]])
-    sol = ca.solve(kkt, ca.vertcat(ca.mtimes(De_q, dqe_minus), ca.SX.zeros(2)))
+    kkt = ca.blockcat([[Me_q, -E.T], [E, ca.SX.zeros(2, 2)]])
+    sol = ca.solve(kkt, ca.vertcat(ca.mtimes(Me_q, dqe_minus), ca.SX.zeros(2)))
     dq_plus = sol[0:2]
     Delta = ca.vertcat(q[1], q[0], dq_plus[1], dq_plus[0])
 

@@ -6,10 +6,11 @@ u = torques of the actuated joints, in file order.
 * **Stance** (single support): the contact ``stance_foot`` is pinned at the world origin, so
   the base position is p(q) = −ρ(q), ρ the foot position with the base at the origin.
   With q_e(q) = (p(q), q), T = ∂q_e/∂q and c = (∂(T q̇)/∂q) q̇, the extended dynamics
-  D_e q̈_e + H_e = S u + J_stᵀ λ reduce to D(q) q̈ + H(q, q̇) = B u with
-  D = Tᵀ D_e T, H = Tᵀ (D_e c + H_e), B = Tᵀ S (the actuated-joint selector).
+  M_e q̈_e + bias_e = S u + J_stᵀ λ reduce to M(q) q̈ + bias(q, q̇) = B u with
+  M = Tᵀ M_e T, bias = Tᵀ (M_e c + bias_e), B = Tᵀ S (the actuated-joint selector). (M, not
+  the paper's D: D is the reset Jacobian here, and H the virtual constraints' matrix.)
 * **Impact** of ``swing_foot``: rigid, plastic, instantaneous, in extended coordinates:
-  D_e (q̇_e⁺ − q̇_e⁻) = J_swᵀ Λ, J_sw q̇_e⁺ = 0; Λ is the ground-reaction impulse. Then the
+  M_e (q̇_e⁺ − q̇_e⁻) = J_swᵀ Λ, J_sw q̇_e⁺ = 0; Λ is the ground-reaction impulse. Then the
   legs are relabelled with the description's signed permutation (for 3D models a mirror
   about the sagittal plane: roll and yaw signs flip), so walking is a single-phase system.
 * **Guard**: s = swing-foot height; σ < 0 when the swing foot is in front of the stance foot
@@ -105,10 +106,10 @@ class Robot:
         c = ca.densify(ca.mtimes(ca.jacobian(dqe, q), dq))
         ae = ca.SX.sym("ae", self.tree.ne)
         tau = self.tree.rnea(qe, dqe, ae)
-        De = ca.jacobian(tau, ae)
-        He = ca.substitute(tau, ae, ca.SX.zeros(self.tree.ne))
-        D = ca.mtimes([T.T, De, T])
-        H = ca.mtimes(T.T, ca.substitute(tau, ae, c))
+        Me = ca.jacobian(tau, ae)
+        bias_e = ca.substitute(tau, ae, ca.SX.zeros(self.tree.ne))
+        M = ca.mtimes([T.T, Me, T])
+        bias = ca.mtimes(T.T, ca.substitute(tau, ae, c))
         S = np.zeros((self.tree.ne, self.m))
         for k, name in enumerate(self.desc.actuated):
             S[self.tree.names.index(name), k] = 1.0
@@ -122,10 +123,10 @@ class Robot:
             "qe": qe,
             "T": T,
             "dqe": dqe,
-            "De": De,
-            "He": He,
-            "D": D,
-            "H": H,
+            "Me": Me,
+            "bias_e": bias_e,
+            "M": M,
+            "bias": bias,
             "B": B,
             "qdd": qdd,
             "tau": tau_reduced,
@@ -155,7 +156,7 @@ class Robot:
     def trajectory_functions(self) -> dict[str, ca.Function]:
         """Symbolic pieces for trajectory optimization (stance foot at the origin):
 
-        ``inverse_dynamics(q, dq, qdd)`` → (D q̈ + H, stance-foot reaction force);
+        ``inverse_dynamics(q, dq, qdd)`` → (M q̈ + bias, stance-foot reaction force);
         ``swing_foot(q, dq)`` → (position, velocity); ``kkt(x)`` → (K, r) of the impact,
         whose solution z = (q̇_e⁺, Λ) gives x⁺ = E_q q + E_z z.
         """
@@ -191,8 +192,8 @@ class Robot:
         J_sym = ca.jacobian(self._contact_local(qe_sym, "swing_foot")[self._world_axes()], qe_sym)
         J = ca.substitute(J_sym, qe_sym, st["qe"])
         k = J.size1()
-        kkt = ca.blockcat([[st["De"], -J.T], [J, ca.SX.zeros(k, k)]])
-        rhs = ca.vertcat(ca.mtimes(st["De"], st["dqe"]), ca.SX.zeros(k))
+        kkt = ca.blockcat([[st["Me"], -J.T], [J, ca.SX.zeros(k, k)]])
+        rhs = ca.vertcat(ca.mtimes(st["Me"], st["dqe"]), ca.SX.zeros(k))
         sol = ca.solve(kkt, rhs)
         # x⁺ = E_q q + E_z z with z = (q̇_e⁺, Λ): relabel positions and joint-space velocities.
         P = self._relabel_matrix
@@ -224,8 +225,8 @@ class Robot:
         kin, pot = self.tree.energy(qe, dqe)
         swing = self._contact_local(qe, "swing_foot")
         return {
-            "D": self._function("D", st["D"], ("q",)),
-            "H": self._function("H", st["H"]),
+            "M": self._function("M", st["M"], ("q",)),
+            "bias": self._function("bias", st["bias"]),
             "B": self._function("B", st["B"], ("q",)),
             "qe": self._function("qe", qe, ("q",)),
             "dqe": self._function("dqe", dqe),
@@ -269,12 +270,12 @@ class Robot:
         )  # fmt: skip
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """D(q) of the stance dynamics (nq×nq)."""
-        return np.array(self.functions["D"](q))
+        """M(q) of the stance dynamics M(q) q̈ + bias(q, q̇) = B u (nq×nq)."""
+        return np.array(self.functions["M"](q))
 
     def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """H(q, q̇): Coriolis, centrifugal and gravity terms of the stance dynamics."""
-        return np.array(self.functions["H"](q, dq)).ravel()
+        """bias(q, q̇): Coriolis, centrifugal and gravity terms of the stance dynamics."""
+        return np.array(self.functions["bias"](q, dq)).ravel()
 
     def input_matrix(self, q: np.ndarray) -> np.ndarray:
         """B (nq×m): the actuated-joint selector."""
@@ -348,7 +349,7 @@ class Robot:
         Built once per sensor set (the same object each call, so closed loops built on it
         share its compiled code).
 
-        f and g solve D q̈ = B u − H symbolically (exact, for AD by later layers); the
+        f and g solve M q̈ = B u − bias symbolically (exact, for AD by later layers); the
         attached :class:`~hybridstab.hybrid.mechanics.Mechanics` lets the simulator and the
         Poincaré code evaluate the same flow and reset, and their Jacobians, by compiled
         inverse dynamics and LAPACK solves (compiling the symbolic f with its Jacobian took
@@ -360,9 +361,9 @@ class Robot:
 
     def _hybrid_system(self, sensors: str | None) -> HybridSystem:
         st = self._stance
-        D, H, B = st["D"], st["H"], st["B"]
-        f = ca.vertcat(self.dq, ca.solve(D, -H))
-        g = ca.vertcat(ca.SX.zeros(self.nq, self.m), ca.solve(D, B))
+        M, bias, B = st["M"], st["bias"], st["B"]
+        f = ca.vertcat(self.dq, ca.solve(M, -bias))
+        g = ca.vertcat(ca.SX.zeros(self.nq, self.m), ca.solve(M, B))
         swing = self._contact_local(st["qe"], "swing_foot")
         v_swing = ca.jtimes(swing, self.q, self.dq)
         yaw = 0 if self.planar else self.q[self.coordinates.index("torso_yaw")]
