@@ -93,7 +93,7 @@ class AugmentedLoop:
     ===========  =====  ==========================================================
 
     Flow: ẋ = f(x) + g(x) Γ(x̂), x̂̇ = f(x̂) + g(x̂) Γ(x̂) + L (h(x) − h(x̂)). Guard, fall
-    check and impact detection are the plant's (the observer is told of impacts, seed
+    check and impact detection are the plant's (the observer is told of impacts, paper
     §III); the reset applies Δ to both. Solver steps end where θ(x̂) crosses a knot of
     q_d (the feedback's kinks).
 
