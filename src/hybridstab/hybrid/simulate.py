@@ -25,7 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import DOP853, LSODA, RK45, Radau
+from scipy.integrate import DOP853, LSODA, RK45, DenseOutput, OdeSolver, Radau
 from scipy.optimize import brentq
 from threadpoolctl import threadpool_limits
 
@@ -105,139 +105,213 @@ def flow_to_guard(
     # Every right-hand side solves tiny (≤ 40×40) systems: BLAS threads only add overhead,
     # and on a busy 2-core machine they made a 9-DOF Jacobian 2.8× slower.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol, cap)
+        phase = _PhaseIntegrator(num, rhs, step, t0, method, rtol, atol, cap)
+        return phase.run(np.asarray(y0, dtype=float))
 
 
-def _flow_to_guard(num, y0, rhs, step, t0, method, rtol, atol, cap) -> GuardHit:
-    n = num.n
-    t_max = num.max_step_time
-    try:
-        solver_cls = METHODS[method]
-    except KeyError:
-        raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}") from None
+class _PhaseIntegrator:
+    """One continuous phase, integrated segment by segment up to its impact.
 
-    breaks = num.breaks
-    pinned = breaks is not None and num.can_stretch
-    t_end = t0 + t_max
-    # The system of the current segment: with ``pinned``, the stretch of the flow between
-    # two breaks, extended smoothly past them (so no stage ever sees a kink).
-    current = {"system": num, "lo": -np.inf, "hi": np.inf}
+    A segment is one solver run: for a system that can stretch, on one stretch between two
+    breaks (its ``system``, extended smoothly past them, so no stage ever sees a kink) until
+    a step leaves it; for one with other breaks, up to the next predicted break crossing;
+    else up to ``t0 + max_step_time``. Each step is then checked for leaving the stretch
+    (:meth:`cut_at_break`) and for crossing S (:meth:`locate_impact`), as SciPy's
+    ``solve_ivp`` checks each step for its events.
+    """
 
-    evaluations = 0
+    def __init__(
+        self,
+        num: HybridFlow,
+        rhs: Callable[[float, np.ndarray, HybridFlow], np.ndarray],
+        step: int,
+        t0: float,
+        method: str,
+        rtol: float | np.ndarray,
+        atol: float | np.ndarray,
+        cap: int,
+    ) -> None:
+        self.num, self.rhs, self.step_number, self.t0 = num, rhs, step, t0
+        self.n = num.n
+        self.t_max = num.max_step_time
+        try:
+            self.solver_cls = METHODS[method]
+        except KeyError:
+            raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}") from None
+        self.method, self.rtol, self.atol, self.cap = method, rtol, atol, cap
+        breaks = num.breaks
+        # The breaks a stretching system's segments lie between, or those other systems'
+        # segments aim at (at most one of the two is set).
+        self.stretch_breaks = breaks if breaks is not None and num.can_stretch else None
+        self.aimed_breaks = breaks if self.stretch_breaks is None else None
+        self.t_end = t0 + self.t_max
+        self.system: HybridFlow = num  # the current segment's system (its stretch)
+        self.lo, self.hi = -np.inf, np.inf  # the current stretch's phase range
+        self.evaluations = 0
 
-    def checked(t: float, y: np.ndarray) -> np.ndarray:
-        nonlocal evaluations
-        evaluations += 1
-        if evaluations > cap:
+    def vector_field(self, t: float, y: np.ndarray) -> np.ndarray:
+        """``rhs`` on the current segment's system, counted against the cap; raises
+        :class:`IntegrationError` past the cap and on a failed or non-finite evaluation."""
+        n = self.n
+        self.evaluations += 1
+        if self.evaluations > self.cap:
             raise IntegrationError(
-                f"integrator {method} gave up: {cap} vector-field evaluations in one phase "
-                f"covered {t - t0:.3g} s without reaching the guard",
-                step=step,
+                f"integrator {self.method} gave up: {self.cap} vector-field evaluations in one "
+                f"phase covered {t - self.t0:.3g} s without reaching the guard",
+                step=self.step_number,
                 t=t,
                 x=y[:n],
             )
         # SciPy's step-size control loops forever on NaN, so stop at the first one.
         try:
-            dy = rhs(t, y, current["system"])
+            dy = self.rhs(t, y, self.system)
         except np.linalg.LinAlgError as exc:
-            raise IntegrationError(f"vector field: {exc}", step=step, t=t, x=y[:n]) from None
+            raise IntegrationError(
+                f"vector field: {exc}", step=self.step_number, t=t, x=y[:n]
+            ) from None
         if not np.all(np.isfinite(dy)):
-            raise IntegrationError("non-finite vector field", step=step, t=t, x=y[:n])
+            raise IntegrationError("non-finite vector field", step=self.step_number, t=t, x=y[:n])
         return dy
 
-    def start(t: float, y: np.ndarray, first_step: float | None = None, ahead=None):
-        """A solver from (t, y): pinned to the stretch y's phase moves into (``ahead``:
-        increasing; by default the flow's direction), or whose last step ends on the next
-        predicted break crossing."""
-        bound = t_end
-        if pinned:
-            w = breaks.weights
-            if ahead is None:
-                ahead = w @ num.F(y[:n]) >= 0
-            lo, hi = breaks.stretch(w @ y[:n], ahead=ahead)
-            current.update(system=num.stretch(lo, hi), lo=lo, hi=hi)
-        elif breaks is not None:
-            # No prediction (no break ahead, turning back) or one below the resolution of t:
-            # predict again after a maximal step, so later breaks are still stepped onto.
-            t_break = _next_break_time(breaks, num, t, y[:n])
-            if not t_break > t + 64 * np.spacing(abs(t) + 1.0):
-                t_break = t + t_max / 10
-            bound = min(bound, t_break)
-        return solver_cls(
-            checked,
+    def restart(
+        self, t: float, y: np.ndarray, first_step: float | None = None, ahead: bool | None = None
+    ) -> OdeSolver:
+        """A solver for the segment from (t, y): pinned to the stretch y's phase moves into
+        (``ahead``: increasing; by default the flow's direction), or whose last step ends on
+        the next predicted break crossing. ``first_step``, the step size the last solver
+        proposed before its segment's end clipped it, is clipped to this segment."""
+        bound = self.t_end
+        if self.stretch_breaks is not None:
+            self._pin_stretch(self.stretch_breaks, y, ahead)
+        elif self.aimed_breaks is not None:
+            bound = min(bound, self._aim(self.aimed_breaks, t, y))
+        return self.solver_cls(
+            self.vector_field,
             t,
             y,
             bound,
-            rtol=rtol,
-            atol=atol,
-            max_step=t_max / 10,
+            rtol=self.rtol,
+            atol=self.atol,
+            max_step=self.t_max / 10,
             first_step=None if first_step is None else min(first_step, bound - t),
         )
 
-    solver = start(t0, np.asarray(y0, dtype=float))
-    h_next = None  # the step size the solver proposed before a segment end clipped it
-    ts, ys = [t0], [solver.y.copy()]
-    s_old = num.s(solver.y[:n])
-    while True:
-        if solver.status == "finished":
-            if solver.t >= t_end:
-                raise NoImpactError(
-                    f"no impact within max_step_time = {t_max:g}",
-                    step=step,
-                    t=solver.t,
-                    x=solver.y[:n],
-                )
-            solver = start(solver.t, solver.y.copy(), h_next)
+    def _pin_stretch(self, breaks: Breaks, y: np.ndarray, ahead: bool | None) -> None:
+        """Make the stretch y's phase moves into the current segment's system."""
+        n, w = self.n, breaks.weights
+        if ahead is None:
+            ahead = w @ self.num.F(y[:n]) >= 0
+        self.lo, self.hi = breaks.stretch(w @ y[:n], ahead=ahead)
+        self.system = self.num.stretch(self.lo, self.hi)
+
+    def _aim(self, breaks: Breaks, t: float, y: np.ndarray) -> float:
+        """The end of a segment from (t, y) that is not pinned: the predicted break time."""
+        # No prediction (no break ahead, turning back) or one below the resolution of t:
+        # predict again after a maximal step, so later breaks are still stepped onto.
+        t_break = _next_break_time(breaks, self.num, t, y[: self.n])
+        if not t_break > t + 64 * np.spacing(abs(t) + 1.0):
+            t_break = t + self.t_max / 10
+        return t_break
+
+    def advance(self, solver: OdeSolver) -> None:
+        """One step of ``solver``; raises :class:`IntegrationError` where it fails or leaves
+        the finite states."""
         message = solver.step()
         if solver.status == "failed" or not np.all(np.isfinite(solver.y)):
             raise IntegrationError(
-                f"integrator {method} failed: {message or 'non-finite state'}",
-                step=step,
+                f"integrator {self.method} failed: {message or 'non-finite state'}",
+                step=self.step_number,
                 t=solver.t,
-                x=solver.y[:n],
+                x=solver.y[: self.n],
             )
-        if solver.status != "finished":
-            h_next = getattr(solver, "h_abs", None)
-        t_new, y_new, dense, beyond = solver.t, solver.y, None, None
-        if pinned:
-            phase = breaks.weights @ y_new[:n]
-            if not current["lo"] <= phase <= current["hi"]:
-                edge = current["hi"] if phase > current["hi"] else current["lo"]
-                beyond = bool(phase > edge)  # the next stretch: above the edge or below it
-                dense = solver.dense_output()
 
-                def gap(t: float, dense=dense, edge=edge) -> float:
-                    return breaks.weights @ dense(t)[:n] - edge
+    def cut_at_break(
+        self, breaks: Breaks, solver: OdeSolver
+    ) -> tuple[float, np.ndarray, DenseOutput | None, bool | None]:
+        """Where the step just taken ends on its stretch, as (t, y, dense output or None,
+        side): ``side`` None while it stays inside; where it leaves, whether the next stretch
+        lies above the edge it crossed, with the step cut where the phase reaches that break
+        (Brent's method on the dense output, which there is still that of the smooth
+        extended flow)."""
+        n, w = self.n, breaks.weights
+        t_new, y_new = solver.t, solver.y
+        phase = w @ y_new[:n]
+        if self.lo <= phase <= self.hi:
+            return t_new, y_new, None, None
+        edge = self.hi if phase > self.hi else self.lo
+        beyond = bool(phase > edge)
+        dense = solver.dense_output()
 
-                start_gap = gap(solver.t_old)
-                if start_gap != 0.0 and (start_gap < 0.0) == beyond:
-                    # The step left its stretch: cut it where the phase reaches the break
-                    # (the dense output there is still that of the smooth extended flow).
-                    t_new = brentq(gap, solver.t_old, solver.t, xtol=1e-15, rtol=1e-15)
-                    y_new = dense(t_new)
-                # Otherwise the step began on the break (to rounding) and turned back across
-                # it at once: it is kept whole (q_d is C² there, so the few stages past the
-                # break on the extended piece err by O(δθ³)) and goes on beyond it.
-        s_new = num.s(y_new[:n])
-        if s_old > 0.0 >= s_new:
-            dense = dense or solver.dense_output()
+        def gap(t: float) -> float:
+            return w @ dense(t)[:n] - edge
 
-            def s_of_t(t: float, dense=dense) -> float:
-                return num.s(dense(t)[:n])
+        start_gap = gap(solver.t_old)
+        if start_gap != 0.0 and (start_gap < 0.0) == beyond:
+            t_new = brentq(gap, solver.t_old, solver.t, xtol=1e-15, rtol=1e-15)
+            y_new = dense(t_new)
+        # Otherwise the step began on the break (to rounding) and turned back across it at
+        # once: it is kept whole (q_d is C² there, so the few stages past the break on the
+        # extended piece err by O(δθ³)) and goes on beyond it.
+        return t_new, y_new, dense, beyond
 
-            t_hit = brentq(s_of_t, solver.t_old, t_new, xtol=1e-15, rtol=1e-15)
-            y_hit = dense(t_hit)
-            if num.s_sigma(y_hit[:n])[1] < 0.0:
-                ts.append(t_hit)
-                ys.append(y_hit)
-                return GuardHit(t_hit - t0, y_hit, np.array(ts), np.array(ys))
-        if num.fallen(y_new[:n]):
-            raise FallError("fall condition fall(x) > 0", step=step, t=t_new, x=y_new[:n])
-        ts.append(t_new)
-        ys.append(y_new.copy())
-        s_old = s_new
-        if beyond is not None:
-            solver = start(t_new, y_new.copy(), h_next, ahead=beyond)
+    def locate_impact(
+        self, t_old: float, t_new: float, dense: DenseOutput
+    ) -> tuple[float, np.ndarray] | None:
+        """The impact in a step from ``t_old`` to ``t_new`` that crossed S downwards (s > 0
+        to s ≤ 0): the crossing time by Brent's method on the dense output and the state
+        there, or None where σ ≥ 0 there (a crossing that is no impact, e.g. a scuff)."""
+        num, n = self.num, self.n
+
+        def s_of_t(t: float) -> float:
+            return num.s(dense(t)[:n])
+
+        t_hit = brentq(s_of_t, t_old, t_new, xtol=1e-15, rtol=1e-15)
+        y_hit = dense(t_hit)
+        if num.s_sigma(y_hit[:n])[1] < 0.0:
+            return t_hit, y_hit
+        return None
+
+    def run(self, y0: np.ndarray) -> GuardHit:
+        """Integrate from (t0, y0) to the first impact, recording the accepted steps and
+        their cuts; raises :class:`NoImpactError` at ``t0 + max_step_time`` and
+        :class:`FallError` at the first recorded state that has fallen."""
+        num, n = self.num, self.n
+        solver = self.restart(self.t0, y0)
+        h_next = None  # the step size the solver proposed before a segment end clipped it
+        ts, ys = [self.t0], [solver.y.copy()]
+        s_old = num.s(solver.y[:n])
+        while True:
+            if solver.status == "finished":
+                if solver.t >= self.t_end:
+                    raise NoImpactError(
+                        f"no impact within max_step_time = {self.t_max:g}",
+                        step=self.step_number,
+                        t=solver.t,
+                        x=solver.y[:n],
+                    )
+                solver = self.restart(solver.t, solver.y.copy(), h_next)
+            self.advance(solver)
+            if solver.status != "finished":
+                h_next = getattr(solver, "h_abs", None)
+            t_new, y_new, dense, beyond = solver.t, solver.y, None, None
+            if self.stretch_breaks is not None:
+                t_new, y_new, dense, beyond = self.cut_at_break(self.stretch_breaks, solver)
+            s_new = num.s(y_new[:n])
+            if s_old > 0.0 >= s_new:
+                impact = self.locate_impact(solver.t_old, t_new, dense or solver.dense_output())
+                if impact is not None:
+                    ts.append(impact[0])
+                    ys.append(impact[1])
+                    return GuardHit(impact[0] - self.t0, impact[1], np.array(ts), np.array(ys))
+            if num.fallen(y_new[:n]):
+                raise FallError(
+                    "fall condition fall(x) > 0", step=self.step_number, t=t_new, x=y_new[:n]
+                )
+            ts.append(t_new)
+            ys.append(y_new.copy())
+            s_old = s_new
+            if beyond is not None:
+                solver = self.restart(t_new, y_new.copy(), h_next, ahead=beyond)
 
 
 def _next_break_time(breaks: Breaks, num: HybridFlow, t: float, x: np.ndarray) -> float:
