@@ -2,8 +2,8 @@
 
 :func:`~.walk.walk` integrates the augmented loop with DOP853 from Python, one call of the
 vector field per stage, and stretch by stretch between the kinks of q_d: exact to 1e-12,
-and ~3 walk steps per second on the humanoid. A robustness study walks thousands of steps
-and asks only whether they walk. Here the whole step of the classical four-stage
+and slow for it. A robustness study walks thousands of steps and asks only whether they
+walk. Here the whole step of the classical four-stage
 Runge–Kutta method is one compiled function, eight steps per call:
 
 * the vector field of :class:`~.observer.AugmentedLoop` as one CasADi MX graph: the

@@ -63,10 +63,9 @@ def default_gain(
     """η0: a Luenberger-style gain that treats the configuration as a double integrator seen
     through the linearized sensors at x*. With C_q = ∂h/∂q(x*) and its pseudo-inverse C⁺,
     L = [2ζω C⁺; ω² C⁺] would give ë + 2ζω ė + ω² e = 0 for the configuration error if the
-    dynamics were q̈ = v; they are not (gravity, coupling, impacts), so A22 is what it is.
-    On the humanoid reference gait ρ(A22) = 2.2e5, 1.9e2, 18.6, 1.8 and 0.016 for ω = 4,
-    16, 20, 24 and 32: the default ω = 20 gives an unstable observer to start the design
-    from, as the paper's (ρ = 26.9). L0 = ε L."""
+    dynamics were q̈ = v; they are not (gravity, coupling, impacts), so A22 is what it is:
+    ρ(A22) falls steeply with ω, and the default ω = 20 leaves the humanoid's observer
+    unstable, a start for the design like the paper's (ρ = 26.9). L0 = ε L."""
     num = numeric(nominal.closed_loop(selector(nominal.robot)))
     nq = nominal.robot.nq
     _, C = num.output(nominal.x_star)
