@@ -208,52 +208,78 @@ def find_periodic_orbit(
     residual reached, ``tol`` and the floor.
     """
     num = numeric(system)
-    n = num.n
-    x = np.asarray(x_guess, dtype=float).reshape(n)
-
-    # The variational run's own P is less accurate (see poincare_map): on a fresh humanoid
-    # gait it was 2e-10 off where the plain map's residual was 6e-13, and Newton steps
-    # chasing that difference stalled at 1e-10.
-    def plain(x: np.ndarray) -> MapValue:
-        return poincare_map(system, x, rtol=rtol, atol=atol)
-
-    def newton_matrix(x: np.ndarray) -> np.ndarray:
-        mv = poincare_map(system, x, variational=True, rtol=rtol, atol=atol)
-        return mv.dP - np.eye(n)
-
-    def found() -> PeriodicOrbit:
-        return PeriodicOrbit(x.copy(), num.Delta(x), mv.T, res, steps)
-
-    def accuracy() -> str:
-        return (
-            f"asked ≤ {tol:g}; the integration's accuracy floor is ≈ "
-            f"{accuracy_floor(x, mv.P, rtol, atol):.1e} (rtol = {rtol:g}, atol = {atol:g})"
-        )
-
-    mv = plain(x)
+    x = np.asarray(x_guess, dtype=float).reshape(num.n)
+    shooting = _Shooting(system, num, tol, rtol, atol)
+    mv = shooting.plain(x)
     r = mv.P - x
     res = float(np.linalg.norm(r))
     steps = 0
     if res <= tol:
-        return found()
-    A = newton_matrix(x)
+        return shooting.orbit(x, mv, res, steps)
+    A = shooting.newton_matrix(x)
     exact = True  # whether A is the variational Jacobian at x (not a Broyden update)
     while res > tol:
         if steps == max_iter:
-            if res <= accuracy_floor(x, mv.P, rtol, atol):
-                return found()
-            raise ShootingError(
-                f"Newton shooting: ‖P(x) − x‖ = {res:.3e} after {max_iter} iterations; "
-                + accuracy()
-            )
+            return shooting.settle(x, mv, res, steps, f"after {max_iter} iterations")
         try:
             dx = np.linalg.solve(A, -r)
         except np.linalg.LinAlgError as exc:
             raise ShootingError(f"Newton shooting: singular ∂P/∂x − I at step {steps}") from exc
+        found = shooting.line_search(x, dx, res, exact)
+        if found is None:
+            if not exact:  # the Broyden Jacobian misled: recompute it here
+                A, exact = shooting.newton_matrix(x), True
+                continue
+            where = f"at step {steps} does not decrease along the Newton direction"
+            return shooting.settle(x, mv, res, steps, where)
+        lam, trial, trial_r, trial_res = found
+        step_x = lam * dx
+        x = x + step_x
+        if not exact and trial_res > 0.5 * res:  # weak: the update drifted, recompute it
+            A, exact = shooting.newton_matrix(x), True
+        else:
+            _broyden_update(A, step_x, trial_r - r)
+            exact = False
+        mv, r, res = trial, trial_r, trial_res
+        steps += 1
+    return shooting.orbit(x, mv, res, steps)
+
+
+@dataclass(frozen=True)
+class _Shooting:
+    """What :func:`find_periodic_orbit` evaluates of ``system``'s P at (rtol, atol), and
+    how it ends."""
+
+    system: HybridSystem | HybridFlow
+    num: HybridFlow
+    tol: float
+    rtol: float
+    atol: float
+
+    def plain(self, x: np.ndarray) -> MapValue:
+        """P(x) by the plain map: residuals and periods come from it alone."""
+        # The variational run's own P is less accurate (see poincare_map): on a fresh
+        # humanoid gait it was 2e-10 off where the plain map's residual was 6e-13, and
+        # Newton steps chasing that difference stalled at 1e-10.
+        return poincare_map(self.system, x, rtol=self.rtol, atol=self.atol)
+
+    def newton_matrix(self, x: np.ndarray) -> np.ndarray:
+        """∂P/∂x − I at x, ∂P/∂x by the variational equation (paper eq. 16)."""
+        mv = poincare_map(self.system, x, variational=True, rtol=self.rtol, atol=self.atol)
+        return mv.dP - np.eye(self.num.n)
+
+    def line_search(
+        self, x: np.ndarray, dx: np.ndarray, res: float, exact: bool
+    ) -> tuple[float, MapValue, np.ndarray, float] | None:
+        """Backtracking along the Newton direction ``dx`` from ``x`` (residual ``res``): the
+        first of λ = 1, 1/2, 1/4, … whose plain map decreases ‖P(x) − x‖, as (λ, P there,
+        P(x + λ dx) − (x + λ dx), its norm); None where none down to λ = 1e-4 does (to 0.1
+        along a Broyden direction, ``exact`` False: a fresh Jacobian is then cheaper than
+        more halvings). A trial point that falls or misses the guard is no decrease."""
         lam = 1.0
         while True:
             try:
-                trial = plain(x + lam * dx)
+                trial = self.plain(x + lam * dx)
                 trial_r = trial.P - (x + lam * dx)
                 trial_res = float(np.linalg.norm(trial_r))
             except RuntimeError:  # the trial state fell or missed the guard
@@ -264,25 +290,30 @@ def find_periodic_orbit(
             if lam < 1e-4 or (not exact and lam < 0.1):
                 break
         if trial_res >= res:
-            if not exact:  # the Broyden Jacobian misled: recompute it here
-                A, exact = newton_matrix(x), True
-                continue
-            # No decrease along the exact Newton direction: x is as periodic as the
-            # integration can tell if the residual is down to its noise.
-            if res <= accuracy_floor(x, mv.P, rtol, atol):
-                return found()
-            raise ShootingError(
-                f"Newton shooting: ‖P(x) − x‖ = {res:.3e} at step {steps} does not decrease "
-                "along the Newton direction; " + accuracy()
-            )
-        step_x = lam * dx
-        weak = not exact and trial_res > 0.5 * res
-        x = x + step_x
-        if weak:  # the updated Jacobian has drifted: recompute it at the new point
-            A, exact = newton_matrix(x), True
-        else:
-            A += np.outer(trial_r - r - A @ step_x, step_x) / (step_x @ step_x)
-            exact = False
-        mv, r, res = trial, trial_r, trial_res
-        steps += 1
-    return found()
+            return None
+        return lam, trial, trial_r, trial_res
+
+    def orbit(self, x: np.ndarray, mv: MapValue, res: float, steps: int) -> PeriodicOrbit:
+        """The orbit through the fixed point ``x`` (``mv`` = P(x), ``res`` its residual)."""
+        return PeriodicOrbit(x.copy(), self.num.Delta(x), mv.T, res, steps)
+
+    def settle(
+        self, x: np.ndarray, mv: MapValue, res: float, steps: int, where: str
+    ) -> PeriodicOrbit:
+        """The orbit through ``x`` where no Newton step helps (``where`` says why): accepted
+        if its residual ``res`` is within the integration's accuracy floor, else
+        :class:`ShootingError` with the residual, ``tol`` and the floor."""
+        if res <= accuracy_floor(x, mv.P, self.rtol, self.atol):
+            return self.orbit(x, mv, res, steps)
+        raise ShootingError(
+            f"Newton shooting: ‖P(x) − x‖ = {res:.3e} {where}; asked ≤ {self.tol:g}; the "
+            "integration's accuracy floor is ≈ "
+            f"{accuracy_floor(x, mv.P, self.rtol, self.atol):.1e} "
+            f"(rtol = {self.rtol:g}, atol = {self.atol:g})"
+        )
+
+
+def _broyden_update(A: np.ndarray, step_x: np.ndarray, dr: np.ndarray) -> None:
+    """Broyden's rank-one update, in place, of the Newton matrix A ≈ ∂P/∂x − I by a step s =
+    ``step_x`` that changed the residual P(x) − x by ``dr``: A += (dr − A s) sᵀ / (sᵀ s)."""
+    A += np.outer(dr - A @ step_x, step_x) / (step_x @ step_x)
