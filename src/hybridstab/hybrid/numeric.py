@@ -156,6 +156,163 @@ def _functions(system: HybridSystem) -> list[ca.Function]:
     return fns
 
 
+class Flow:
+    """ẋ = F(x), its Jacobian and the input u(x), evaluated one way from compiled pieces
+    (``fn``: :func:`compile_functions`' callables by name). :func:`flow_of` picks the
+    kind a system needs."""
+
+    def __init__(self, fn: dict, n: int) -> None:
+        self._fn = fn
+        self.n = n
+
+    def F(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def control(self, x: np.ndarray) -> np.ndarray:
+        return np.zeros(0)
+
+    def _jacobian(self, nq: int, qdd_x: np.ndarray) -> np.ndarray:
+        """J = [0, I; ∂q̈/∂x] of x = (q, q̇)."""
+        J = np.zeros((self.n, self.n))
+        J[:nq, nq:] = np.eye(nq)
+        J[nq:] = qdd_x
+        return J
+
+
+class SymbolicFlow(Flow):
+    """A system without mechanical structure: f and its AD Jacobian, compiled as they are."""
+
+    def F(self, x: np.ndarray) -> np.ndarray:
+        return self._fn["hs_F"](x)[0]
+
+    def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._fn["hs_FJ"](x)
+
+
+class OpenLoopFlow(Flow):
+    """M q̈ = B u − bias with u = Γ(x) a symbolic feedback (or none): one LAPACK solve, and
+    ∂q̈/∂x = −M⁻¹ ∂(τ − B u)/∂x at the current q̈."""
+
+    def __init__(self, fn: dict, n: int, mech: Mechanics) -> None:
+        super().__init__(fn, n)
+        self.mech = mech
+
+    def F(self, x: np.ndarray) -> np.ndarray:
+        nq = self.mech.nq
+        M, bias, Bu = self._fn["hs_flow"](x)
+        return np.concatenate((x[nq:], _solve(M, Bu - bias)))
+
+    def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nq = self.mech.nq
+        M, bias, Bu = self._fn["hs_flow"](x)
+        lu = _lu(M)
+        qdd = _lu_solve(lu, Bu - bias)
+        J = self._jacobian(nq, -_lu_solve(lu, self._fn["hs_flow_x"](x, qdd)[0]))
+        return np.concatenate((x[nq:], qdd)), J
+
+    def control(self, x: np.ndarray) -> np.ndarray:
+        if self.mech.feedback is None:
+            return np.zeros(self.mech.B.size_out(0)[1])
+        return np.array(self.mech.feedback(x)).ravel()
+
+
+class OutputFlow(Flow):
+    """Input–output linearization of outputs y(q): w = (q̈, u) from one linear system
+    A w = b, and ∂w/∂x = A⁻¹ ∂(b − A w)/∂x at the current w."""
+
+    def __init__(self, fn: dict, n: int, mech: Mechanics) -> None:
+        super().__init__(fn, n)
+        self.mech = mech
+
+    def F(self, x: np.ndarray) -> np.ndarray:
+        A, b = self._fn["hs_vc"](x)
+        return np.concatenate((x[self.mech.nq :], _solve(A, b)[: self.mech.nq]))
+
+    def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nq = self.mech.nq
+        A, b = self._fn["hs_vc"](x)
+        lu = _lu(A)
+        w = _lu_solve(lu, b)
+        dw = _lu_solve(lu, self._fn["hs_vc_x"](x, w)[0])
+        return np.concatenate((x[nq:], w[:nq])), self._jacobian(nq, dw[:nq])
+
+    def control(self, x: np.ndarray) -> np.ndarray:
+        A, b = self._fn["hs_vc"](x)
+        return _solve(A, b)[self.mech.nq :]
+
+
+class ConstrainedFlow(Flow):
+    """Phase constraints (:class:`~.mechanics.PhaseConstraints`): w = (q̈, u) from
+    A w = b assembled from the compiled pieces and the reference's jet at θ = c·q, and
+    ∂w/∂x by the same implicit differentiation."""
+
+    def __init__(self, fn: dict, n: int, mech: Mechanics, constraints: PhaseConstraints) -> None:
+        super().__init__(fn, n)
+        self.nq = mech.nq
+        self.vc = constraints
+
+    def w(self, x: np.ndarray) -> np.ndarray:
+        """w = (q̈, u) at x."""
+        vc = self.vc
+        jet = vc.reference.jet(float(vc.c @ x[: self.nq]))
+        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
+        return _solve(A, b)
+
+    def w_jacobian(self, x: np.ndarray):
+        """(w, ∂w/∂x, the LU of A, the jet, ∂ν/∂x) at x."""
+        vc = self.vc
+        jet = vc.reference.jet(float(vc.c @ x[: self.nq]))
+        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
+        lu = _lu(A)
+        w = _lu_solve(lu, b)
+        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
+        # ∂(b − A w)/∂x at fixed w: −∂(τ − B u)/∂x on top, −H ∂ν/∂x below.
+        R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
+        return w, _lu_solve(lu, R_x), lu, jet, nu_x
+
+    def F(self, x: np.ndarray) -> np.ndarray:
+        return np.concatenate((x[self.nq :], self.w(x)[: self.nq]))
+
+    def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.feedback_jacobian(x)[:2]
+
+    def control(self, x: np.ndarray) -> np.ndarray:
+        return self.w(x)[self.nq :]
+
+    def feedback(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w, nq = self.w(x), self.nq
+        return np.concatenate((x[nq:], w[:nq])), w[nq:]
+
+    def feedback_jacobian(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        nq = self.nq
+        w, w_x = self.w_jacobian(x)[:2]
+        return np.concatenate((x[nq:], w[:nq])), self._jacobian(nq, w_x[:nq]), w[nq:], w_x[nq:]
+
+    def sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, ρ) of :meth:`NumericSystem.constraint_sensitivity`."""
+        nq, m = self.nq, self.vc.H.shape[0]
+        _, w_x, lu, jet, nu_x = self.w_jacobian(x)
+        G = _lu_solve(lu, np.eye(nq + m)[:, nq:])[:nq]
+        N = np.eye(nq) - np.outer(jet[1], self.vc.c)
+        return G, nu_x + N @ w_x[:nq]
+
+
+def flow_of(fn: dict, n: int, mech: Mechanics | None) -> Flow:
+    """The flow a system's structure calls for."""
+    if mech is None:
+        return SymbolicFlow(fn, n)
+    if mech.constraints is not None:
+        return ConstrainedFlow(fn, n, mech, mech.constraints)
+    if "hs_vc" in fn:
+        return OutputFlow(fn, n, mech)
+    return OpenLoopFlow(fn, n, mech)
+
+
 class NumericSystem:
     """Fast numeric access to an autonomous hybrid system (see :func:`numeric`)."""
 
@@ -176,6 +333,7 @@ class NumericSystem:
         self._fn = cached_functions(sources, lambda: compile_functions(_functions(system), label))
         self._s = self._fn["hs_s"]
         self._fall = self._fn.get("hs_fall")
+        self.flow = flow_of(self._fn, self.n, self.mech)
 
     @property
     def mechanics(self) -> Mechanics:
@@ -219,6 +377,7 @@ class NumericSystem:
         other.mech = dataclasses.replace(
             self.mechanics, constraints=dataclasses.replace(vc, **changes)
         )
+        other.flow = flow_of(self._fn, self.n, other.mech)
         return other
 
     @property
@@ -233,67 +392,6 @@ class NumericSystem:
         """Measurements y = h(x) and C = ∂h/∂x (ν×n)."""
         return self._fn["hs_h"](x)
 
-    # -- flow ---------------------------------------------------------------------------------
-    def _constrained_flow(self, x: np.ndarray, jacobian: bool):
-        """w = (q̈, u) under phase constraints and, with ``jacobian``, ∂w/∂x (plus the LU
-        of the system matrix, the jet and ∂ν/∂x, for :meth:`constraint_sensitivity`)."""
-        vc = self.constraints
-        nq = self.mechanics.nq
-        jet = vc.reference.jet(float(vc.c @ x[:nq]))
-        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
-        if not jacobian:
-            return _solve(A, b)
-        lu = _lu(A)
-        w = _lu_solve(lu, b)
-        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
-        # ∂(b − A w)/∂x at fixed w: −∂(τ − B u)/∂x on top, −H ∂ν/∂x below.
-        R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
-        return w, _lu_solve(lu, R_x), lu, jet, nu_x
-
-    def _mechanical_flow(self, x: np.ndarray, jacobian: bool):
-        mech = self.mechanics
-        nq = mech.nq
-        if mech.constraints is not None:
-            if not jacobian:
-                return np.concatenate((x[nq:], self._constrained_flow(x, False)[:nq]))
-            return self.feedback_jacobian(x)[:2]
-        if "hs_vc" in self._fn:
-            A, b = self._fn["hs_vc"](x)
-            if not jacobian:
-                return np.concatenate((x[nq:], _solve(A, b)[:nq]))
-            lu = _lu(A)
-            w = _lu_solve(lu, b)
-            J = np.zeros((self.n, self.n))
-            J[:nq, nq:] = np.eye(nq)
-            dw = _lu_solve(lu, self._fn["hs_vc_x"](x, w)[0])
-            J[nq:] = dw[:nq]
-            return np.concatenate((x[nq:], w[:nq])), J
-        M, h, Bu = self._fn["hs_flow"](x)
-        if not jacobian:
-            return np.concatenate((x[nq:], _solve(M, Bu - h)))
-        lu = _lu(M)
-        qdd = _lu_solve(lu, Bu - h)
-        J = np.zeros((self.n, self.n))
-        J[:nq, nq:] = np.eye(nq)
-        J[nq:] = -_lu_solve(lu, self._fn["hs_flow_x"](x, qdd)[0])
-        return np.concatenate((x[nq:], qdd)), J
-
-    def feedback(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(F, u) of a phase-constrained loop: the vector field and the input u = Γ(x)."""
-        nq = self.mechanics.nq
-        w = self._constrained_flow(x, False)
-        return np.concatenate((x[nq:], w[:nq])), w[nq:]
-
-    def feedback_jacobian(self, x: np.ndarray):
-        """(F, ∂F/∂x, u, ∂u/∂x) of a phase-constrained loop: the vector field, the input
-        u = Γ(x) and their Jacobians, from one linear solve."""
-        nq = self.mechanics.nq
-        w, w_x = self._constrained_flow(x, True)[:2]
-        J = np.zeros((self.n, self.n))
-        J[:nq, nq:] = np.eye(nq)
-        J[nq:] = w_x[:nq]
-        return np.concatenate((x[nq:], w[:nq])), J, w[nq:], w_x[nq:]
-
     def dyn(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(M(q), bias(q, q̇), B(q)) of M q̈ + bias = B u."""
         return self._fn["hs_dyn"](x)
@@ -305,12 +403,7 @@ class NumericSystem:
         ∂w/∂H = 0): ∂(∂q̈/∂x)/∂H_ij = −G[:, i] ρ[j, :], where G = (A⁻¹)[:nq, nq:] (nq×m) and
         ρ = ∂ν/∂x + N ∂q̈/∂x (nq×n) is the total derivative of ν(x, q̈(x)).
         """
-        vc = self.constraints
-        nq, m = self.mechanics.nq, vc.H.shape[0]
-        _, w_x, lu, jet, nu_x = self._constrained_flow(x, True)
-        G = _lu_solve(lu, np.eye(nq + m)[:, nq:])[:nq]
-        N = np.eye(nq) - np.outer(jet[1], vc.c)
-        return G, nu_x + N @ w_x[:nq]
+        return self._constrained("constraint_sensitivity").sensitivity(x)
 
     def plant(self, x: np.ndarray, u: np.ndarray, jacobian: bool = False):
         """The open-loop flow f(x) + g(x) u at a given input; with ``jacobian`` also
@@ -330,29 +423,31 @@ class NumericSystem:
 
     def control(self, x: np.ndarray) -> np.ndarray:
         """The input u the closed loop applies at x (empty for a passive system)."""
-        mech = self.mech
-        if mech is None:
-            return np.zeros(0)
-        if mech.constraints is not None:
-            return self._constrained_flow(x, False)[mech.nq :]
-        if "hs_vc" in self._fn:
-            A, b = self._fn["hs_vc"](x)
-            return _solve(A, b)[mech.nq :]
-        if mech.feedback is None:
-            return np.zeros(mech.B.size_out(0)[1])
-        return np.array(mech.feedback(x)).ravel()
+        return self.flow.control(x)
 
     def F(self, x: np.ndarray) -> np.ndarray:
         """Autonomous vector field F(x) (n,)."""
-        if self.mech is not None:
-            return self._mechanical_flow(x, jacobian=False)
-        return self._fn["hs_F"](x)[0]
+        return self.flow.F(x)
 
     def FJ(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """F(x) and its Jacobian J(x) = ∂F/∂x (n×n)."""
-        if self.mech is not None:
-            return self._mechanical_flow(x, jacobian=True)
-        return self._fn["hs_FJ"](x)
+        return self.flow.FJ(x)
+
+    def feedback(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(F, u) of a phase-constrained loop: the vector field and the input u = Γ(x)."""
+        return self._constrained("feedback").feedback(x)
+
+    def feedback_jacobian(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(F, ∂F/∂x, u, ∂u/∂x) of a phase-constrained loop: the vector field, the input
+        u = Γ(x) and their Jacobians, from one linear solve."""
+        return self._constrained("feedback_jacobian").feedback_jacobian(x)
+
+    def _constrained(self, what: str) -> ConstrainedFlow:
+        if not isinstance(self.flow, ConstrainedFlow):
+            raise ValueError(f"{what}: {self.system.name} has no phase constraints")
+        return self.flow
 
     # -- reset --------------------------------------------------------------------------------
     def _impact_solution(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
