@@ -303,172 +303,236 @@ def design_step(
     message gives its return status, iterations and its most violated constraints."""
     spec = resolve_spec(robot, spec)
     T_min, T_max = period_bounds(spec, step_length_guess(robot, spec), f" for {robot.desc.name}")
-    fns = robot.trajectory_functions
-    N, nq, m = spec.intervals, robot.nq, robot.m
-    n_pts = 2 * N + 1
-    iz, tangential = robot.contact_axes
-    mass = robot.desc.total_mass
-    weight = mass * robot.desc.gravity
-    leg = _leg_length(robot)
-    actuated = [robot.coordinates.index(a) for a in robot.desc.actuated]
-    Eq, Ez = robot.impact_maps
-    ne = robot.tree.ne
+    # One constraint family at a time, always in this order: IPOPT's iterates depend on the
+    # order of the constraint rows.
+    nlp = _StepNLP(robot, spec)
+    nlp.add_dynamics()
+    nlp.add_collocation()
+    nlp.add_impact()
+    nlp.add_swing_foot()
+    nlp.add_bounds(T_min, T_max)
+    nlp.add_energy_consistency()
+    nlp.set_cost()
+    nlp.set_initial(guess or initial_guess(robot, spec, seed))
+    return nlp.solve(verbose, ipopt)
 
-    opti = ca.Opti()
-    groups: list[tuple[str, int, int]] = []  # (what, first row, end row) of opti.g
 
-    def constrain(what: str, *constraints: ca.MX) -> None:
-        first = opti.ng
+class _StepNLP:
+    """The step NLP of :func:`design_step` (see the module docstring) in a CasADi Opti: its
+    unknowns, and one method per constraint family, as FROST adds each by its own method.
+    Each constraint is added through :meth:`constrain`, which names its rows for
+    :func:`_failure`."""
+
+    def __init__(self, robot: Robot, spec: GaitSpec) -> None:
+        """The unknowns for ``spec`` (resolved): T, and q, q̇, q̈, u and the power slacks at
+        the 2N + 1 mesh points (columns), the impact solution z; no constraints yet."""
+        self.robot, self.spec = robot, spec
+        self.fns = robot.trajectory_functions
+        N, nq, m = spec.intervals, robot.nq, robot.m
+        self.n_pts = n_pts = 2 * N + 1
+        self.iz, self.tangential = robot.contact_axes
+        self.weight = robot.desc.total_mass * robot.desc.gravity
+        self.leg = _leg_length(robot)
+        self.actuated = [robot.coordinates.index(a) for a in robot.desc.actuated]
+        self.Eq, self.Ez = robot.impact_maps
+        self.opti = opti = ca.Opti()
+        self.groups: list[tuple[str, int, int]] = []  # (what, first row, end row) of opti.g
+        self.T = opti.variable()
+        self.Q = opti.variable(nq, n_pts)
+        self.DQ = opti.variable(nq, n_pts)
+        self.DDQ = opti.variable(nq, n_pts)
+        self.U = opti.variable(m, n_pts)
+        self.Z = opti.variable(self.Ez.shape[1])
+        self.Pp = opti.variable(m, n_pts)
+        self.Pm = opti.variable(m, n_pts)
+        self.h = self.T / N
+        self.power = self.U * self.DQ[self.actuated, :]  # u_j q̇_j per actuator and point
+
+    def constrain(self, what: str, *constraints: ca.MX) -> None:
+        """Add ``constraints`` as one group of rows named ``what``."""
+        first = self.opti.ng
         for constraint in constraints:
-            opti.subject_to(constraint)
-        groups.append((what, first, opti.ng))
+            self.opti.subject_to(constraint)
+        self.groups.append((what, first, self.opti.ng))
 
-    T = opti.variable()
-    Q = opti.variable(nq, n_pts)
-    DQ = opti.variable(nq, n_pts)
-    DDQ = opti.variable(nq, n_pts)
-    U = opti.variable(m, n_pts)
-    Z = opti.variable(Ez.shape[1])
-    Pp = opti.variable(m, n_pts)
-    Pm = opti.variable(m, n_pts)
-    h = T / N
+    def add_dynamics(self) -> None:
+        """τ(q, q̇, q̈) = B u at every point, and the stance foot's reaction force: normal
+        component ≥ 0, inside the friction cone ‖f_t‖ ≤ μ f_n (one mapped call)."""
+        Q, DQ, U, iz = self.Q, self.DQ, self.U, self.iz
+        tau, grf = self.fns["inverse_dynamics"].map(self.n_pts)(Q, DQ, self.DDQ)
+        B = ca.DM(self.robot.input_matrix(np.zeros(self.robot.nq)))
+        self.constrain("dynamics", ca.vec(tau - ca.mtimes(B, U)) == 0)
+        fn_z = grf[iz, :]
+        self.constrain("stance normal force ≥ 0", fn_z >= 0)
+        ft2 = sum(grf[k, :] ** 2 for k in self.tangential)
+        self.constrain("stance friction cone (mu)", ca.vec(ft2 - self.spec.mu**2 * fn_z**2) <= 0)
 
-    # Dynamics and reaction forces at every point (one mapped call).
-    tau, grf = fns["inverse_dynamics"].map(n_pts)(Q, DQ, DDQ)
-    constrain("dynamics", ca.vec(tau - ca.mtimes(ca.DM(robot.input_matrix(np.zeros(nq))), U)) == 0)
-    fn_z = grf[iz, :]
-    constrain("stance normal force ≥ 0", fn_z >= 0)
-    ft2 = sum(grf[k, :] ** 2 for k in tangential)
-    constrain("stance friction cone (mu)", ca.vec(ft2 - spec.mu**2 * fn_z**2) <= 0)
+    def add_collocation(self) -> None:
+        """Hermite–Simpson in separated form over each interval, for q and q̇ with q̈ as
+        their derivative."""
+        h = self.h
+        for k in range(self.spec.intervals):
+            a, mid, b = 2 * k, 2 * k + 1, 2 * k + 2
+            for X, dX in ((self.Q, self.DQ), (self.DQ, self.DDQ)):
+                self.constrain(
+                    "Hermite–Simpson collocation",
+                    X[:, b] - X[:, a] - h / 6 * (dX[:, a] + 4 * dX[:, mid] + dX[:, b]) == 0,
+                    X[:, mid] - (X[:, a] + X[:, b]) / 2 - h / 8 * (dX[:, a] - dX[:, b]) == 0,
+                )
 
-    # Hermite–Simpson, separated form.
-    for k in range(N):
-        a, mid, b = 2 * k, 2 * k + 1, 2 * k + 2
-        for X, dX in ((Q, DQ), (DQ, DDQ)):
-            constrain(
-                "Hermite–Simpson collocation",
-                X[:, b] - X[:, a] - h / 6 * (dX[:, a] + 4 * dX[:, mid] + dX[:, b]) == 0,
-                X[:, mid] - (X[:, a] + X[:, b]) / 2 - h / 8 * (dX[:, a] - dX[:, b]) == 0,
+    def add_impact(self) -> None:
+        """Impact with relabelling, x(0) = Δ(x(T)): K(q_N) z = r(q_N, q̇_N) and x_0 = E_q q_N
+        + E_z z; the impulse's normal component ≥ 0, inside the friction cone."""
+        Q, DQ, Z, iz, mu = self.Q, self.DQ, self.Z, self.iz, self.spec.mu
+        K, r = self.fns["kkt"](ca.vertcat(Q[:, -1], DQ[:, -1]))
+        self.constrain("impact", ca.mtimes(K, Z) - r == 0)
+        x0 = ca.mtimes(ca.DM(self.Eq), Q[:, -1]) + ca.mtimes(ca.DM(self.Ez), Z)
+        self.constrain("periodicity x(0) = Δ(x(T))", ca.vertcat(Q[:, 0], DQ[:, 0]) - x0 == 0)
+        impulse = Z[self.robot.tree.ne :]
+        self.constrain("impact normal impulse ≥ 0", impulse[iz] >= 0)
+        self.constrain(
+            "impact friction cone (mu)",
+            sum(impulse[k] ** 2 for k in self.tangential) - mu**2 * impulse[iz] ** 2 <= 0,
+        )
+
+    def add_swing_foot(self) -> None:
+        """At the nodes: the swing foot lands v·T ahead, on the ground, clears c·sin(π t/T)
+        in between; the old stance foot lifts off at ``liftoff_speed`` or faster, and the
+        swing foot lands at ``touchdown_speed`` or faster where that is set."""
+        spec, N = self.spec, self.spec.intervals
+        pos, vel = self.fns["swing_foot"].map(N + 1)(self.Q[:, ::2], self.DQ[:, ::2])
+        self.constrain("swing foot on the ground at impact", pos[2, -1] == 0)
+        self.constrain("step length = speed × T", pos[0, -1] == spec.speed * self.T)
+        clearance = spec.clearance * np.sin(np.pi * np.arange(1, N) / N)
+        self.constrain("swing-foot clearance", pos[2, 1:-1] - ca.DM(clearance).T >= 0)
+        assert spec.liftoff_speed is not None, "resolve_spec fills the liftoff speed"
+        self.constrain("liftoff_speed", vel[2, 0] >= spec.liftoff_speed)
+        if spec.touchdown_speed:
+            self.constrain("touchdown_speed", vel[2, -1] <= -spec.touchdown_speed)
+
+    def add_bounds(self, T_min: float, T_max: float) -> None:
+        """Joint angles (:func:`joint_bounds`), torques (:func:`torque_bounds`) and the
+        period within [T_min, T_max]."""
+        opti, n_pts = self.opti, self.n_pts
+        lo, hi = joint_bounds(self.robot)
+        self.constrain(
+            "joint-angle bounds",
+            opti.bounded(np.tile(lo[:, None], n_pts), self.Q, np.tile(hi[:, None], n_pts)),
+        )
+        tau_max = np.tile(torque_bounds(self.robot, self.spec)[:, None], n_pts)
+        self.constrain("torque_limit", opti.bounded(-tau_max, self.U, tau_max))
+        self.constrain("step-period bounds", opti.bounded(T_min, self.T, T_max))
+
+    def add_energy_consistency(self) -> None:
+        """Over each interval the mechanical energy changes by exactly the Simpson-integrated
+        actuator power, the work the cost counts, so the optimizer cannot feed on
+        discretization error."""
+        N = self.spec.intervals
+        E = self.robot.functions["energy"].map(N + 1)(self.Q[:, ::2], self.DQ[:, ::2])
+        p_total = ca.sum1(self.power)
+        self.constrain(
+            "energy consistency",
+            E[1:] - E[:-1] - self.h / 6 * (p_total[0:-1:2] + 4 * p_total[1::2] + p_total[2::2])
+            == 0,
+        )
+
+    def set_cost(self) -> None:
+        """The power slacks p = p⁺ − p⁻, p± ≥ 0 and the cost of ``spec.cost`` (module
+        docstring), its integrals with the Simpson weights the dynamics use; keeps
+        ``simpson_weights``, ``step_length``, ``torque_sq`` and ``rate_sq`` for the estimates."""
+        spec, T, h, U, Pp, Pm = self.spec, self.T, self.h, self.U, self.Pp, self.Pm
+        simpson = np.zeros(self.n_pts)
+        simpson[0::2] = 2.0
+        simpson[1::2] = 4.0
+        simpson[0] = simpson[-1] = 1.0
+        self.simpson_weights = w = ca.DM(simpson / 6.0)  # ∫ g dt ≈ h Σ w_i g_i
+        self.constrain(
+            "power slacks", ca.vec(self.power - (Pp - Pm)) == 0, ca.vec(Pp) >= 0, ca.vec(Pm) >= 0
+        )
+        self.step_length = d = spec.speed * T
+        mgl_sq = (self.weight * self.leg) ** 2
+        work_abs = h * ca.mtimes(ca.sum1(Pp + Pm), w)
+        self.torque_sq = h * ca.mtimes(ca.sum1(U**2), w) / (T * mgl_sq)
+        cmt = work_abs / (self.weight * d)
+        # Mean squared torque rate, made dimensionless by the step duration and m g l.
+        self.rate_sq = ca.sumsqr(ca.diff(U, 1, 1)) * T / (h / 2) / mgl_sq
+        if spec.cost == "cmt":
+            self.opti.minimize(
+                cmt + spec.regularization * self.torque_sq + spec.smoothing * self.rate_sq
             )
+        else:
+            self.opti.minimize(self.torque_sq)
 
-    # Impact with relabelling: x(0) = Δ(x(T)).
-    K, r = fns["kkt"](ca.vertcat(Q[:, -1], DQ[:, -1]))
-    constrain("impact", ca.mtimes(K, Z) - r == 0)
-    x0 = ca.mtimes(ca.DM(Eq), Q[:, -1]) + ca.mtimes(ca.DM(Ez), Z)
-    constrain("periodicity x(0) = Δ(x(T))", ca.vertcat(Q[:, 0], DQ[:, 0]) - x0 == 0)
-    impulse = Z[ne:]
-    constrain("impact normal impulse ≥ 0", impulse[iz] >= 0)
-    constrain(
-        "impact friction cone (mu)",
-        sum(impulse[k] ** 2 for k in tangential) - spec.mu**2 * impulse[iz] ** 2 <= 0,
-    )
+    def set_initial(self, g: Guess) -> None:
+        """Start from the guess ``g``; the slacks from its powers, z where it has one."""
+        opti = self.opti
+        opti.set_initial(self.T, g["T"])
+        opti.set_initial(self.Q, g["q"].T)
+        opti.set_initial(self.DQ, g["dq"].T)
+        opti.set_initial(self.DDQ, g["ddq"].T)
+        opti.set_initial(self.U, g["u"].T)
+        p0 = g["u"] * g["dq"][:, self.actuated]
+        opti.set_initial(self.Pp, np.maximum(p0, 0).T)
+        opti.set_initial(self.Pm, np.maximum(-p0, 0).T)
+        if "z" in g:
+            opti.set_initial(self.Z, g["z"])
 
-    # Swing foot: lands v·T ahead, clears the ground in between; the old stance foot lifts.
-    feet = fns["swing_foot"].map(N + 1)
-    pos, vel = feet(Q[:, ::2], DQ[:, ::2])
-    constrain("swing foot on the ground at impact", pos[2, -1] == 0)
-    constrain("step length = speed × T", pos[0, -1] == spec.speed * T)
-    clearance = spec.clearance * np.sin(np.pi * np.arange(1, N) / N)
-    constrain("swing-foot clearance", pos[2, 1:-1] - ca.DM(clearance).T >= 0)
-    assert spec.liftoff_speed is not None, "resolve_spec fills the liftoff speed"
-    constrain("liftoff_speed", vel[2, 0] >= spec.liftoff_speed)
-    if spec.touchdown_speed:
-        constrain("touchdown_speed", vel[2, -1] <= -spec.touchdown_speed)
+    def solve(self, verbose: bool, ipopt: dict | None) -> CollocationResult:
+        """Solve by IPOPT (``ipopt`` adds or overrides its options); raises ``RuntimeError``
+        with :func:`_failure`'s line when it fails."""
+        opti = self.opti
+        opti.solver(
+            "ipopt",
+            {"print_time": False, "expand": True},
+            {
+                "max_iter": self.spec.max_iter,
+                "tol": self.spec.tol,
+                "print_level": 5 if verbose else 0,
+                "sb": "yes",
+                "mu_strategy": "adaptive",
+                **(ipopt or {}),
+            },
+        )
+        start = time.perf_counter()
+        try:
+            solved = opti.solve()
+        except RuntimeError as exc:
+            raise RuntimeError(_failure(opti, exc, self.groups)) from None
+        elapsed = time.perf_counter() - start
+        return self.result(solved, elapsed)
 
-    # Bounds.
-    lo, hi = joint_bounds(robot)
-    constrain(
-        "joint-angle bounds",
-        opti.bounded(np.tile(lo[:, None], n_pts), Q, np.tile(hi[:, None], n_pts)),
-    )
-    tau_max = np.tile(torque_bounds(robot, spec)[:, None], n_pts)
-    constrain("torque_limit", opti.bounded(-tau_max, U, tau_max))
-    constrain("step-period bounds", opti.bounded(T_min, T, T_max))
-
-    # Cost: Simpson weights shared with the dynamics.
-    simpson = np.zeros(n_pts)
-    simpson[0::2] = 2.0
-    simpson[1::2] = 4.0
-    simpson[0] = simpson[-1] = 1.0
-    w = ca.DM(simpson / 6.0)  # ∫ g dt ≈ h Σ w_i g_i
-    power = U * DQ[actuated, :]
-    # Energy consistency: over each interval the mechanical energy changes by exactly the
-    # actuator work the cost counts, so the optimizer cannot feed on discretization error.
-    E = robot.functions["energy"].map(N + 1)(Q[:, ::2], DQ[:, ::2])
-    p_total = ca.sum1(power)
-    constrain(
-        "energy consistency",
-        E[1:] - E[:-1] - h / 6 * (p_total[0:-1:2] + 4 * p_total[1::2] + p_total[2::2]) == 0,
-    )
-    constrain("power slacks", ca.vec(power - (Pp - Pm)) == 0, ca.vec(Pp) >= 0, ca.vec(Pm) >= 0)
-    d = spec.speed * T
-    work_abs = h * ca.mtimes(ca.sum1(Pp + Pm), w)
-    torque_sq = h * ca.mtimes(ca.sum1(U**2), w) / (T * (weight * leg) ** 2)
-    cmt = work_abs / (weight * d)
-    # Mean squared torque rate, made dimensionless by the step duration and m g l.
-    rate_sq = ca.sumsqr(ca.diff(U, 1, 1)) * T / (h / 2) / (weight * leg) ** 2
-    if spec.cost == "cmt":
-        opti.minimize(cmt + spec.regularization * torque_sq + spec.smoothing * rate_sq)
-    else:
-        opti.minimize(torque_sq)
-
-    g = guess or initial_guess(robot, spec, seed)
-    opti.set_initial(T, g["T"])
-    opti.set_initial(Q, g["q"].T)
-    opti.set_initial(DQ, g["dq"].T)
-    opti.set_initial(DDQ, g["ddq"].T)
-    opti.set_initial(U, g["u"].T)
-    p0 = g["u"] * g["dq"][:, actuated]
-    opti.set_initial(Pp, np.maximum(p0, 0).T)
-    opti.set_initial(Pm, np.maximum(-p0, 0).T)
-    if "z" in g:
-        opti.set_initial(Z, g["z"])
-    opti.solver(
-        "ipopt",
-        {"print_time": False, "expand": True},
-        {
-            "max_iter": spec.max_iter,
-            "tol": spec.tol,
-            "print_level": 5 if verbose else 0,
-            "sb": "yes",
-            "mu_strategy": "adaptive",
-            **(ipopt or {}),
-        },
-    )
-    start = time.perf_counter()
-    try:
-        solved = opti.solve()
-    except RuntimeError as exc:
-        raise RuntimeError(_failure(opti, exc, groups)) from None
-    elapsed = time.perf_counter() - start
-    stats = opti.stats()
-    val = solved.value
-    T_opt = float(val(T))
-    # Estimates from the solution itself (the slacks are free under cost="torque").
-    p_abs = np.abs(np.array(val(power)).reshape(m, n_pts)).sum(axis=0)
-    w_num = np.array(w).ravel()
-    t = np.linspace(0.0, T_opt, n_pts)
-    return CollocationResult(
-        spec=spec,
-        t=t,
-        q=np.array(val(Q)).T.reshape(n_pts, nq),
-        dq=np.array(val(DQ)).T.reshape(n_pts, nq),
-        ddq=np.array(val(DDQ)).T.reshape(n_pts, nq),
-        u=np.array(val(U)).T.reshape(n_pts, m),
-        T=T_opt,
-        z=np.array(val(Z)).ravel(),
-        estimates={
-            "cmt": float(T_opt / N * (w_num @ p_abs) / (weight * spec.speed * T_opt)),
-            "torque_sq": float(val(torque_sq)),
-            "torque_rate_sq": float(val(rate_sq)),
-            "step_length": float(val(d)),
-        },
-        stats={
-            "status": stats["return_status"],
-            "iterations": int(stats["iter_count"]),
-            "seconds": elapsed,
-        },
-    )
+    def result(self, solved: ca.OptiSol, elapsed: float) -> CollocationResult:
+        """The solved step, with the optimizer's estimates from the solution itself (the
+        slacks are free under cost="torque", so the CMT comes from |u_j q̇_j|)."""
+        spec, n_pts, nq, m = self.spec, self.n_pts, self.robot.nq, self.robot.m
+        stats = self.opti.stats()
+        val = solved.value
+        T_opt = float(val(self.T))
+        p_abs = np.abs(np.array(val(self.power)).reshape(m, n_pts)).sum(axis=0)
+        w_num = np.array(self.simpson_weights).ravel()
+        return CollocationResult(
+            spec=spec,
+            t=np.linspace(0.0, T_opt, n_pts),
+            q=np.array(val(self.Q)).T.reshape(n_pts, nq),
+            dq=np.array(val(self.DQ)).T.reshape(n_pts, nq),
+            ddq=np.array(val(self.DDQ)).T.reshape(n_pts, nq),
+            u=np.array(val(self.U)).T.reshape(n_pts, m),
+            T=T_opt,
+            z=np.array(val(self.Z)).ravel(),
+            estimates={
+                "cmt": float(
+                    T_opt / spec.intervals * (w_num @ p_abs) / (self.weight * spec.speed * T_opt)
+                ),
+                "torque_sq": float(val(self.torque_sq)),
+                "torque_rate_sq": float(val(self.rate_sq)),
+                "step_length": float(val(self.step_length)),
+            },
+            stats={
+                "status": stats["return_status"],
+                "iterations": int(stats["iter_count"]),
+                "seconds": elapsed,
+            },
+        )
 
 
 def _failure(opti: ca.Opti, exc: RuntimeError, groups: list[tuple[str, int, int]]) -> str:
