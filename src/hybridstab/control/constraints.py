@@ -10,8 +10,8 @@ Parameters: ξ = vec(H), stacking the columns of the m×nq matrix H (54 for the 
 ξ0 is the actuated-coordinate selector, for which z = q_a − q_{a,d}(θ) is the gait's own
 controller.
 
-Limit: the invariance holds to the accuracy of q_d(θ) (its second θ-derivative, ~3e-7 on
-the humanoid); :meth:`NominalOrbit.invariance_error` measures what is left.
+Limit: the invariance holds to the accuracy of q_d(θ) (its second θ-derivative);
+:meth:`NominalOrbit.invariance_error` measures what is left.
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ class NominalOrbit:
         """The exact orbit of a saved gait (re-converged by Newton shooting from its x*).
 
         Kept per gait content and sensors for the process: the stages of one run each load
-        the gait and would re-converge the same orbit (2.5 s on the humanoid)."""
+        the gait and would re-converge the same orbit (seconds each on the humanoid)."""
         key = _content_key(gait, sensors)
         if key in _NOMINAL:
             return _NOMINAL[key]

@@ -42,14 +42,12 @@ torque alone.
 
 Transversal touchdown (``touchdown_speed``, ``liftoff_speed``; ``None`` = the robot's entry
 in :data:`ROBOT_DEFAULTS`, else 0 = no margin). Without them the CMT optimum of
-``five_link_3d`` at 0.6 m/s (N = 16) lands its swing foot tangentially — vertical foot speed
-0 at impact, which saves impact loss — and lifts the other one off at speed 0. The exact
-orbit's guard crossing is then a grazing one and its impact time ill-conditioned: from the
-optimizer's post-impact state the closed loop was within 0.29 of the optimizer's state at
-the optimizer's T = 0.552 s, but reached the guard at 0.548 s, ‖P(x) − x‖ = 1.785, with
-Poincaré multipliers −12.75 and 0.966, and Newton shooting stalled. With a downward
-touchdown speed ≥ 0.2 m/s and a lift-off speed ≥ 0.02 m/s it converges in 5 steps. RABBIT
-and the humanoid keep 0: their optima land at 0.19 and 0.50 m/s as they are.
+``five_link_3d`` lands its swing foot tangentially — vertical foot speed 0 at impact, which
+saves impact loss — and lifts the other one off at speed 0. The exact orbit's guard
+crossing is then a grazing one and its impact time ill-conditioned, and Newton shooting on
+the closed loop stalls; a downward touchdown speed and a lift-off speed (its entry in
+:data:`ROBOT_DEFAULTS`) keep the crossing transversal. RABBIT and the humanoid keep 0: their
+optima land well away from grazing as they are.
 
 Mesh refinement (:func:`design_refined`): solve, then re-solve on a 1.5× finer mesh
 warm-started from the last solution, until the CMT estimate changes by less than 1%.
@@ -587,8 +585,7 @@ def resample(step: CollocationResult, intervals: int) -> Guess:
 
 #: IPOPT options for a solve that starts from a neighbouring mesh's primal solution (no
 #: multipliers are carried over): start the barrier small and push the guess off the bounds
-#: only slightly. Humanoid, 16 → 24 intervals: 74 iterations
-#: (20 s) against 146 (28 s), the same optimum (CMT estimate 0.05477 against 0.05472).
+#: only slightly: the neighbouring mesh's solution is already near the optimum.
 WARM_START = {
     "mu_init": 1e-5,
     "warm_start_init_point": "yes",

@@ -71,10 +71,9 @@ def poincare_map(
         return np.concatenate((F, (J @ y[n:].reshape(n, n)).reshape(-1)))
 
     y0 = np.concatenate((x_plus, np.eye(n).reshape(-1)))
-    # The state keeps the tight tolerances; Φ needs less and costs the most steps: at 1e-9
-    # the humanoid's ∂P/∂x changes by 4e-9 relative against Φ at 1e-12, in 0.6× the time.
-    # The solver's error norm is one RMS over all n + n² entries, though, so the state's P
-    # is less accurate than the plain map's (2e-10 against 4e-12 on the humanoid): where P
+    # The state keeps the tight tolerances; Φ needs less and costs the most steps, so it
+    # integrates at ``variational_tol``. The solver's error norm is one RMS over all n + n²
+    # entries, though, so the state's P is less accurate than the plain map's: where P
     # itself matters (Newton shooting's residuals), take it from the plain map.
     tol_phi = max(variational_tol, rtol)
     hit = flow_to_guard(
@@ -258,9 +257,8 @@ class _Shooting:
 
     def plain(self, x: np.ndarray) -> MapValue:
         """P(x) by the plain map: residuals and periods come from it alone."""
-        # The variational run's own P is less accurate (see poincare_map): on a fresh
-        # humanoid gait it was 2e-10 off where the plain map's residual was 6e-13, and
-        # Newton steps chasing that difference stalled at 1e-10.
+        # The variational run's own P is less accurate (see poincare_map), and Newton steps
+        # chasing that difference would stall above the plain map's accuracy.
         return poincare_map(self.system, x, rtol=self.rtol, atol=self.atol)
 
     def newton_matrix(self, x: np.ndarray) -> np.ndarray:

@@ -40,12 +40,9 @@ RTOL = 1e-12
 ATOL = 1e-12
 
 #: Most vector-field evaluations one phase may take before :class:`IntegrationError`. Bad
-#: parameters can shrink the solver's steps to ~1e-19 s without it ever failing (the compass
-#: gait with a = 1e10 took a million evaluations for 2e-12 s). Real phases take far fewer
-#: (~12 per DOP853 step): the humanoid's designed 100-step walk at most 3 000 per step, the
-#: robots' Poincaré maps 1 600–5 200 (plain or variational, at 1e-12 or 1e-13), a walk's
-#: phase that diverged 7 600. The cap leaves them a margin of 25 or more and still ends a
-#: stuck phase within seconds (15–120 µs per evaluation).
+#: parameters can shrink the solver's steps towards 1e-19 s without the solver ever failing;
+#: real phases take a few thousand evaluations (~12 per DOP853 step), so the cap leaves them
+#: a wide margin and still ends a stuck phase within seconds.
 MAX_EVALUATIONS = 200_000
 
 
