@@ -6,7 +6,7 @@ positive and negative parts of each joint's power.
 
 Constraints:
 
-* dynamics, implicitly and at every node and midpoint: τ(q, q̇, q̈) = D q̈ + H = B u (no
+* dynamics, implicitly and at every node and midpoint: τ(q, q̇, q̈) = M q̈ + bias = B u (no
   matrix inverse in the NLP);
 * Hermite–Simpson (separated form) for q and q̇ with q̈ as their derivative;
 * impact and relabelling: K(q_N) z = r(q_N, q̇_N), x_0 = E_q q_N + E_z z, i.e.
