@@ -169,9 +169,10 @@ def _reference(loop: NumericSystem) -> PiecewiseReference:
 class FixedStepLoop:
     """The augmented loop ``aug`` walked by compiled RK4 steps of length ``dt`` (see the
     module docstring); ``body`` is the plant's robot (its inverse dynamics give the stance
-    foot's reaction)."""
+    foot's reaction). ``optimize``: the C compiler's level for this loop's library (-O2
+    walks faster; -O1 compiles about 2.5 times faster, for a plant walked only once)."""
 
-    def __init__(self, aug: AugmentedLoop, body: Robot, dt: float) -> None:
+    def __init__(self, aug: AugmentedLoop, body: Robot, dt: float, optimize: str = "-O2") -> None:
         if not (math.isfinite(dt) and 0 < dt <= aug.max_step_time / 10):
             raise ValueError(f"dt: expected a step in (0, {aug.max_step_time / 10:g}] s, got {dt}")
         self.aug = aug
@@ -184,10 +185,10 @@ class FixedStepLoop:
         self._coef = np.stack([c.reshape(-1) for c in reference.coefficients], axis=1)
         mech, pmech = loop.mechanics, plant.mechanics
         sources = (mech.tau, mech.B, loop.system.h, pmech.tau, pmech.B, plant.system.s,
-                   plant.system.h, plant.system.fall, body, self.window)  # fmt: skip
+                   plant.system.h, plant.system.fall, body, self.window, optimize)  # fmt: skip
         label = re.sub(r"[^A-Za-z0-9_]+", "_", f"{body.desc.name}_fixed_step")
         self._fn = cached_functions(
-            sources, lambda: compile_functions(_functions(aug, body, self.window), label, "-O2")
+            sources, lambda: compile_functions(_functions(aug, body, self.window), label, optimize)
         )
         vc = loop.constraints
         self._fixed = [aug.L, vc.H, vc.c, vc.gains]

@@ -257,7 +257,8 @@ def _fixed_phases(aug: AugmentedLoop, body: Robot, dt: float, noise: Noise | Non
     """Stance phases by compiled RK4 steps (:class:`~.fixed_step.FixedStepLoop`)."""
     from .fixed_step import FixedStepLoop
 
-    stepper = FixedStepLoop(aug, body, dt)
+    # A mismatched plant is walked once: its library compiles at -O1.
+    stepper = FixedStepLoop(aug, body, dt, "-O2" if aug.plant is aug.loop else "-O1")
     if noise is None:
         sample = None
     else:
