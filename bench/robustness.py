@@ -16,7 +16,8 @@ scenario fell, and at which step; whether for the same cause; the largest absolu
 difference of the final section error where both walked on, and relative one of the peak
 friction ratio); walk steps per second per core (steps completed / walk
 seconds, summed over the scenarios; a fall's last step costs time but is not counted, so
-also over the scenarios that walked all their steps) and its ratio to the reference's; the
+also over the scenarios that walked all their steps; and per CPU second of the workers,
+which a machine loaded by other work does not inflate) and its ratio to the reference's; the
 1 → 2 worker scaling of the study's default: the wall time of the first M scenarios
 (``--scaling``, default 20) on a warm 1-worker cluster over that on a warm 2-worker one.
 
@@ -90,10 +91,11 @@ def study(folder, client, out, walk, scenarios, steps, seed):
     return result
 
 
-def throughput(outcomes, statuses=("walked", "fell")) -> float:
-    """Steps completed per second of walking, over the scenarios of these statuses."""
+def throughput(outcomes, statuses=("walked", "fell"), clock="seconds") -> float:
+    """Steps completed per second of walking (``clock``: wall ``seconds`` or the worker
+    process's ``cpu_seconds``), over the scenarios of these statuses."""
     chosen = [o for o in outcomes if o.status in statuses]
-    seconds = sum(o.seconds for o in chosen)
+    seconds = sum(getattr(o, clock) for o in chosen)
     return sum(o.steps for o in chosen) / seconds if seconds > 0 else math.nan
 
 
@@ -189,6 +191,7 @@ def main() -> None:
         entry = {
             "steps_per_second_per_core": throughput(res.outcomes),
             "steps_per_second_per_core_walked": throughput(res.outcomes, ("walked",)),
+            "steps_per_cpu_second": throughput(res.outcomes, clock="cpu_seconds"),
             "seconds_per_scenario": sum(o.seconds for o in res.outcomes) / n,
             "falls": sum(o.fell for o in res.outcomes),
             "causes": causes(res.outcomes),
@@ -201,7 +204,8 @@ def main() -> None:
             f"  {name}: {entry['steps_per_second_per_core']:.2f} walk steps/s per core "
             f"({entry['speed_ratio_to_reference']:.2f}× the reference; "
             f"{entry['steps_per_second_per_core_walked']:.2f} over the scenarios that walked "
-            f"all steps), {entry['seconds_per_scenario']:.2f} s per scenario, "
+            f"all steps; {entry['steps_per_cpu_second']:.2f} per CPU second), "
+            f"{entry['seconds_per_scenario']:.2f} s per scenario, "
             f"{entry['falls']} falls {entry['causes']}"
         )
         if "agreement" in entry:

@@ -161,7 +161,7 @@ class Scenario:
 
 
 #: Outcome fields that depend on where and how fast a scenario ran, not on what it did.
-TIMING_FIELDS = ("seconds", "load_seconds", "worker")
+TIMING_FIELDS = ("seconds", "cpu_seconds", "load_seconds", "worker")
 
 
 @dataclass
@@ -171,7 +171,8 @@ class Outcome:
     ``failure_step``: the step the fall happened in (None without one); ``cause`` one of
     :data:`hybridstab.control.walk.CAUSES`, ``fall`` the walk's message. Errors at the
     k-th pre-impact section: ``final_*`` at the last one completed. ``seconds``: the walk's
-    time, ``load_seconds`` the folder's load where this task loaded it."""
+    wall time, ``cpu_seconds`` its process's CPU time (what a loaded machine does not
+    inflate), ``load_seconds`` the folder's load where this task loaded it."""
 
     key: str
     family: str
@@ -194,6 +195,7 @@ class Outcome:
     rms_torque: float | None = None
     rms_estimation_error: float | None = None
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
     load_seconds: float = 0.0
     error: str = ""
     worker: str = ""
@@ -496,7 +498,7 @@ def run_scenario(
             )
         else:
             raise StudyError(f"family: expected one of {', '.join(FAMILIES)}, got {sc.family!r}")
-        begin = time.perf_counter()
+        begin, cpu = time.perf_counter(), time.process_time()
         if dt > 0:
             options["dt"] = dt
         else:
@@ -506,6 +508,7 @@ def run_scenario(
                 context.nominal, context.H, context.gain, steps=steps, mu=mu, keep=0, **options
             )
         record.seconds = time.perf_counter() - begin
+        record.cpu_seconds = time.process_time() - cpu
     except Exception as exc:  # noqa: BLE001 — a scenario's failure is its outcome
         record.error = _one_line(exc)
         record.seconds = time.perf_counter() - start
@@ -993,6 +996,7 @@ def _execute(client, context, pending, settings, path, recorded, total, progress
 def _summary(context, settings, outcomes, elapsed, walked_now) -> dict:
     steps = sum(o.steps for o in outcomes if o.status != "error")
     seconds = sum(o.seconds for o in outcomes if o.status != "error")
+    cpu = sum(o.cpu_seconds for o in outcomes if o.status != "error")
     return {
         "format": SUMMARY_FORMAT,
         "model": context.robot.desc.name,
@@ -1009,6 +1013,7 @@ def _summary(context, settings, outcomes, elapsed, walked_now) -> dict:
         "wall_seconds": elapsed,
         "walk_steps": steps,
         "walk_steps_per_second_per_worker": steps / seconds if seconds > 0 else None,
+        "walk_steps_per_cpu_second": steps / cpu if cpu > 0 else None,
     }
 
 
