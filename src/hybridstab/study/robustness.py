@@ -74,7 +74,7 @@ DEFAULT_MAGNITUDES = {
     "offset": (0.02, 0.05, 0.1, 0.2),
     "mismatch": (0.05, 0.1, 0.2, 0.3),
     "terrain": (0.005, 0.01, 0.02, 0.04),
-    "noise": (0.1, 0.5, 1.0, 2.0),
+    "noise": (0.01, 0.03, 0.1, 0.3),
 }
 #: Largest magnitude per family (estimation: the paper-direction row's velocity_error
 #: 0.9 × magnitude must stay below the walk's limit of 10; mismatch: factors stay > 0).
