@@ -59,7 +59,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..storage import atomic_write, sha256_file, write_json
+from ..storage import sha256_file, write_json
 
 if TYPE_CHECKING:  # the workers import the numerics when they load a folder
     from ..control import NominalOrbit, ObserverGain
@@ -1073,14 +1073,6 @@ def plot(summary: Mapping, folder: Path) -> list[Path]:
     walk = f"RK4 dt {settings['dt']:g} s" if settings.get("dt") else f"tol {settings['tol']:g}"
     fig.suptitle(f"{summary['model']}: robustness ({walk})")
     fig.tight_layout()
-    written = []
-    for ext in ("png", "svg"):
-        path = Path(folder) / f"{FIGURE}.{ext}"
+    from ..report.figures import save
 
-        def save(tmp: str, ext: str = ext) -> None:
-            fig.savefig(tmp, format=ext, dpi=120)
-
-        atomic_write(path, save)
-        written.append(path)
-    plt.close(fig)
-    return written
+    return save(fig, Path(folder), FIGURE)
