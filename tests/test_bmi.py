@@ -19,7 +19,13 @@ from hybridstab.design.bmi import (
     reduced_basis,
     spectral_radius,
 )
-from hybridstab.design.kick import KICK_MARGIN, KickIteration, kick_design, model_bound
+from hybridstab.design.kick import (
+    KICK_MARGIN,
+    KickIteration,
+    KickNorm,
+    kick_design,
+    model_bound,
+)
 from hybridstab.design.trust_region import DesignState, Trial
 from hybridstab.gait.files import REFERENCE_DIR
 
@@ -144,6 +150,60 @@ def test_kick_design_shrinks_the_kick_and_keeps_rho_bounded():
         kick_design(
             evaluate, None, np.zeros(12), lambda p: np.ones_like(p), rho_max=0.1, target=0.1
         )
+
+
+def test_kick_norms_and_their_gradients():
+    """κ of k = vec(K E) (row-major, ``columns`` columns): Frobenius ‖k‖ and spectral σ₁,
+    with gradients against central differences of κ along k(c) = k + Σ c_j dk_j; where σ₁
+    is double the spectral norm has no gradient and :meth:`KickNorm.gap` says so."""
+    rng = np.random.default_rng(2)
+    M = rng.normal(size=(6, 4))
+    k, dk = M.reshape(-1), rng.normal(size=(5, 24))
+    for kind, value in (("frobenius", np.linalg.norm(M)), ("spectral", np.linalg.norm(M, 2))):
+        norm = KickNorm(kind, 4)
+        assert norm(k) == pytest.approx(value, rel=1e-14)
+        gradient = norm.gradient(k, dk)
+        h = 1e-6
+        fd = [(norm(k + h * d) - norm(k - h * d)) / (2 * h) for d in dk]
+        assert np.allclose(fd, gradient, rtol=1e-7, atol=1e-9)
+    assert KickNorm("spectral", 4).gap(k) > 0.05 and KickNorm("frobenius", 4).gap(k) == np.inf
+    double = np.zeros((6, 4))
+    double[0, 0] = double[1, 1] = 2.0
+    assert KickNorm("spectral", 4).gap(double.reshape(-1)) == 0.0
+    with pytest.raises(ValueError, match="kick norm"):
+        KickNorm("nuclear", 4)  # type: ignore[arg-type]
+
+
+def test_spectral_kick_design_shrinks_the_worst_kick():
+    """The worst-case kick σ₁(K E) of an affine K E(p): its subproblem is the SDP of the
+    spectral norm of the affine model (exact here), so κ falls to the target with accepted
+    steps as predicted and ρ(A) ≤ rho_max throughout."""
+    rng = np.random.default_rng(7)
+    A0 = rng.normal(size=(4, 4))
+    A0 *= 0.3 / spectral_radius(A0)
+    Ak = 0.2 * rng.normal(size=(12, 4, 4))
+    k0, G = rng.normal(size=6), rng.normal(size=(12, 6))  # K E: 3 × 2
+
+    def evaluate(p):
+        return A0 + np.einsum("k,kab->ab", p, Ak), k0 + G.T @ p
+
+    def sensitivity(p):
+        return (*evaluate(p)[:1], Ak, evaluate(p)[1], G)
+
+    norm = KickNorm("spectral", 2)
+    target = 0.05 * norm(k0)
+    state = kick_design(evaluate, sensitivity, np.zeros(12), np.ones_like, rho_max=0.5,
+                        target=target, max_iter=30, radius=0.2, norm=norm)  # fmt: skip
+    assert state.finished.startswith("target"), state.finished
+    A, k = evaluate(state.p)
+    assert state.value == pytest.approx(norm(k)) and state.value_initial == norm(k0)
+    assert spectral_radius(A) <= 0.5
+    for it in state.iterations:
+        assert it.rho <= 0.5
+        if it.accepted:
+            assert it.kick_trial == pytest.approx(it.kick_predicted, rel=1e-5, abs=1e-8)
+    kicks = [it.kick for it in state.iterations]
+    assert all(b <= a for a, b in zip(kicks, kicks[1:], strict=False))
 
 
 def test_a_rejected_step_backtracks_within_the_iteration():

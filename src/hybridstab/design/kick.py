@@ -1,12 +1,17 @@
 """The observer's transient refinement (beyond the paper) on the trust-region loop.
 
-From a stable η, shrink the first step's kick κ(η) = ‖k(η)‖ (k = vec(K E), see
+From a stable η, shrink the first step's kick κ(η) = ‖K E‖ (k = vec(K E), see
 ``stabilize.design_observer_transient``) while ρ(A22(η)) ≤ ``rho_max``: the objective
 :class:`Kick`, the subproblem :class:`KickStep` (:func:`kick_step`: the smallest κ of the
 Taylor model with the model of A22 held inside the stability NMI (27) at a fixed decay
 rate b), both on the loop of :mod:`~hybridstab.design.trust_region`. The bound b comes
 from the trials so far (:func:`model_bound`), because the eigenvalues of a near-nilpotent
 A22 move faster than its Taylor model says.
+
+The norm (:class:`KickNorm`) is the Frobenius norm ‖K E‖_F (the RMS kick over the columns
+of E, an H2-like objective) or the spectral norm ‖K E‖₂ (the worst kick over the unit ball
+of combinations E a, ‖a‖ ≤ 1). Either is convex in the Taylor model of K E, so the
+subproblem stays one SDP.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cvxpy as cp
 import numpy as np
@@ -34,6 +40,59 @@ from .trust_region import (
 #: The smallest fraction of ``rho_max`` the Taylor model of A is held below in
 #: :func:`kick_design` (before any trial has measured the model's error, and at most).
 KICK_MARGIN = 0.5
+
+#: The norms κ of K E: Frobenius (RMS over E's columns) or spectral (worst case).
+KickNormName = Literal["frobenius", "spectral"]
+KICK_NORMS: tuple[KickNormName, ...] = ("frobenius", "spectral")
+
+
+@dataclass(frozen=True)
+class KickNorm:
+    """κ(k) for k = vec(K E), the row-major vector of the matrix K E of ``columns``
+    columns: ``kind`` "frobenius" (‖k‖) or "spectral" (the largest singular value of K E).
+    """
+
+    kind: KickNormName = "frobenius"
+    columns: int = 1
+
+    def __post_init__(self) -> None:
+        if self.kind not in KICK_NORMS:
+            raise ValueError(f"kick norm: expected one of {KICK_NORMS}, got {self.kind!r}")
+        if self.columns < 1:
+            raise ValueError(f"kick norm: expected ≥ 1 columns, got {self.columns}")
+
+    def matrix(self, k: np.ndarray) -> np.ndarray:
+        """K E from its vector k."""
+        return np.asarray(k).reshape(-1, self.columns)
+
+    def __call__(self, k: np.ndarray) -> float:
+        if self.kind == "frobenius":
+            return float(np.linalg.norm(k))
+        return float(np.linalg.norm(self.matrix(k), 2))
+
+    def gradient(self, k: np.ndarray, dk: np.ndarray) -> np.ndarray:
+        """∂κ/∂c_j for k(c) with ∂k/∂c_j = dk[j] (dk: (r, len k)): kᵀ dk_j / κ, or for the
+        spectral norm u₁ᵀ ∂(K E)/∂c_j v₁ from the top singular pair (exact where σ₁ is
+        simple, see :meth:`gap`; one subgradient otherwise)."""
+        if self.kind == "frobenius":
+            return dk @ k / max(float(np.linalg.norm(k)), 1e-300)
+        U, _, Vt = np.linalg.svd(self.matrix(k))
+        dM = dk.reshape(len(dk), -1, self.columns)
+        return np.einsum("a,rab,b->r", U[:, 0], dM, Vt[0])
+
+    def gap(self, k: np.ndarray) -> float:
+        """(σ₁ − σ₂)/σ₁ of K E: where it is 0 the spectral norm is not differentiable (inf
+        for the Frobenius norm, which is smooth away from k = 0)."""
+        if self.kind == "frobenius":
+            return float("inf")
+        s = np.linalg.svd(self.matrix(k), compute_uv=False)
+        return float((s[0] - s[1]) / s[0]) if len(s) > 1 and s[0] > 0 else float("inf")
+
+    def expression(self, k: cp.Expression) -> cp.Expression:
+        """κ of an affine cvxpy vector k (convex: the norm of an affine matrix)."""
+        if self.kind == "frobenius":
+            return cp.norm(k)
+        return cp.sigma_max(cp.reshape(k, (k.size // self.columns, self.columns), order="C"))
 
 
 @dataclass
@@ -77,10 +136,11 @@ def kick_step(
     radius: float,
     bound: float,
     solver: str = "CLARABEL",
+    norm: KickNorm = KickNorm(),
 ) -> tuple[np.ndarray, str, float]:
-    """min ‖k + Σ Δc_j dk_j‖ over ‖Δc‖ ≤ ``radius`` while the Taylor model of A keeps
-    ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β = max(b,
-    1.02 ρ(A)) (paper eq. 27 with the decay rate fixed): Δc, status, seconds.
+    """min κ(k + Σ Δc_j dk_j) (κ = ``norm``) over ‖Δc‖ ≤ ``radius`` while the Taylor model
+    of A keeps ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β =
+    max(b, 1.02 ρ(A)) (paper eq. 27 with the decay rate fixed): Δc, status, seconds.
 
     b = ``bound``; where ρ(A) is above it the step must also pull the model back below b,
     and only where that is infeasible within the radius is b = 1.02 ρ(A) (the least
@@ -97,7 +157,7 @@ def kick_step(
         M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
         lmi = cp.bmat([[b * np.eye(n), M], [M.T, b * np.eye(n)]])
         problem = cp.Problem(
-            cp.Minimize(cp.norm(k + dk.T @ dc)),
+            cp.Minimize(norm.expression(k + dk.T @ dc)),
             [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
         )
         status, sec = solve(problem, solver)
@@ -129,29 +189,33 @@ def model_bound(rho_max: float, trials: list[Trial]) -> float:
 @dataclass(frozen=True)
 class KickStep:
     """The kick subproblem: :func:`kick_step` with b = :func:`model_bound` of every trial
-    so far; it predicts κ and the model's ρ after the step."""
+    so far; it predicts κ (in ``norm``) and the model's ρ after the step."""
 
     rho_max: float
+    norm: KickNorm = KickNorm()
 
     def __call__(self, model: KickModel, radius: float, seen: list[Trial]) -> Proposal:
         bound = model_bound(self.rho_max, seen)
-        dc, status, seconds = kick_step(model.A, model.dA, model.k, model.dk, radius, bound)
-        predicted = float(np.linalg.norm(model.k_model(dc)))
+        dc, status, seconds = kick_step(
+            model.A, model.dA, model.k, model.dk, radius, bound, norm=self.norm
+        )
+        predicted = self.norm(model.k_model(dc))
         rho_model = spectral_radius(model.A_model(dc))
         return Proposal(dc, predicted, status, seconds, rho_model=rho_model)
 
 
 @dataclass(frozen=True)
 class Kick:
-    """The objective κ(p) = ‖k(p)‖ with ρ(A(p)) ≤ ``rho_max``: ``evaluate(p)`` → (A(p),
-    k(p)), where k may be None when ρ(A(p)) > ``rho_max`` already rejects p (it is the
-    costlier part); ``sensitivity(p)`` → (A, ∂A/∂p (P, n, n), k, ∂k/∂p (P, K));
+    """The objective κ(p) = ``norm``(k(p)) with ρ(A(p)) ≤ ``rho_max``: ``evaluate(p)`` →
+    (A(p), k(p)), where k may be None when ρ(A(p)) > ``rho_max`` already rejects p (it is
+    the costlier part); ``sensitivity(p)`` → (A, ∂A/∂p (P, n, n), k, ∂k/∂p (P, K));
     ``scale(p)`` → the scales S (P,)."""
 
     evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]
     sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
     scale: Callable[[np.ndarray], np.ndarray]
     rho_max: float
+    norm: KickNorm = KickNorm()
     name = "κ"
     seconds_key = "true"
 
@@ -163,7 +227,7 @@ class Kick:
         B = reduced_basis(stacked[:, :, None], S)
         BS = B * S[:, None]
         dA_red = np.einsum("pr,pab->rab", BS, dA)
-        kick, rho = float(np.linalg.norm(k)), spectral_radius(A)
+        kick, rho = self.norm(k), spectral_radius(A)
         return KickModel(p, kick, rho, A, dA_red, S, B, k, BS.T @ dk)
 
     def attempt(self, model: KickModel, proposal: Proposal, radius: float) -> Attempt:
@@ -175,7 +239,7 @@ class Kick:
         if proposal.size > 0:
             A, k = self.evaluate(p)
             rho = spectral_radius(A)
-            kick = np.inf if k is None else float(np.linalg.norm(k))
+            kick = np.inf if k is None else self.norm(k)
         seconds = time.perf_counter() - start
         accepted = kick < model.value and rho <= self.rho_max
         note = "" if accepted or proposal.size == 0 else (
@@ -227,11 +291,12 @@ def kick_design(
     checkpoint: Callable[[DesignState[KickIteration]], None] = lambda state: None,
     progress: Callable[[KickIteration], None] = lambda it: None,
     min_radius: float = 1e-3,
+    norm: KickNorm = KickNorm(),
 ) -> DesignState[KickIteration]:
-    """Shrink a stable observer's first-step kick κ = ‖k(p)‖ from p0 (or from ``resume``)
-    while ρ(A(p)) ≤ ``rho_max``, until κ ≤ ``target``, ``max_iter`` iterations or a trust
-    region below ``min_radius`` (first trust radius ``radius``); the arguments as for
-    :class:`Kick` and :func:`~hybridstab.design.trust_region.trust_region_design`. The
+    """Shrink a stable observer's first-step kick κ = ``norm``(k(p)) from p0 (or from
+    ``resume``) while ρ(A(p)) ≤ ``rho_max``, until κ ≤ ``target``, ``max_iter`` iterations
+    or a trust region below ``min_radius`` (first trust radius ``radius``); the arguments as
+    for :class:`Kick` and :func:`~hybridstab.design.trust_region.trust_region_design`. The
     state's ``value`` is κ. Raises ValueError when ρ(A(p0)) > ``rho_max``."""
     if resume is None:
         p0 = np.asarray(p0, dtype=float)
@@ -243,9 +308,9 @@ def kick_design(
             )
         if k is None:
             raise ValueError("kick design: evaluate(p0) gave no kick where ρ(A) ≤ rho_max")
-        resume = DesignState(p0, float(np.linalg.norm(k)), radius)
+        resume = DesignState(p0, norm(k), radius)
     return trust_region_design(
-        Kick(evaluate, sensitivity, scale, rho_max), KickStep(rho_max), resume,
+        Kick(evaluate, sensitivity, scale, rho_max, norm), KickStep(rho_max, norm), resume,
         target=target, max_iter=max_iter, min_radius=min_radius, checkpoint=checkpoint,
         progress=progress,
     )  # fmt: skip

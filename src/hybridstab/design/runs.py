@@ -13,7 +13,9 @@ predicted ρ, true ρ], ``trust_region.Trial``)) and ``state`` (what ``--resume`
 from, ``trust_region.DesignState``; its ``rho`` is the objective's value). An optional
 third part, ``transient``, refines the designed observer's first-step kick κ
 (``stabilize.design_observer_transient``): ``kick_initial``, ``kick_final``,
-``kick_target``, ``rho_max``, ``rho_final`` (ρ(A22) at its η), ``finished``,
+``kick_target``, ``rho_max``, ``rho_final`` (ρ(A22) at its η), ``directions`` and
+``norm`` of κ (``stabilize.kick_directions``, ``kick.KickNorm``; absent: "paper" and
+"frobenius"), ``kicks`` (``stabilize.kick_measures`` at the final (ξ, η)), ``finished``,
 ``iterations`` (``kick.KickIteration``: ``kick``, ``kick_trial``, ``kick_predicted``,
 ``rho``, ``rho_trial``, ``accepted``, ``step_norm``, ``radius``, ``solver_status``,
 ``seconds``, ``note``, ``trials`` as [radius, predicted κ, true κ, true ρ, model ρ]) and
@@ -29,7 +31,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TypeVar
 
@@ -59,13 +61,16 @@ from ..storage import (
 )
 from .analysis import augmented_jacobian
 from .bmi import Iteration, certificate
-from .kick import KickIteration
+from .kick import KICK_NORMS, KickIteration, KickNormName
 from .sensitivity import OrbitLinearization, spectral_radius
 from .stabilize import (
+    KICK_DIRECTIONS,
     OBSERVER_TARGET,
+    KickDirections,
     design_controller,
     design_observer,
     design_observer_transient,
+    kick_measures,
     observer_gain,
 )
 from .trust_region import DesignState, Record
@@ -85,7 +90,10 @@ class DesignPlan:
     must stabilize; the transient refinement then shrinks the designed observer's
     first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
     for the controller and BMI steps for the observer are the main job's combination, the
-    one the acceptance figures of ``docs`` and the README are for."""
+    one the acceptance figures of ``docs`` and the README are for. ``kick_directions`` and
+    ``kick_norm`` choose κ = ‖K E‖ (see ``stabilize``): the paper's directions and the
+    Frobenius norm, or the study's velocity errors (``"velocity"``) and the worst case
+    (``"spectral"``)."""
 
     controller_method: str = "spectral"
     observer_method: str = "bmi"
@@ -96,8 +104,16 @@ class DesignPlan:
     max_iter_observer: int = 25
     max_iter_transient: int = 16
     max_growth: float | None = None
+    kick_directions: KickDirections = "paper"
+    kick_norm: KickNormName = "frobenius"
 
     def __post_init__(self) -> None:
+        if self.kick_directions not in KICK_DIRECTIONS:
+            raise ValueError(
+                f"kick_directions: expected one of {KICK_DIRECTIONS}, got {self.kick_directions!r}"
+            )
+        if self.kick_norm not in KICK_NORMS:
+            raise ValueError(f"kick_norm: expected one of {KICK_NORMS}, got {self.kick_norm!r}")
         for name in ("controller_method", "observer_method"):
             if getattr(self, name) not in METHODS:
                 raise ValueError(f"{name}: expected one of {METHODS}, got {getattr(self, name)!r}")
@@ -118,6 +134,16 @@ class DesignPlan:
     def max_iter(self, part: str) -> int:
         return {"controller": self.max_iter_controller, "observer": self.max_iter_observer,
                 "transient": self.max_iter_transient}[part]  # fmt: skip
+
+    def key(self) -> dict:
+        """The plan as a dict for fingerprints (``reproduce``'s stage keys): its fields,
+        less the kick's ``kick_directions`` and ``kick_norm`` where they are the defaults, so
+        that the default plan's key is the one it had before those options existed."""
+        data = asdict(self)
+        for name, default in (("kick_directions", "paper"), ("kick_norm", "frobenius")):
+            if data[name] == default:
+                del data[name]
+        return data
 
     def capped(self, cap: int) -> DesignPlan:
         """The plan with every part's iteration count capped at ``cap``."""
@@ -195,7 +221,12 @@ _TRANSIENT = obj(
         "iterations": {"type": "array", "items": _KICK_ITERATION},
         "state": _state(_KICK_ITERATION),
     },
-    {"certificate_min_eig_final": nullable(NUMBER)},
+    {
+        "certificate_min_eig_final": nullable(NUMBER),
+        "directions": {"enum": list(KICK_DIRECTIONS)},
+        "norm": {"enum": list(KICK_NORMS)},
+        "kicks": {"type": "object", "additionalProperties": NUMBER},
+    },
 ) | {  # a finished refinement has its final ρ(A22)
     "if": {"properties": {"finished": {"minLength": 1}}},
     "then": {"properties": {"rho_final": NUMBER}},
@@ -427,14 +458,27 @@ class DesignRun:
         max_iter: int = 16,
         rho_max: float | None = None,
         progress: Callable[[KickIteration], None] = lambda it: None,
+        directions: KickDirections = "paper",
+        norm: KickNormName = "frobenius",
     ) -> dict:
-        """Run (or continue) the observer's transient refinement from the designed (ξ, η);
-        ``rho_max`` defaults to the observer design's target ρ(A22) ≤ 0.0053. Returns its
-        record."""
+        """Run (or continue) the observer's transient refinement of κ = ‖K E‖ (E of
+        ``directions``, in ``norm``) from the designed (ξ, η); ``rho_max`` defaults to the
+        observer design's target ρ(A22) ≤ 0.0053. Returns its record. Resuming keeps a
+        finished refinement whatever κ asked, as :meth:`design` keeps a finished part; an
+        unfinished one continues only with its own κ."""
         bound = OBSERVER_TARGET if rho_max is None else rho_max
         saved = self.record.get("transient") if self.resume else None
         if saved is not None and saved["finished"]:
             return saved
+        if saved is not None:
+            kind = (saved.get("directions", "paper"), saved.get("norm", "frobenius"))
+            if kind != (directions, norm):
+                raise DesignFileError(
+                    f"{self.folder / 'design.json'}: transient: the unfinished refinement "
+                    f"is of κ over {kind[0]} directions in the {kind[1]} norm, asked "
+                    f"{directions} in the {norm} norm (resume with its own, or start afresh "
+                    "without --resume)"
+                )
         if saved is None:
             if _finished(self.record, "transient"):
                 old = self.record["transient"]
@@ -450,7 +494,8 @@ class DesignRun:
         ) -> DesignState[KickIteration]:
             return design_observer_transient(
                 self.lin, H, gain0, rho_max=bound, target=target, max_iter=max_iter,
-                resume=resume, checkpoint=checkpoint, progress=progress,
+                directions=directions, norm=norm, resume=resume, checkpoint=checkpoint,
+                progress=progress,
             )  # fmt: skip
 
         def header(state: DesignState[KickIteration]) -> dict:
@@ -461,6 +506,8 @@ class DesignRun:
                 "kick_target": target,
                 "rho_max": bound,
                 "rho_final": state.iterations[-1].rho if state.iterations else None,
+                "directions": directions,
+                "norm": norm,
             }
 
         return self._run_part("transient", saved, KickIteration.from_json, header, run)
@@ -496,6 +543,7 @@ class DesignRun:
         record = self.record[part]
         if part == "transient":
             record["rho_final"] = spectral_radius(A)
+            record["kicks"] = kick_measures(self.lin, self.H(), self.gain())
         record["certificate_min_eig_final"] = self._keep_jacobian(part, A)
         self.save()
         return record
@@ -602,6 +650,7 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
             record = run.design_transient(
                 target=plan.kick_target, max_iter=plan.max_iter_transient,
                 progress=lambda it: progress("transient", it),
+                directions=plan.kick_directions, norm=plan.kick_norm,
             )  # fmt: skip
             done("transient", record)
     unchanged = "separation" in run.record and json.dumps(run.record, sort_keys=True) == before
@@ -630,8 +679,10 @@ def iteration_line(part: str, it) -> str:
 def part_line(part: str, record: dict) -> str:
     """One result line per finished design part."""
     if part == "transient":
+        kind = (record.get("directions", "paper"), record.get("norm", "frobenius"))
+        which = "" if kind == ("paper", "frobenius") else f" ({kind[0]} directions, {kind[1]})"
         return (
-            f"transient  κ {record['kick_initial']:.6g} → {record['kick_final']:.6g} in "
+            f"transient  κ{which} {record['kick_initial']:.6g} → {record['kick_final']:.6g} in "
             f"{len(record['iterations'])} iterations, ρ(A22) {record['rho_final']:.3g} "
             f"({record['finished']})"
         )

@@ -9,23 +9,34 @@
   log ε (∂/∂log ε = ε ∂/∂ε), and the L0 entries are scaled by their RMS, so that a trust
   region on ‖Δc‖ is a relative change of the gain.
 * Observer transient (beyond the paper): from a stable η, shrink the first step's kick
-  κ(η) = ‖K(ξ, η) E‖_F (``OrbitLinearization.kick``) while ρ(A22) stays ≤ its target. The
-  columns of E are the velocity errors in proportion to the orbit's post-impact velocities
-  (E = [0; diag q̇*(0⁺)]), so the paper's 90% error e0 = 0.9 E 1 is among the directions
-  weighed. Why: ρ(A22) says how fast e dies step to step, not how hard it pushes the plant
-  while dying, and a large first push can make a walk slip before the error has died;
-  ‖K e‖ is the first-order first-step section error of the nonlinear loop
-  (``OrbitLinearization.kick``).
+  κ(η) = ‖K(ξ, η) E‖ (``OrbitLinearization.kick``) while ρ(A22) stays ≤ its target. Why:
+  ρ(A22) says how fast e dies step to step, not how hard it pushes the plant while dying,
+  and a large first push can make a walk slip before the error has died; ‖K e‖ is the
+  first-order first-step section error of the nonlinear loop (``OrbitLinearization.kick``).
+  The directions E (:func:`kick_directions`):
+
+  - "paper": the velocity errors in proportion to the orbit's post-impact velocities
+    (E = [0; diag q̇*(0⁺)]), so the paper's 90% error e0 = 0.9 E 1 is among the directions
+    weighed;
+  - "velocity": the robustness study's own errors, E_W = E90 [0; I] with E90 = ‖e0‖ the
+    paper's error norm: for e uniform on the sphere of radius E90 in the velocity
+    subspace, E[e eᵀ] = E_W E_Wᵀ / nq, so E‖K e‖² = ‖K E_W‖_F² / nq (the Frobenius norm is
+    √nq times the RMS first-step kick) and max ‖K e‖ = ‖K E_W‖₂ (the spectral norm is the
+    worst one).
+
+  The norm is Frobenius or spectral (``kick.KickNorm``).
 """
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 
 from ..control.constraints import ControlError, NominalOrbit, unvec, vec
 from ..control.observer import ObserverGain
 from .bmi import Iteration, bmi_design
-from .kick import KickIteration, kick_design
+from .kick import KickIteration, KickNorm, KickNormName, kick_design
 from .sensitivity import OrbitLinearization, computed, spectral_radius
 from .trust_region import DesignState
 
@@ -122,12 +133,49 @@ def design_observer(
     )
 
 
-def kick_directions(lin: OrbitLinearization) -> np.ndarray:
-    """E = [0; diag q̇*(0⁺)] (n × nq): velocity errors in proportion to the post-impact
-    velocities of the orbit."""
+#: The kick's directions E (see the module docstring).
+KickDirections = Literal["paper", "velocity"]
+KICK_DIRECTIONS: tuple[KickDirections, ...] = ("paper", "velocity")
+
+#: The paper's initial velocity estimation error (every velocity estimate 90% low).
+PAPER_VELOCITY_ERROR = 0.9
+
+
+def paper_error_norm(lin: OrbitLinearization) -> float:
+    """E90 = ‖e0‖ of the paper's walk, e0 = 0.9 (0, q̇*(0⁺))."""
+    return PAPER_VELOCITY_ERROR * float(np.linalg.norm(lin.x0[lin.nq :]))
+
+
+def kick_directions(lin: OrbitLinearization, which: KickDirections = "paper") -> np.ndarray:
+    """E (n × nq): for "paper" [0; diag q̇*(0⁺)], the velocity errors in proportion to the
+    post-impact velocities of the orbit; for "velocity" E90 [0; I], the velocity subspace's
+    unit directions at the paper's error norm."""
+    if which not in KICK_DIRECTIONS:
+        raise ValueError(f"kick directions: expected one of {KICK_DIRECTIONS}, got {which!r}")
     E = np.zeros((lin.n, lin.nq))
-    E[lin.nq :] = np.diag(lin.x0[lin.nq :])
+    if which == "paper":
+        E[lin.nq :] = np.diag(lin.x0[lin.nq :])
+    else:
+        E[lin.nq :] = paper_error_norm(lin) * np.eye(lin.nq)
     return E
+
+
+def kick_measures(lin: OrbitLinearization, H: np.ndarray, gain: ObserverGain) -> dict[str, float]:
+    """The first-step kicks of (ξ, η), each from the one K: ``paper`` ‖K E‖_F of the paper's
+    E, ``paper_direction`` ‖K e0‖ (the paper's walk's own first-order first-step section
+    error), and over the study's velocity errors of norm E90 ``velocity_frobenius``
+    ‖K E_W‖_F, ``velocity_rms`` ‖K E_W‖_F/√nq (the RMS kick) and ``velocity_spectral``
+    ‖K E_W‖₂ (the worst kick)."""
+    K = lin.kick(H, gain, sensitivities=False).K
+    Ep, Ew = kick_directions(lin, "paper"), kick_directions(lin, "velocity")
+    frobenius = float(np.linalg.norm(K @ Ew))
+    return {
+        "paper": float(np.linalg.norm(K @ Ep)),
+        "paper_direction": float(np.linalg.norm(K @ Ep @ np.full(lin.nq, PAPER_VELOCITY_ERROR))),
+        "velocity_frobenius": frobenius,
+        "velocity_rms": frobenius / np.sqrt(lin.nq),
+        "velocity_spectral": float(np.linalg.norm(K @ Ew, 2)),
+    }
 
 
 def design_observer_transient(
@@ -138,12 +186,15 @@ def design_observer_transient(
     rho_max: float = OBSERVER_TARGET,
     target: float = 0.2,
     max_iter: int = 16,
+    directions: KickDirections = "paper",
+    norm: KickNormName = "frobenius",
     **options,
 ) -> DesignState[KickIteration]:
-    """Shrink κ(η) = ‖K E‖_F from a stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the
-    module docstring); the state's ``p`` is (vec L0, log ε) and its ``value`` is κ."""
+    """Shrink κ(η) = ‖K E‖ (E of ``directions``, the ``norm`` Frobenius or spectral) from a
+    stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the module docstring); the state's ``p``
+    is (vec L0, log ε) and its ``value`` is κ."""
     n = lin.n
-    E = kick_directions(lin)
+    E = kick_directions(lin, directions)
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         # The observer's own pass (one block of Φ where the kick's has two) screens ρ(A22)
@@ -171,5 +222,6 @@ def design_observer_transient(
         rho_max=rho_max,
         target=target,
         max_iter=max_iter,
+        norm=KickNorm(norm, E.shape[1]),
         **options,
     )

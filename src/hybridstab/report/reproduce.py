@@ -170,7 +170,7 @@ class Reproduction:
         if stage == "analysis":
             chosen["omega"] = self.options.design.omega
         if stage == "design":
-            chosen |= o["design"]
+            chosen |= self.options.design.key()
         return chosen
 
     def _outputs(self, stage: str) -> dict[str, str]:
