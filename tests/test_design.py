@@ -6,15 +6,19 @@ covers the controller sensitivities, which vanish identically on RABBIT (see bel
 
 import json
 import shutil
+from dataclasses import asdict
 
 import numpy as np
 import pytest
 
 from hybridstab.cli import main
 from hybridstab.control import NominalOrbit, ObserverGain, default_gain, selector, vec
-from hybridstab.control.walk import walk
+from hybridstab.control.walk import initial_estimate, walk
 from hybridstab.design import OrbitLinearization
 from hybridstab.design.analysis import augmented_jacobian, relative_error
+from hybridstab.design.kick import KICK_NORMS, KickNorm
+from hybridstab.design.runs import DesignPlan
+from hybridstab.design.stabilize import kick_directions, kick_measures, paper_error_norm
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 
@@ -108,6 +112,96 @@ def test_kick_is_A12_predicts_the_first_step_and_has_exact_sensitivities(rabbit,
     scale = np.abs(kick.dK[r]).max()
     assert scale > 0
     assert np.abs((plus - minus) / (2 * h) - kick.dK[r]).max() <= 1e-4 * scale
+
+
+def test_the_study_kick_has_exact_sensitivities_in_both_norms(rabbit):
+    """κ over the robustness study's own errors (E_W = E90 [0; I], E90 the paper's error
+    norm): ‖K E_W‖_F²/nq is the mean squared kick of errors uniform on that sphere and
+    ‖K E_W‖₂ the largest; the gradients of both norms from the exact ∂K/∂η (the spectral
+    one from the top singular pair, simple here) against central differences of the true
+    κ, K re-integrated at η ± h e_r (measured: ≤ 1e-8 of the largest entry of ∇κ)."""
+    nominal, lin = rabbit
+    H, gain = selector(nominal.robot), default_gain(nominal, omega=20.0)  # ρ(A22) 0.0035
+    nq = nominal.robot.nq
+    E = kick_directions(lin, "velocity")
+    e0 = lin.x0 - initial_estimate(lin.x0, 0.9)  # the paper's walk's error
+    assert np.linalg.norm(E, axis=0) == pytest.approx(np.linalg.norm(e0), rel=1e-12)
+    assert paper_error_norm(lin) == pytest.approx(np.linalg.norm(e0), rel=1e-12)
+    assert not E[:nq].any() and np.allclose(E[nq:], paper_error_norm(lin) * np.eye(nq))
+    kick = lin.kick(H, gain)
+    KE = kick.K @ E
+    # Errors uniform on the sphere of norm E90 in the velocity subspace.
+    d = np.random.default_rng(0).standard_normal((nq, 20_000))
+    errors = np.zeros((2 * nq, d.shape[1]))
+    errors[nq:] = paper_error_norm(lin) * d / np.linalg.norm(d, axis=0)
+    kicks = np.linalg.norm(kick.K @ errors, axis=0)
+    assert np.mean(kicks**2) == pytest.approx(np.linalg.norm(KE) ** 2 / nq, rel=0.03)
+    assert kicks.max() <= np.linalg.norm(KE, 2) * (1 + 1e-12)
+    measures = kick_measures(lin, H, gain)
+    assert measures["velocity_frobenius"] == pytest.approx(np.linalg.norm(KE), rel=1e-12)
+    assert measures["velocity_spectral"] == pytest.approx(np.linalg.norm(KE, 2), rel=1e-12)
+    assert measures["paper_direction"] == pytest.approx(np.linalg.norm(kick.K @ e0), rel=1e-12)
+    k = KE.reshape(-1)
+    dk = np.einsum("rab,bc->rac", kick.dK, E).reshape(len(kick.dK), -1)
+    eta = gain.eta
+    indices = [3, len(eta) - 1]  # an entry of L0, and ε
+    steps = [1e-4 * max(1.0, abs(eta[r])) for r in indices]
+    shifted = {}
+    for r, h in zip(indices, steps, strict=True):
+        for s in (1, -1):
+            step = np.zeros_like(eta)
+            step[r] = s * h
+            gain_s = ObserverGain.from_eta(eta + step, 2 * nq)
+            shifted[r, s] = (lin.kick(H, gain_s, sensitivities=False).K @ E).reshape(-1)
+    for kind in KICK_NORMS:
+        norm = KickNorm(kind, nq)
+        assert norm(k) == pytest.approx(np.linalg.norm(KE, "fro" if kind == "frobenius" else 2))
+        assert norm.gap(k) > 1e-2  # σ₁ simple: the spectral norm is differentiable
+        gradient = norm.gradient(k, dk)
+        scale = np.abs(gradient).max()
+        for r, h in zip(indices, steps, strict=True):
+            fd = (norm(shifted[r, 1]) - norm(shifted[r, -1])) / (2 * h)
+            assert abs(fd - gradient[r]) <= 1e-6 * scale, (kind, r, fd, gradient[r])
+
+
+def test_design_cli_refines_the_study_kick_and_records_it(tmp_path, capsys):
+    """``hybridstab design --kick-directions velocity --kick-norm spectral``: design.json's
+    transient says which κ it refined and holds the kicks of the final (ξ, η); κ falls,
+    ρ(A22) stays ≤ 0.0053 at the final η (the true Jacobian); an unfinished refinement
+    resumes only with its own κ."""
+    folder = tmp_path / "rabbit"
+    shutil.copytree(REFERENCE_DIR / "rabbit", folder)
+    args = ["design", str(folder), "--no-controller", "--omega", "20", "--max-iter", "1",
+            "--kick-directions", "velocity", "--kick-norm", "spectral"]  # fmt: skip
+    assert main(args) == 0, capsys.readouterr().err
+    assert "transient  κ (velocity directions, spectral) " in capsys.readouterr().out
+    record = json.loads((folder / "design.json").read_text())
+    tr = record["transient"]
+    assert (tr["directions"], tr["norm"]) == ("velocity", "spectral")
+    assert tr["kick_final"] < tr["kick_initial"] and tr["rho_final"] <= 0.0053
+    assert tr["kicks"]["velocity_spectral"] == pytest.approx(tr["kick_final"], rel=1e-9)
+    assert tr["kicks"]["velocity_spectral"] <= tr["kicks"]["velocity_frobenius"]
+    with np.load(folder / "design.npz") as d:
+        assert np.abs(np.linalg.eigvals(d["A22"])).max() == pytest.approx(tr["rho_final"])
+    tr["finished"] = ""
+    (folder / "design.json").write_text(json.dumps(record))
+    resume = ["design", str(folder), "--no-controller", "--no-observer", "--resume"]
+    assert main([*resume, "--kick-norm", "frobenius", "--kick-directions", "velocity"]) != 0
+    assert "the unfinished refinement is of κ over velocity directions in the spectral norm" in (
+        capsys.readouterr().err
+    )
+
+
+def test_the_default_kick_keeps_the_design_plans_fingerprint():
+    """``reproduce`` keys its design stage by ``DesignPlan.key()``: the default κ adds
+    nothing to it (earlier run folders stay valid), another κ does."""
+    plan = DesignPlan()
+    assert plan.key() == {k: v for k, v in asdict(plan).items()
+                          if k not in ("kick_directions", "kick_norm")}  # fmt: skip
+    robust = DesignPlan(kick_directions="velocity", kick_norm="spectral").key()
+    assert (robust["kick_directions"], robust["kick_norm"]) == ("velocity", "spectral")
+    with pytest.raises(ValueError, match="kick_directions"):
+        DesignPlan(kick_directions="state")  # type: ignore[arg-type]
 
 
 def test_rabbit_controller_family_is_degenerate(rabbit):

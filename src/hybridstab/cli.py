@@ -38,7 +38,9 @@ import numpy as np
 
 from . import __version__, models
 from .control.constraints import ControlError
+from .design.kick import KickNormName
 from .design.runs import DesignPlan
+from .design.stabilize import KickDirections
 from .gait.collocation import (
     COSTS,
     Cost,
@@ -370,7 +372,15 @@ KICK = Number(0, 100, min_open=True)
               help="Then refine the observer's first-step kick κ, ρ(A22) kept ≤ 0.0053 "
                    "(beyond the paper).")  # fmt: skip
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
-              help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
+              help="Target κ = ‖K E‖ of the transient refinement.")  # fmt: skip
+@click.option("--kick-directions", type=click.Choice(["paper", "velocity"]),
+              default=_PLAN.kick_directions, show_default=True,
+              help="E of κ: the paper's (velocity errors ∝ q̇*(0⁺)) or the robustness "
+                   "study's (every velocity direction at the paper's error norm).")  # fmt: skip
+@click.option("--kick-norm", type=click.Choice(["frobenius", "spectral"]),
+              default=_PLAN.kick_norm, show_default=True,
+              help="κ's norm: Frobenius (RMS over E's columns) or spectral (worst "
+                   "case).")  # fmt: skip
 @click.option("--resume", is_flag=True, help="Continue the unfinished parts of FOLDER/design.json.")
 @click.option("--max-iter", type=click.IntRange(1, 10_000), default=None,
               help=f"Iteration cap of every part [default: controller "
@@ -383,7 +393,8 @@ KICK = Number(0, 100, min_open=True)
                    f"the saved one, else {_PLAN.omega:g}].")  # fmt: skip
 @click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
-           observer_method: str | None, transient: bool, kick_target: float, resume: bool,
+           observer_method: str | None, transient: bool, kick_target: float,
+           kick_directions: KickDirections, kick_norm: KickNormName, resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float | None,
            sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
@@ -422,7 +433,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
             controller_method=controller_method or saved_method("controller"),
             observer_method=observer_method or saved_method("observer"),
             omega=run.record["omega"], transient=transient, kick_target=kick_target,
-            max_growth=max_growth, **caps,
+            kick_directions=kick_directions, kick_norm=kick_norm, max_growth=max_growth, **caps,
         )  # fmt: skip
         run_plan(
             run, plan, parts,
