@@ -251,6 +251,10 @@ def test_resume_after_a_killed_study_loses_nothing_and_redoes_nothing(folder, lo
         ({"families": ["noise"], "dt": 0.0}, "noise: sampled measurements need the fixed-step"),
         ({"dt": 0.5}, "dt: expected 0 (adaptive) or a step in (0, 0.05] s, got 0.5"),
         ({"noise_rate": 0.0}, "noise rate: expected a positive number of Hz, got 0.0"),
+        (
+            {"families": ["offset"], "magnitudes": {"estimation": [1.0]}},
+            "magnitudes of estimation: estimation is not among the study's families (offset)",
+        ),
         ({"magnitudes": {"estimation": [0.0]}}, "expected finite numbers > 0, got 0.0"),
         ({"magnitudes": {"offset": [-1.0]}}, "expected finite numbers > 0, got -1.0"),
         ({"magnitudes": {"offset": [math.nan]}}, "expected finite numbers > 0, got nan"),
@@ -360,13 +364,16 @@ def test_a_study_on_a_running_dask_cluster_equals_the_local_one(folder, local, c
     args = [str(copy), "--scheduler", cluster, "--scenarios", "2", "--steps", str(STEPS),
             "--seed", "3", "--tol", str(TOL), "--quiet", "--magnitudes", "estimation=1,2",
             "--magnitudes", "offset=0.05", "--magnitudes", "mismatch=0.1", "--magnitudes",
-            "noise=1", *[a for f in MAGNITUDES for a in ("--family", f)]]  # fmt: skip
+            "noise=1", "--out", str(tmp_path / "out"),
+            *[a for f in MAGNITUDES for a in ("--family", f)]]  # fmt: skip
     run = CliRunner().invoke(robustness, args)
     assert run.exit_code == 0, run.output
     lines = [x for x in run.stdout.splitlines() if x.strip()]
     assert len(lines) == 5 and lines[0].startswith("estimation 1 ")
-    assert _essentials(copy / RESULTS) == _essentials(result.results_path)
-    workers = {json.loads(x)["worker"] for x in (copy / RESULTS).read_text().splitlines()[1:]}
+    assert not (copy / RESULTS).exists()  # --out: the results went there
+    assert _essentials(tmp_path / "out" / RESULTS) == _essentials(result.results_path)
+    lines = (tmp_path / "out" / RESULTS).read_text().splitlines()
+    workers = {json.loads(x)["worker"] for x in lines[1:]}
     assert len(workers) == 1  # the one worker process of the cluster
 
 

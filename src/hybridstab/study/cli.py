@@ -103,6 +103,10 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
     "--subspace", type=click.Choice(SUBSPACES), default="velocity", show_default=True,
     help="estimation: directions in the velocity subspace or the whole state.",
 )  # fmt: skip
+@click.option(
+    "--out", type=click.Path(path_type=Path, file_okay=False), default=None,
+    help="Results folder (default DIR; the report of DIR shows the study in DIR).",
+)  # fmt: skip
 @click.option("--resume", is_flag=True, help="Continue DIR/robustness.jsonl (same settings).")
 @click.option("--restart", is_flag=True, help="Replace an earlier study's DIR/robustness.jsonl.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -110,7 +114,8 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
 def robustness(
     folder: Path, families: tuple[str, ...], scenarios: int, magnitudes: tuple[str, ...],
     steps: int, seed: int, workers: int | None, scheduler: str | None, dt: float, tol: float,
-    noise_rate: float, subspace: str, resume: bool, restart: bool, quiet: bool, as_json: bool,
+    noise_rate: float, subspace: str, out: Path | None, resume: bool, restart: bool,
+    quiet: bool, as_json: bool,
 ) -> None:  # fmt: skip
     """Monte-Carlo robustness study of the designed run folder DIR: walk SCENARIOS perturbed
     starts per family and magnitude on Dask, appending each outcome to
@@ -127,7 +132,7 @@ def robustness(
             result = run_study(
                 folder, families=chosen, scenarios=scenarios, magnitudes=parsed,
                 steps=steps, seed=seed, workers=workers, scheduler=scheduler, dt=dt, tol=tol,
-                noise_rate=noise_rate, subspace=subspace, resume=resume, restart=restart,
+                noise_rate=noise_rate, subspace=subspace, resume=resume, restart=restart, out=out,
                 show_progress=not quiet,
             )  # fmt: skip
     except StudyError as exc:
@@ -144,7 +149,7 @@ def robustness(
     click.echo(
         f"{count['total']} scenarios ({count['walked_now']} walked now), {count['failures']} "
         f"falls, {count['errors']} errors; wrote {result.results_path}, {result.summary_path}"
-        + "".join(f", {p.name}" for p in result.figures),
+        + "".join(f", {p}" for p in result.figures),
         err=True,
     )
 

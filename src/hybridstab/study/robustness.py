@@ -652,6 +652,10 @@ def _check_inputs(
     for f in given:
         if f not in FAMILIES:
             raise StudyError(f"magnitudes: expected a family of {', '.join(FAMILIES)}, got {f!r}")
+        if f not in families:
+            raise StudyError(
+                f"magnitudes of {f}: {f} is not among the study's families ({', '.join(families)})"
+            )
     chosen: dict[str, tuple[float, ...]] = {}
     for f in families:
         values = given.get(f, DEFAULT_MAGNITUDES[f])
