@@ -97,13 +97,7 @@ def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function
     pc = ca.Function(
         "pc", [xs, H, c, k, knots, coef], [*mech.constrained_system(xs[:nq], xs[nq:], jet, H, c, k)]
     )
-    qdd = ca.SX.sym("qdd", nq)
-    tau = pmech.tau(xs[:nq], xs[nq:], qdd)
-    dyn = ca.Function(
-        "dyn",
-        [xs],
-        [ca.jacobian(tau, qdd), ca.substitute(tau, qdd, ca.SX.zeros(nq)), pmech.B(xs[:nq])],
-    )
+    dyn = ca.Function("dyn", [xs], [*pmech.dynamics(xs[:nq], xs[nq:])])
     h_loop = ca.Function("h_loop", [xs], [loop.system.h(xs)])
     h_plant = ca.Function("h_plant", [xs], [psys.h(xs)])
     fall = psys.fall(xs) if psys.fall is not None else ca.SX(0)
@@ -121,9 +115,9 @@ def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function
         x, xh = Y[:n], Y[n:]
         A, b = pc(xh, HM, cM, kM, kn, co)
         w = ca.solve(A, b, "qr")
-        D, bias, B = dyn(x)
+        M, bias, B = dyn(x)
         u = w[nq:]
-        qdd_plant = ca.solve(D, ca.mtimes(B, u) - bias, "qr")
+        qdd_plant = ca.solve(M, ca.mtimes(B, u) - bias, "qr")
         seen = (1 - use_held) * h_plant(x) + use_held * held
         observer = ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, seen - h_loop(xh))
         return ca.vertcat(x[nq:], qdd_plant, observer), u, qdd_plant

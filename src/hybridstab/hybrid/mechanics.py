@@ -233,19 +233,24 @@ class Mechanics:
         )
         return A, b, residual
 
+    def dynamics(self, q, dq):
+        """(M, bias, B) of M(q) q̈ + bias(q, q̇) = B(q) u as expressions of q and q̇."""
+        qdd = ca.SX.sym("qdd", self.nq)
+        tau = self.tau(q, dq, qdd)
+        return ca.jacobian(tau, qdd), ca.substitute(tau, qdd, ca.SX.zeros(self.nq)), self.B(q)
+
     def constrained_system(self, q, dq, jet, H, c, gains):
         """(A, b) of the phase-constrained flow: A (q̈, u) = b with A = [M, −B; H N, 0] and
         b = (−bias, −H ν(x, 0)) (see :class:`PhaseConstraints`), the jet and the
         constraints' numbers as given (symbols or data)."""
         nq = self.nq
         m = self.B.size_out(0)[1]
+        M, bias, B = self.dynamics(q, dq)
         qdd = ca.SX.sym("qdd", nq)
-        tau = self.tau(q, dq, qdd)
         nu = phase_error_value(q, dq, qdd, jet, c, gains)
-        zero = ca.SX.zeros(nq)
         N = ca.jacobian(nu, qdd)
-        A = ca.blockcat([[ca.jacobian(tau, qdd), -self.B(q)], [ca.mtimes(H, N), ca.SX.zeros(m, m)]])
-        b = ca.vertcat(-ca.substitute(tau, qdd, zero), -ca.mtimes(H, ca.substitute(nu, qdd, zero)))
+        A = ca.blockcat([[M, -B], [ca.mtimes(H, N), ca.SX.zeros(m, m)]])
+        b = ca.vertcat(-bias, -ca.mtimes(H, ca.substitute(nu, qdd, ca.SX.zeros(nq))))
         return A, b
 
     def functions(self) -> list[ca.Function]:
