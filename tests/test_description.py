@@ -2,6 +2,7 @@
 
 import copy
 
+import numpy as np
 import pytest
 
 from hybridstab.models.description import DescriptionError, load_file, parse
@@ -97,6 +98,15 @@ def broken(edit):
         (lambda d: d["model"].update(gravty=9.8), r"model.gravty: expected one of the fields"),
         (lambda d: d.update(sensors=["torso"]), r"sensors: expected a table of named sensor"),
         (
+            lambda d: d["sensors"].update(few={"channels": ["torso.yaw", "torso.tilt"]}),
+            r'sensors.few.channels\[1\]: expected "LINK.ANGLE" of a known link and an angle',
+        ),
+        (
+            lambda d: d["sensors"].update(few={"links": ["torso"], "channels": ["torso.yaw"]}),
+            r"sensors.few.channels\[3\]: expected a channel not already in the set",
+        ),
+        (lambda d: d["sensors"].update(few={}), r"sensors.few.links: expected a non-empty"),
+        (
             lambda d: d["joint"][0].update(name="torso_yaw"),
             r"joint\[0\].name: expected a name other than",
         ),
@@ -133,3 +143,32 @@ def test_file_errors(tmp_path):
 def test_nearly_unit_axis_is_normalized():
     data = broken(lambda d: d["joint"][0].update(axis=[1.0 + 1e-8, 0.0, 0.0]))
     assert parse(data).joints[0].axis[0] == 1.0
+
+
+def test_sensor_sets_of_single_channels_round_trip_and_mirror():
+    """A sensor set of whole IMUs (``links``) or single angles (``channels``): outputs in
+    channel order, written back in the form it has; the impact's relabelling pairs the
+    legs' links, so a set closed under it reads the same IMUs at every step."""
+    from hybridstab.models import load
+    from hybridstab.models.description import to_data
+
+    robot = load("humanoid3d")
+    desc = robot.desc
+    assert desc.sensors["imu15"] == desc.imu_channels(desc.sensor_links("imu15"))
+    assert desc.link_mirror["stance_femur"] == "swing_femur"
+    assert desc.link_mirror["swing_tibia"] == "stance_tibia"
+    assert desc.link_mirror["torso"] == "torso"
+    few = robot.with_sensor_set("few", ["stance_tibia.pitch", "torso.yaw"])
+    assert robot.sensor_sets == ("imu15",) and few.sensor_sets == ("imu15", "few")
+    x = np.random.default_rng(0).normal(scale=0.3, size=robot.n)
+    full = robot.output(x)
+    names = desc.sensors["imu15"]
+    np.testing.assert_array_equal(
+        few.output(x, "few"), full[[names.index("stance_tibia.pitch"), names.index("torso.yaw")]]
+    )
+    data = to_data(few.desc)["sensors"]
+    assert data == {"imu15": {"links": list(desc.sensor_links("imu15"))},
+                    "few": {"channels": ["stance_tibia.pitch", "torso.yaw"]}}  # fmt: skip
+    assert parse(to_data(few.desc)).sensors == few.desc.sensors
+    with pytest.raises(DescriptionError, match=r"sensors.bad.channels\[0\]"):
+        robot.with_sensor_set("bad", ["knee.pitch"])

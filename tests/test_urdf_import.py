@@ -203,7 +203,7 @@ def test_biped_matches_pinocchio_from_the_urdf(urdf, stance, swing, tmp_path):
     R0 = {}  # URDF link orientations at q = 0 in the base frame (the model's link frames)
     data0 = model.createData()
     pin.framesForwardKinematics(model, data0, pin.neutral(model))
-    for link in robot.desc.sensors["imu15"]:
+    for link in robot.desc.sensor_links("imu15"):
         R0[link] = data0.oMf[model.getFrameId(link)].rotation
     for x in random_states(robot.nq, 4, seed=2):
         q, dq = np.split(x, 2)
@@ -217,7 +217,7 @@ def test_biped_matches_pinocchio_from_the_urdf(urdf, stance, swing, tmp_path):
         # IMUs read the world orientation of frames parallel to the base's at q = 0.
         expected = [
             euler_zxy(data.oMf[model.getFrameId(link)].rotation @ R0[link].T)
-            for link in robot.desc.sensors["imu15"]
+            for link in robot.desc.sensor_links("imu15")
         ]
         assert_close(robot.output(x), np.concatenate(expected), 1e-9)
 

@@ -39,7 +39,10 @@ z up; every joint frame is parallel to its parent link's frame at zero angle)::
     ...
 
     [sensors.imu15]          # named measurement sets: the links whose world-frame
-    links = ["torso", ...]   # yaw, roll and pitch an IMU measures
+    links = ["torso", ...]   # yaw, roll and pitch an IMU measures (pitch only if planar)
+
+    [sensors.few]            # or single angle channels LINK.ANGLE (yaw, roll, pitch)
+    channels = ["torso.yaw", "torso.pitch", "stance_tibia.pitch"]
 
 The generalized coordinates q are the base's rotation coordinates (yaw, roll, pitch, or
 pitch for planar models) followed by the joints in file order. Loading never executes
@@ -123,8 +126,40 @@ class Description:
     joints: tuple[Joint, ...]
     contacts: tuple[Contact, ...]
     relabel: dict[str, tuple[float, str]] = field(default_factory=dict)
+    #: Per sensor set its measured angles in output order, channels "LINK.ANGLE".
     sensors: dict[str, tuple[str, ...]] = field(default_factory=dict)
     path: str = "<memory>"
+
+    @property
+    def angles(self) -> tuple[str, ...]:
+        """The angles an IMU measures on this base: yaw, roll, pitch (pitch if planar)."""
+        return ("pitch",) if self.base == "planar" else ANGLES
+
+    def imu_channels(self, links: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+        """The channels of whole IMUs on ``links``, link by link."""
+        return tuple(f"{link}.{angle}" for link in links for angle in self.angles)
+
+    def sensor_links(self, name: str) -> tuple[str, ...]:
+        """The links that sensor set ``name`` has an IMU channel on, in channel order."""
+        return tuple(dict.fromkeys(c.split(".")[0] for c in self.sensors[name]))
+
+    @property
+    def link_mirror(self) -> dict[str, str]:
+        """Each link's counterpart after an impact's relabelling (the legs swap roles): the
+        child of the joint whose coordinate a joint takes over; other links map to
+        themselves. A sensor set closed under it uses the same IMUs at every step."""
+        child = {j.name: j.child for j in self.joints}
+        mirror = {link.name: link.name for link in self.links}
+        for target, (_, source) in self.relabel.items():
+            if target in child and source in child:
+                mirror[child[source]] = child[target]
+        return mirror
+
+    def with_sensors(self, name: str, channels: tuple[str, ...] | list[str]) -> Description:
+        """This description with sensor set ``name`` (added or replaced) of ``channels``."""
+        r = _Reader(self.path)
+        checked = _channels(r, self, f"sensors.{name}", channels)
+        return dataclasses.replace(self, sensors={**self.sensors, name: checked})
 
     @property
     def base_coordinates(self) -> tuple[str, ...]:
@@ -173,8 +208,11 @@ KEYS = {
         "effort",
     },
     "contact": {"name", "link", "point"},
-    "sensors": {"links"},
+    "sensors": {"links", "channels"},
 }
+
+#: The world-frame angles of an IMU, R = Rz(yaw) Rx(roll) Ry(pitch).
+ANGLES = ("yaw", "roll", "pitch")
 
 
 class _Reader:
@@ -396,15 +434,20 @@ def parse(data: dict, path: str = "<memory>") -> Description:
         raise r.fail("sensors", "a table of named sensor sets [sensors.NAME]", raw_sensors)
     for set_name, item in raw_sensors.items():
         where = f"sensors.{set_name}"
-        if isinstance(item, dict):
-            r.known_keys(item, "sensors", where)
-        names = item.get("links") if isinstance(item, dict) else None
-        if not isinstance(names, list) or not names:
-            raise r.fail(f"{where}.links", "a non-empty list of link names", names)
-        for k, n in enumerate(names):
-            if n not in link_names:
+        if not isinstance(item, dict):
+            raise r.fail(where, "a table with links = [...] or channels = [...]", item)
+        r.known_keys(item, "sensors", where)
+        imus, extra = item.get("links", []), item.get("channels", [])
+        if not isinstance(imus, list):
+            raise r.fail(f"{where}.links", "a list of link names", imus)
+        for k, n in enumerate(imus):
+            if not isinstance(n, str) or n not in link_names:
                 raise r.fail(f"{where}.links[{k}]", "a known link", n)
-        sensors[set_name] = tuple(names)
+        if not isinstance(extra, list):
+            raise r.fail(f"{where}.channels", 'a list of "LINK.ANGLE" names', extra)
+        if not imus and not extra:
+            raise r.fail(f"{where}.links", "a non-empty list of link names (or channels)", None)
+        sensors[set_name] = _channels(r, desc, where, [*desc.imu_channels(imus), *extra])
     return dataclasses.replace(desc, relabel=relabel, sensors=sensors)
 
 
@@ -501,8 +544,33 @@ def to_data(desc: Description) -> dict:
             target: ("-" if sign < 0 else "") + source
             for target, (sign, source) in desc.relabel.items()
         },
-        "sensors": {name: {"links": list(links)} for name, links in desc.sensors.items()},
+        "sensors": {name: _sensor_data(desc, name) for name in desc.sensors},
     }
+
+
+def _sensor_data(desc: Description, name: str) -> dict:
+    """A sensor set's table: ``links`` where it is whole IMUs, else ``channels``."""
+    links = desc.sensor_links(name)
+    if desc.imu_channels(links) == desc.sensors[name]:
+        return {"links": list(links)}
+    return {"channels": list(desc.sensors[name])}
+
+
+def _channels(r: _Reader, desc: Description, where: str, channels: Any) -> tuple[str, ...]:
+    """``channels`` checked: each "LINK.ANGLE" of a known link and angle, none twice."""
+    links = {link.name for link in desc.links}
+    seen: set[str] = set()
+    for k, c in enumerate(channels):
+        link, _, angle = c.partition(".") if isinstance(c, str) else ("", "", "")
+        if link not in links or angle not in desc.angles:
+            expected = f'"LINK.ANGLE" of a known link and an angle of {", ".join(desc.angles)}'
+            raise r.fail(f"{where}.channels[{k}]", expected, c)
+        if c in seen:
+            raise r.fail(f"{where}.channels[{k}]", "a channel not already in the set", c)
+        seen.add(c)
+    if not channels:
+        raise r.fail(f"{where}.channels", "at least one channel", [])
+    return tuple(channels)
 
 
 def to_toml(desc: Description, header: str = "") -> str:

@@ -16,8 +16,9 @@ u = torques of the actuated joints, in file order.
 * **Guard**: s = swing-foot height; σ < 0 when the swing foot is in front of the stance foot
   (along the torso's heading) and descending.
 * **Fall**: the base-link origin below 40% of its height when standing straight (q = 0).
-* **Outputs**: for each link of a sensor set, the world-frame yaw, roll and pitch of an IMU
-  fixed to it (R = Rz(yaw) Rx(roll) Ry(pitch)); pitch only for planar models.
+* **Outputs**: the channels of a sensor set, each one world-frame angle (yaw, roll or
+  pitch, R = Rz(yaw) Rx(roll) Ry(pitch)) of an IMU fixed to a link; pitch only for planar
+  models.
 
 Limits: point feet, no foot rotation or slipping in the model itself (friction and
 unilateral contact are checked by the gait layer); the impact assumes the old stance foot
@@ -26,6 +27,7 @@ lifts off without interaction.
 
 from __future__ import annotations
 
+import copy
 from functools import cached_property
 from typing import TypedDict
 
@@ -34,7 +36,7 @@ import numpy as np
 
 from ..hybrid import HybridSystem
 from ..hybrid.mechanics import Mechanics
-from .description import BASES, Description, DescriptionError
+from .description import ANGLES, BASES, Description, DescriptionError
 from .rigid import RigidTree
 
 
@@ -323,11 +325,24 @@ class Robot:
                 f"(sets: {', '.join(self.desc.sensors)})"
             )
         qe = self._stance["qe"]
+        angles = {}
+        for link in self.desc.sensor_links(name):
+            angles[link] = euler_zxy(self.tree.rotation(qe, link))
         parts = []
-        for link in self.desc.sensors[name]:
-            angles = euler_zxy(self.tree.rotation(qe, link))
-            parts.append(angles[2] if self.planar else angles)
+        for channel in self.desc.sensors[name]:
+            link, _, angle = channel.partition(".")
+            parts.append(angles[link][ANGLES.index(angle)])
         return ca.vertcat(*parts)
+
+    def with_sensor_set(self, name: str, channels: tuple[str, ...] | list[str]) -> Robot:
+        """This robot with sensor set ``name`` of ``channels`` ("LINK.ANGLE") added or
+        replaced; the symbolic model and the other sets' systems are shared, so only the
+        new outputs are built."""
+        other = copy.copy(self)
+        other.desc = self.desc.with_sensors(name, channels)
+        other._outputs = {k: v for k, v in self._outputs.items() if k != name}
+        other._systems = {k: v for k, v in self._systems.items() if k != name}
+        return other
 
     def output(self, x: np.ndarray, sensors: str | None = None) -> np.ndarray:
         """y = h(x): IMU angles of the sensor set (default: the first in the file)."""
