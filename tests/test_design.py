@@ -18,7 +18,12 @@ from hybridstab.design import OrbitLinearization
 from hybridstab.design.analysis import augmented_jacobian, relative_error
 from hybridstab.design.kick import KICK_NORMS, KickNorm
 from hybridstab.design.runs import DesignPlan
-from hybridstab.design.stabilize import kick_directions, kick_measures, paper_error_norm
+from hybridstab.design.stabilize import (
+    kick_directions,
+    kick_measures,
+    paper_error_norm,
+    walk_propagator,
+)
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 
@@ -174,12 +179,13 @@ def test_design_cli_refines_the_study_kick_and_records_it(tmp_path, capsys):
     args = ["design", str(folder), "--no-controller", "--omega", "20", "--max-iter", "1",
             "--kick-directions", "velocity", "--kick-norm", "spectral"]  # fmt: skip
     assert main(args) == 0, capsys.readouterr().err
-    assert "transient  κ (velocity directions, spectral) " in capsys.readouterr().out
+    assert "transient  κ (velocity directions, spectral) over 20 steps " in capsys.readouterr().out
     record = json.loads((folder / "design.json").read_text())
     tr = record["transient"]
     assert (tr["directions"], tr["norm"]) == ("velocity", "spectral")
     assert tr["kick_final"] < tr["kick_initial"] and tr["rho_final"] <= 0.0053
-    assert tr["kicks"]["velocity_spectral"] == pytest.approx(tr["kick_final"], rel=1e-9)
+    assert tr["horizon"] == 20
+    assert tr["kicks"]["velocity_walk_spectral"] == pytest.approx(tr["kick_final"], rel=1e-9)
     assert tr["kicks"]["velocity_spectral"] <= tr["kicks"]["velocity_frobenius"]
     with np.load(folder / "design.npz") as d:
         assert np.abs(np.linalg.eigvals(d["A22"])).max() == pytest.approx(tr["rho_final"])
@@ -192,16 +198,59 @@ def test_design_cli_refines_the_study_kick_and_records_it(tmp_path, capsys):
     )
 
 
-def test_the_default_kick_keeps_the_design_plans_fingerprint():
-    """``reproduce`` keys its design stage by ``DesignPlan.key()``: the default κ adds
-    nothing to it (earlier run folders stay valid), another κ does."""
-    plan = DesignPlan()
+def test_the_first_step_kick_keeps_the_design_plans_fingerprint():
+    """``reproduce`` keys its design stage by ``DesignPlan.key()``: the kick the design had
+    before its options existed (paper directions, Frobenius, the first step alone) adds
+    nothing to it (such run folders stay valid); another κ, the default's horizon included,
+    does."""
+    plan = DesignPlan(kick_horizon=0)
     assert plan.key() == {k: v for k, v in asdict(plan).items()
-                          if k not in ("kick_directions", "kick_norm")}  # fmt: skip
+                          if k not in ("kick_directions", "kick_norm", "kick_horizon")}  # fmt: skip
+    assert DesignPlan().key()["kick_horizon"] == 20
     robust = DesignPlan(kick_directions="velocity", kick_norm="spectral").key()
     assert (robust["kick_directions"], robust["kick_norm"]) == ("velocity", "spectral")
     with pytest.raises(ValueError, match="kick_directions"):
         DesignPlan(kick_directions="state")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="kick_horizon"):
+        DesignPlan(kick_horizon=-1)
+
+
+def test_the_walk_kick_predicts_the_walks_section_errors(rabbit):
+    """κ over a horizon: G K e stacks the first-order section errors of the walk's first
+    N + 1 steps. K e lies in T_x*S (so liftᵀ keeps its norm), the blocks match a nonlinear
+    walk from a 0.1% velocity error step by step, and κ's gradient from the exact ∂K/∂η
+    matches central differences of the true κ_N (K re-integrated at η ± h e_r)."""
+    nominal, lin = rabbit
+    H, gain = selector(nominal.robot), default_gain(nominal, omega=20.0)
+    nq, horizon = nominal.robot.nq, 3
+    G = walk_propagator(lin, H, horizon)
+    assert G.shape == (2 * nq + horizon * (2 * nq - 1), 2 * nq)
+    assert np.array_equal(walk_propagator(lin, H, 0), np.eye(2 * nq))
+    kick = lin.kick(H, gain)
+    e0 = lin.x0 - initial_estimate(lin.x0, 1e-3)
+    Ke = kick.K @ e0
+    assert np.linalg.norm(lin.lift.T @ Ke) == pytest.approx(np.linalg.norm(Ke), rel=1e-6)
+    predicted = [np.linalg.norm(Ke)] + list(
+        np.linalg.norm((G @ Ke)[2 * nq :].reshape(horizon, -1), axis=1)
+    )
+    walked = walk(nominal, H, gain, steps=horizon + 1, velocity_error=1e-3).section_error
+    np.testing.assert_allclose(walked, predicted, rtol=0.03)
+    E = kick_directions(lin, "paper")
+    dk = np.einsum("ab,rbc,cd->rad", G, kick.dK, E).reshape(len(kick.dK), -1)
+    norm = KickNorm("frobenius", nq)
+    gradient = norm.gradient((G @ kick.K @ E).reshape(-1), dk)
+    eta, r = gain.eta, 3
+    h = 1e-4 * max(1.0, abs(eta[r]))
+    step = np.zeros_like(eta)
+    step[r] = h
+    plus, minus = (
+        norm((G @ lin.kick(H, ObserverGain.from_eta(eta + s * step, 2 * nq),
+                           sensitivities=False).K @ E).reshape(-1))
+        for s in (1, -1)
+    )  # fmt: skip
+    assert abs((plus - minus) / (2 * h) - gradient[r]) <= 1e-6 * np.abs(gradient).max()
+    measures = kick_measures(lin, H, gain, horizon)
+    assert measures["paper_walk"] == pytest.approx(norm((G @ kick.K @ E).reshape(-1)))
 
 
 def test_rabbit_controller_family_is_degenerate(rabbit):

@@ -39,7 +39,7 @@ import numpy as np
 from . import __version__, models
 from .control.constraints import ControlError
 from .design.kick import KickNormName
-from .design.runs import DesignPlan
+from .design.runs import MAX_HORIZON, DesignPlan
 from .design.stabilize import KickDirections
 from .gait.collocation import (
     COSTS,
@@ -381,6 +381,10 @@ KICK = Number(0, 100, min_open=True)
               default=_PLAN.kick_norm, show_default=True,
               help="κ's norm: Frobenius (RMS over E's columns) or spectral (worst "
                    "case).")  # fmt: skip
+@click.option("--kick-horizon", type=click.IntRange(0, MAX_HORIZON),
+              default=_PLAN.kick_horizon, show_default=True,
+              help="Follow the kick through this many steps of the designed A11 (κ = the "
+                   "walk's first-order section errors; 0: the first step's alone).")  # fmt: skip
 @click.option("--resume", is_flag=True, help="Continue the unfinished parts of FOLDER/design.json.")
 @click.option("--max-iter", type=click.IntRange(1, 10_000), default=None,
               help=f"Iteration cap of every part [default: controller "
@@ -394,7 +398,8 @@ KICK = Number(0, 100, min_open=True)
 @click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
            observer_method: str | None, transient: bool, kick_target: float,
-           kick_directions: KickDirections, kick_norm: KickNormName, resume: bool,
+           kick_directions: KickDirections, kick_norm: KickNormName, kick_horizon: int,
+           resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float | None,
            sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
@@ -433,7 +438,8 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
             controller_method=controller_method or saved_method("controller"),
             observer_method=observer_method or saved_method("observer"),
             omega=run.record["omega"], transient=transient, kick_target=kick_target,
-            kick_directions=kick_directions, kick_norm=kick_norm, max_growth=max_growth, **caps,
+            kick_directions=kick_directions, kick_norm=kick_norm, kick_horizon=kick_horizon,
+            max_growth=max_growth, **caps,
         )  # fmt: skip
         run_plan(
             run, plan, parts,
@@ -657,7 +663,7 @@ def _robot_summary(robot: models.Robot) -> dict:
         "actuated": list(desc.actuated),
         "masses": {link.name: link.mass for link in desc.links if link.mass > 0},
         "total_mass": desc.total_mass,
-        "sensor_sets": {k: len(v) * (1 if robot.planar else 3) for k, v in desc.sensors.items()},
+        "sensor_sets": {k: len(v) for k, v in desc.sensors.items()},
     }
 
 

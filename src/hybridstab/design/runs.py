@@ -15,7 +15,9 @@ third part, ``transient``, refines the designed observer's first-step kick κ
 (``stabilize.design_observer_transient``): ``kick_initial``, ``kick_final``,
 ``kick_target``, ``rho_max``, ``rho_final`` (ρ(A22) at its η), ``directions`` and
 ``norm`` of κ (``stabilize.kick_directions``, ``kick.KickNorm``; absent: "paper" and
-"frobenius"), ``kicks`` (``stabilize.kick_measures`` at the final (ξ, η)), ``finished``,
+"frobenius"), ``horizon`` (the steps of A11 κ follows the kick through,
+``stabilize.walk_propagator``; absent: 0), ``kicks`` (``stabilize.kick_measures`` at
+the final (ξ, η)), ``finished``,
 ``iterations`` (``kick.KickIteration``: ``kick``, ``kick_trial``, ``kick_predicted``,
 ``rho``, ``rho_trial``, ``accepted``, ``step_norm``, ``radius``, ``solver_status``,
 ``seconds``, ``note``, ``trials`` as [radius, predicted κ, true κ, true ρ, model ρ]) and
@@ -65,6 +67,7 @@ from .kick import KICK_NORMS, KickIteration, KickNormName
 from .sensitivity import OrbitLinearization, spectral_radius
 from .stabilize import (
     KICK_DIRECTIONS,
+    KICK_HORIZON,
     OBSERVER_TARGET,
     KickDirections,
     design_controller,
@@ -78,6 +81,8 @@ from .trust_region import DesignState, Record
 R = TypeVar("R", bound=Record)
 
 FORMAT = "hybridstab-design/1"
+#: The longest kick horizon a plan may ask (κ's stack grows by n − 1 rows a step).
+MAX_HORIZON = 200
 PARTS = ("controller", "observer")
 METHODS = ("bmi", "spectral")
 
@@ -91,9 +96,11 @@ class DesignPlan:
     first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
     for the controller and BMI steps for the observer are the main job's combination, the
     one the acceptance figures of ``docs`` and the README are for. ``kick_directions`` and
-    ``kick_norm`` choose κ = ‖K E‖ (see ``stabilize``): the paper's directions and the
+    ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the paper's directions and the
     Frobenius norm, or the study's velocity errors (``"velocity"``) and the worst case
-    (``"spectral"``)."""
+    (``"spectral"``); ``kick_horizon`` N follows the kick through N steps of the designed
+    A11 (G; 0: the first step's kick alone), because a non-normal A11 can amplify a small
+    first kick enough to fell the walk."""
 
     controller_method: str = "spectral"
     observer_method: str = "bmi"
@@ -106,6 +113,7 @@ class DesignPlan:
     max_growth: float | None = None
     kick_directions: KickDirections = "paper"
     kick_norm: KickNormName = "frobenius"
+    kick_horizon: int = KICK_HORIZON
 
     def __post_init__(self) -> None:
         if self.kick_directions not in KICK_DIRECTIONS:
@@ -121,6 +129,10 @@ class DesignPlan:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite positive number, got {value}")
+        if not 0 <= self.kick_horizon <= MAX_HORIZON:
+            raise ValueError(
+                f"kick_horizon: expected a count in [0, {MAX_HORIZON}], got {self.kick_horizon}"
+            )
         for name in ("max_iter_controller", "max_iter_observer", "max_iter_transient"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a count ≥ 0, got {getattr(self, name)}")
@@ -137,10 +149,12 @@ class DesignPlan:
 
     def key(self) -> dict:
         """The plan as a dict for fingerprints (``reproduce``'s stage keys): its fields,
-        less the kick's ``kick_directions`` and ``kick_norm`` where they are the defaults, so
-        that the default plan's key is the one it had before those options existed."""
+        less the kick's ``kick_directions``, ``kick_norm`` and ``kick_horizon`` where they
+        are what the plan did before those options existed, so that such a plan keeps the
+        key it had."""
         data = asdict(self)
-        for name, default in (("kick_directions", "paper"), ("kick_norm", "frobenius")):
+        for name, default in (("kick_directions", "paper"), ("kick_norm", "frobenius"),
+                              ("kick_horizon", 0)):  # fmt: skip
             if data[name] == default:
                 del data[name]
         return data
@@ -225,6 +239,7 @@ _TRANSIENT = obj(
         "certificate_min_eig_final": nullable(NUMBER),
         "directions": {"enum": list(KICK_DIRECTIONS)},
         "norm": {"enum": list(KICK_NORMS)},
+        "horizon": {"type": "integer", "minimum": 0},
         "kicks": {"type": "object", "additionalProperties": NUMBER},
     },
 ) | {  # a finished refinement has its final ρ(A22)
@@ -460,9 +475,11 @@ class DesignRun:
         progress: Callable[[KickIteration], None] = lambda it: None,
         directions: KickDirections = "paper",
         norm: KickNormName = "frobenius",
+        horizon: int = KICK_HORIZON,
     ) -> dict:
-        """Run (or continue) the observer's transient refinement of κ = ‖K E‖ (E of
-        ``directions``, in ``norm``) from the designed (ξ, η); ``rho_max`` defaults to the
+        """Run (or continue) the observer's transient refinement of κ = ‖G K E‖ (E of
+        ``directions``, in ``norm``, G over ``horizon`` steps of A11) from the designed
+        (ξ, η); ``rho_max`` defaults to the
         observer design's target ρ(A22) ≤ 0.0053. Returns its record. Resuming keeps a
         finished refinement whatever κ asked, as :meth:`design` keeps a finished part; an
         unfinished one continues only with its own κ."""
@@ -471,13 +488,13 @@ class DesignRun:
         if saved is not None and saved["finished"]:
             return saved
         if saved is not None:
-            kind = (saved.get("directions", "paper"), saved.get("norm", "frobenius"))
-            if kind != (directions, norm):
+            kind = _kick_kind(saved)
+            if kind != (directions, norm, horizon):
                 raise DesignFileError(
                     f"{self.folder / 'design.json'}: transient: the unfinished refinement "
-                    f"is of κ over {kind[0]} directions in the {kind[1]} norm, asked "
-                    f"{directions} in the {norm} norm (resume with its own, or start afresh "
-                    "without --resume)"
+                    f"is of κ over {kind[0]} directions in the {kind[1]} norm followed "
+                    f"{kind[2]} steps, asked {directions} in the {norm} norm followed "
+                    f"{horizon} steps (resume with its own, or start afresh without --resume)"
                 )
         if saved is None:
             if _finished(self.record, "transient"):
@@ -494,8 +511,8 @@ class DesignRun:
         ) -> DesignState[KickIteration]:
             return design_observer_transient(
                 self.lin, H, gain0, rho_max=bound, target=target, max_iter=max_iter,
-                directions=directions, norm=norm, resume=resume, checkpoint=checkpoint,
-                progress=progress,
+                directions=directions, norm=norm, horizon=horizon, resume=resume,
+                checkpoint=checkpoint, progress=progress,
             )  # fmt: skip
 
         def header(state: DesignState[KickIteration]) -> dict:
@@ -508,6 +525,7 @@ class DesignRun:
                 "rho_final": state.iterations[-1].rho if state.iterations else None,
                 "directions": directions,
                 "norm": norm,
+                "horizon": horizon,
             }
 
         return self._run_part("transient", saved, KickIteration.from_json, header, run)
@@ -543,7 +561,9 @@ class DesignRun:
         record = self.record[part]
         if part == "transient":
             record["rho_final"] = spectral_radius(A)
-            record["kicks"] = kick_measures(self.lin, self.H(), self.gain())
+            record["kicks"] = kick_measures(
+                self.lin, self.H(), self.gain(), max(_kick_kind(record)[2], KICK_HORIZON)
+            )
         record["certificate_min_eig_final"] = self._keep_jacobian(part, A)
         self.save()
         return record
@@ -589,10 +609,17 @@ class DesignRun:
         write_results(self.folder, "design", self.record, arrays)
 
 
+def _kick_kind(record: dict) -> tuple[str, str, int]:
+    """(directions, norm, horizon) of a transient record; absent fields are what the
+    refinement did before they existed."""
+    return (record.get("directions", "paper"), record.get("norm", "frobenius"),
+            int(record.get("horizon", 0)))  # fmt: skip
+
+
 def _check_sizes(path: Path, record: dict, robot) -> None:
     """Parameter vectors of design.json that fit the gait's robot and sensor set."""
     sensors = record.get("sensors") or next(iter(robot.sensor_sets), None)
-    nu = len(robot.desc.sensors.get(sensors, ())) * (1 if robot.planar else 3)
+    nu = len(robot.desc.sensors.get(sensors, ()))
     for part in PARTS + ("transient",):
         if part not in record:
             continue
@@ -650,7 +677,7 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
             record = run.design_transient(
                 target=plan.kick_target, max_iter=plan.max_iter_transient,
                 progress=lambda it: progress("transient", it),
-                directions=plan.kick_directions, norm=plan.kick_norm,
+                directions=plan.kick_directions, norm=plan.kick_norm, horizon=plan.kick_horizon,
             )  # fmt: skip
             done("transient", record)
     unchanged = "separation" in run.record and json.dumps(run.record, sort_keys=True) == before
@@ -679,8 +706,11 @@ def iteration_line(part: str, it) -> str:
 def part_line(part: str, record: dict) -> str:
     """One result line per finished design part."""
     if part == "transient":
-        kind = (record.get("directions", "paper"), record.get("norm", "frobenius"))
-        which = "" if kind == ("paper", "frobenius") else f" ({kind[0]} directions, {kind[1]})"
+        directions, norm, horizon = _kick_kind(record)
+        which = "" if (directions, norm) == ("paper", "frobenius") else (
+            f" ({directions} directions, {norm})"
+        )  # fmt: skip
+        which += f" over {horizon} steps" if horizon else ""
         return (
             f"transient  κ{which} {record['kick_initial']:.6g} → {record['kick_final']:.6g} in "
             f"{len(record['iterations'])} iterations, ρ(A22) {record['rho_final']:.3g} "

@@ -24,7 +24,13 @@
     √nq times the RMS first-step kick) and max ‖K e‖ = ‖K E_W‖₂ (the spectral norm is the
     worst one).
 
-  The norm is Frobenius or spectral (``kick.KickNorm``).
+  The norm is Frobenius or spectral (``kick.KickNorm``). With a ``horizon`` N > 0 the kick
+  is followed through the controller's next N steps: κ_N = ‖G K E‖ with G K e = (K e,
+  A11 K e, …, A11ᴺ K e) (:func:`walk_propagator`), the first-order section errors of the
+  walk's first N + 1 steps, a finite-horizon H2 norm from the estimation error to the
+  plant's section deviation. Why: A11 is non-normal (max‖A11ᵏ‖ in the hundreds for
+  ρ(A11) < 0.76), so a small first kick in a direction that A11 amplifies still grows
+  for several steps before it dies, and a walk can fall in that growth.
 """
 
 from __future__ import annotations
@@ -160,21 +166,52 @@ def kick_directions(lin: OrbitLinearization, which: KickDirections = "paper") ->
     return E
 
 
-def kick_measures(lin: OrbitLinearization, H: np.ndarray, gain: ObserverGain) -> dict[str, float]:
-    """The first-step kicks of (ξ, η), each from the one K: ``paper`` ‖K E‖_F of the paper's
-    E, ``paper_direction`` ‖K e0‖ (the paper's walk's own first-order first-step section
-    error), and over the study's velocity errors of norm E90 ``velocity_frobenius``
-    ‖K E_W‖_F, ``velocity_rms`` ‖K E_W‖_F/√nq (the RMS kick) and ``velocity_spectral``
-    ‖K E_W‖₂ (the worst kick)."""
+#: The steps of A11 the default transient refinement follows the kick through.
+KICK_HORIZON = 20
+
+
+def walk_propagator(lin: OrbitLinearization, H: np.ndarray, horizon: int) -> np.ndarray:
+    """G with G K e = (K e, A11 K e, …, A11ᴺ K e) stacked, N = ``horizon`` (A11 of H on
+    T_x*S acts on the tangent coordinates liftᵀ K e, which keep the norm because K e lies
+    in T_x*S): the first-order section errors of the walk's first N + 1 steps from an
+    estimation error e. ``horizon`` 0: G = I."""
+    blocks = [np.eye(lin.n)]
+    if horizon > 0:
+        A11 = lin.controller(H, sensitivities=False).A11
+        P = lin.lift.T
+        for _ in range(horizon):
+            P = A11 @ P
+            blocks.append(P)
+    return np.vstack(blocks)
+
+
+def kick_measures(
+    lin: OrbitLinearization, H: np.ndarray, gain: ObserverGain, horizon: int = KICK_HORIZON
+) -> dict[str, float]:
+    """The kicks of (ξ, η), each from the one K: ``paper`` ‖K E‖_F of the paper's E,
+    ``paper_direction`` ‖K e0‖ (the paper's walk's own first-order first-step section
+    error), over the study's velocity errors of norm E90 ``velocity_frobenius`` ‖K E_W‖_F,
+    ``velocity_rms`` ‖K E_W‖_F/√nq (the RMS kick) and ``velocity_spectral`` ‖K E_W‖₂ (the
+    worst kick); followed through ``horizon`` steps of A11 (:func:`walk_propagator`):
+    ``paper_walk`` ‖G K E‖_F, ``paper_direction_peak`` the largest first-order section error
+    of the paper's walk, maxⱼ ‖A11ʲ K e0‖, and ``velocity_walk_spectral`` ‖G K E_W‖₂."""
     K = lin.kick(H, gain, sensitivities=False).K
     Ep, Ew = kick_directions(lin, "paper"), kick_directions(lin, "velocity")
+    G = walk_propagator(lin, H, horizon)
+    e0 = Ep @ np.full(lin.nq, PAPER_VELOCITY_ERROR)
+    sections = (G @ K @ e0)[lin.n :].reshape(horizon, -1)
     frobenius = float(np.linalg.norm(K @ Ew))
     return {
         "paper": float(np.linalg.norm(K @ Ep)),
-        "paper_direction": float(np.linalg.norm(K @ Ep @ np.full(lin.nq, PAPER_VELOCITY_ERROR))),
+        "paper_direction": float(np.linalg.norm(K @ e0)),
         "velocity_frobenius": frobenius,
         "velocity_rms": frobenius / np.sqrt(lin.nq),
         "velocity_spectral": float(np.linalg.norm(K @ Ew, 2)),
+        "paper_walk": float(np.linalg.norm(G @ K @ Ep)),
+        "paper_direction_peak": max(
+            float(np.linalg.norm(K @ e0)), *np.linalg.norm(sections, axis=1).tolist()
+        ),
+        "velocity_walk_spectral": float(np.linalg.norm(G @ K @ Ew, 2)),
     }
 
 
@@ -188,13 +225,16 @@ def design_observer_transient(
     max_iter: int = 16,
     directions: KickDirections = "paper",
     norm: KickNormName = "frobenius",
+    horizon: int = 0,
     **options,
 ) -> DesignState[KickIteration]:
-    """Shrink κ(η) = ‖K E‖ (E of ``directions``, the ``norm`` Frobenius or spectral) from a
-    stable gain0 keeping ρ(A22) ≤ ``rho_max`` (see the module docstring); the state's ``p``
-    is (vec L0, log ε) and its ``value`` is κ."""
+    """Shrink κ(η) = ‖G K E‖ (E of ``directions``, the ``norm`` Frobenius or spectral, G of
+    :func:`walk_propagator` for ``horizon`` steps of H's A11) from a stable gain0 keeping
+    ρ(A22) ≤ ``rho_max`` (see the module docstring); the state's ``p`` is (vec L0, log ε)
+    and its ``value`` is κ. H stays fixed, so G does too and κ is G applied to K."""
     n = lin.n
     E = kick_directions(lin, directions)
+    G = walk_propagator(lin, H, horizon)
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         # The observer's own pass (one block of Φ where the kick's has two) screens ρ(A22)
@@ -203,7 +243,7 @@ def design_observer_transient(
         A22 = lin.observer(gain, sensitivities=False).A22
         if spectral_radius(A22) > rho_max:
             return A22, None
-        return A22, (lin.kick(H, gain, sensitivities=False).K @ E).reshape(-1)
+        return A22, (G @ lin.kick(H, gain, sensitivities=False).K @ E).reshape(-1)
 
     def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         gain = observer_gain(p, n)
@@ -211,8 +251,8 @@ def design_observer_transient(
         dA, dK = computed(kick.dA22, "dA22").copy(), computed(kick.dK, "dK").copy()
         dA[-1] *= gain.eps  # ∂/∂log ε
         dK[-1] *= gain.eps
-        dk = np.einsum("rab,bc->rac", dK, E).reshape(len(dK), -1)
-        return kick.A22, dA, (kick.K @ E).reshape(-1), dk
+        dk = np.einsum("ab,rbc,cd->rad", G, dK, E).reshape(len(dK), -1)
+        return kick.A22, dA, (G @ kick.K @ E).reshape(-1), dk
 
     return kick_design(
         evaluate,
