@@ -323,11 +323,12 @@ def test_biped_relabel_signs(biped, tmp_path):
 
 
 def test_biped_sensors(biped):
-    assert biped.description.sensors == {
-        "imu15": ("pelvis", "r_thigh", "l_thigh", "r_shank", "l_shank")
-    }
+    desc = biped.description
+    assert list(desc.sensors) == ["imu15"]
+    assert desc.sensor_links("imu15") == ("pelvis", "r_thigh", "l_thigh", "r_shank", "l_shank")
+    assert desc.sensors["imu15"] == desc.imu_channels(desc.sensor_links("imu15"))
     chosen = import_urdf(BIPED, stance_foot="r_sole", swing_foot="l_sole", imu=("pelvis",))
-    assert chosen.description.sensors == {"imu3": ("pelvis",)}
+    assert chosen.description.sensors == {"imu3": ("pelvis.yaw", "pelvis.roll", "pelvis.pitch")}
     with pytest.raises(DescriptionError, match=r"imu: 'battery'.*merged into 'pelvis'"):
         import_urdf(BIPED, stance_foot="r_sole", swing_foot="l_sole", imu=("battery",))
 
