@@ -199,7 +199,7 @@ def kick_measures(
     Ep, Ew = kick_directions(lin, "paper"), kick_directions(lin, "velocity")
     G = walk_propagator(lin, H, horizon)
     e0 = Ep @ np.full(lin.nq, PAPER_VELOCITY_ERROR)
-    sections = (G @ K @ e0)[lin.n :].reshape(horizon, -1)
+    sections = (G @ K @ e0)[lin.n :].reshape(horizon, lin.n - 1)
     frobenius = float(np.linalg.norm(K @ Ew))
     return {
         "paper": float(np.linalg.norm(K @ Ep)),
