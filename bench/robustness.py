@@ -18,8 +18,9 @@ friction ratio); walk steps per second per core (steps completed / walk
 seconds, summed over the scenarios; a fall's last step costs time but is not counted, so
 also over the scenarios that walked all their steps; and per CPU second of the workers,
 which a machine loaded by other work does not inflate) and its ratio to the reference's; the
-1 → 2 worker scaling of the study's default: the wall time of the first M scenarios
-(``--scaling``, default 20) on a warm 1-worker cluster over that on a warm 2-worker one.
+1 → 2 worker scaling of the study's default: the wall time of all the scenarios on a warm
+1-worker cluster over that on the warm 2-worker one (a short study's last task is a tail
+that one worker walks alone, so fewer scenarios scale less).
 
 Workers are started and warmed (folder loaded, fixed-step code compiled) before any
 timing. The last line is the same as JSON.
@@ -39,6 +40,7 @@ from pathlib import Path
 from hybridstab.study.robustness import (
     STUDY_DT,
     STUDY_TOL,
+    connect,
     generate_scenarios,
     load_context,
     run_study,
@@ -72,12 +74,8 @@ def _warm(folder: str, dt: float) -> str:
 
 
 def warm_client(workers: int, folder: Path, dt: float):
-    from dask.distributed import Client, LocalCluster
-
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-    )
-    client = Client(cluster, set_as_default=False)
+    """The study's own local cluster of ``workers``, each worker warmed."""
+    client, cluster = connect(None, workers)
     client.run(_warm, str(folder), dt)  # every worker loads the folder once
     return client, cluster
 
@@ -139,12 +137,10 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=STUDY_DT)
     parser.add_argument("--tol", type=float, default=STUDY_TOL)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scaling", type=int, default=20, help="scenarios of the scaling run")
     opts = parser.parse_args()
     folder = ensure_folder(opts.folder)
     groups = sum(len(v) for v in MAGNITUDES.values())
     per_group = max(1, math.ceil(opts.scenarios / groups))
-    scaling_per_group = max(1, math.ceil(min(opts.scaling, opts.scenarios) / groups))
     context = load_context(folder)
     plan = generate_scenarios(context, list(MAGNITUDES), MAGNITUDES, per_group, opts.seed)
     print(
@@ -169,14 +165,12 @@ def main() -> None:
                 results[name] = study(folder, client2, tmp / f"w{k}", walk, per_group,
                                       opts.steps, opts.seed)  # fmt: skip
                 print(f"  {name}: {results[name].summary['wall_seconds']:.1f} s", flush=True)
-            two = study(folder, client2, tmp / "two", walks[default], scaling_per_group,
-                        opts.steps, opts.seed)  # fmt: skip
         finally:
             client2.close()
             cluster2.close()
         client1, cluster1 = warm_client(1, folder, opts.dt)
         try:
-            one = study(folder, client1, tmp / "one", walks[default], scaling_per_group,
+            one = study(folder, client1, tmp / "one", walks[default], per_group,
                         opts.steps, opts.seed)  # fmt: skip
         finally:
             client1.close()
@@ -217,6 +211,7 @@ def main() -> None:
                   f"(relative)")  # fmt: skip
             for line in entry["disagreements"]:
                 print(f"      differs: {line}")
+    two = results[default]
     wall1, wall2 = one.summary["wall_seconds"], two.summary["wall_seconds"]
     print(
         f"  scaling ({len(one.outcomes)} scenarios, {default}): 1 worker {wall1:.1f} s, "

@@ -51,8 +51,11 @@ from .observer import AugmentedLoop
 #: RK4 steps per compiled call.
 CHUNK = 8
 #: Pieces of q_d the compiled vector field sees (the window starts two pieces behind θ).
-WINDOW = 12
-BEHIND = 2
+WINDOW = 8
+BEHIND = 1
+#: The window moves ahead of a whole call when θ + this × the last call's θ span would
+#: leave it.
+SPAN_MARGIN = 1.5
 
 
 @dataclass(frozen=True)
@@ -187,6 +190,7 @@ class FixedStepLoop:
         vc = loop.constraints
         self._fixed = [aug.L, vc.H, vc.c, vc.gains]
         self._lo, self._hi = np.inf, -np.inf  # the window's inner θ range (none yet)
+        self._span = 0.0  # how far θ(x̂) moved over the last whole call
         self._params: list[np.ndarray] = []
         self._nu = loop.system.nu
         self._c = vc.c
@@ -203,10 +207,11 @@ class FixedStepLoop:
         self._hi = np.inf if last == len(knots) - 1 else float(knots[last - 1])
         self._params = [*self._fixed, knots[first : last + 1], self._coef[:, first:last]]
 
-    def _follow(self, y: np.ndarray) -> None:
-        """Move the window to θ(x̂) of y if θ has left its inner pieces."""
+    def _follow(self, y: np.ndarray, ahead: float = 0.0) -> None:
+        """Move the window to θ(x̂) of y if θ has left its inner pieces, or if θ + ``ahead``
+        (where the next call is expected to take θ) would leave them."""
         theta = float(self._c @ y[self._xh])
-        if not self._lo <= theta <= self._hi:
+        if not self._lo <= theta <= theta + ahead <= self._hi:
             self._window(theta)
 
     def _inside(self, theta: np.ndarray) -> bool:
@@ -228,8 +233,11 @@ class FixedStepLoop:
         """:data:`CHUNK` RK4 steps (``whole``) or one, from y: (states k × 2n, probe),
         the q_d window moved along where θ(x̂) leaves it."""
         name = "chunk" if whole else "step"
-        self._follow(y)
+        # Moving the window before a call that would outrun it saves calling twice.
+        self._follow(y, SPAN_MARGIN * self._span if whole else 0.0)
         Y, probe = self._call(name, y, held, dt)
+        if whole:
+            self._span = max(float(probe.theta[0, -1] - self._c @ y[self._xh]), 0.0)
         if not self._inside(probe.theta[0]):
             self._window(float(self._c @ y[self._xh]))
             Y, probe = self._call(name, y, held, dt)
@@ -284,7 +292,9 @@ class FixedStepLoop:
         y = np.asarray(y0, dtype=float)
         first = self.probe(y)
         s0 = float(first.s[0, 0]) - ground
-        ts, ys, us, grfs = [0.0], [y], [first.u[:, 0]], [first.grf[:, 0]]
+        # Blocks of rows (times, states, inputs, reactions), stacked once at the impact.
+        ts, ys = [np.zeros(1)], [y[None, :]]
+        us, grfs = [first.u[:, :1].T], [first.grf[:, :1].T]
         t = 0.0
         while True:
             held = None if sampler is None else sample(self.probe(y).y[:, 0])
@@ -314,17 +324,17 @@ class FixedStepLoop:
                 tau = brentq(self._guard_gap, 0.0, dt, args=(base, held, ground),
                              xtol=1e-12, rtol=1e-12)  # fmt: skip
                 y_minus, hit = self.step(base, tau, held)
-                ts += list(t + dt * np.arange(1, j + 1)) + [t + j * dt + tau]
-                ys += list(Y[:j]) + [y_minus]
-                us += list(probe.u.T[:j]) + [hit.u[:, 0]]
-                grfs += list(probe.grf.T[:j]) + [hit.grf[:, 0]]
-                return Phase(np.array(ts), np.array(ys), np.array(us), np.array(grfs),
-                             y_minus, aug.Delta(y_minus))  # fmt: skip
-            ts += list(t + dt * np.arange(1, len(s) + 1))
-            ys += list(Y)
-            us += list(probe.u.T)
-            grfs += list(probe.grf.T)
-            t = ts[-1]
+                ts += [t + dt * np.arange(1, j + 1), [t + j * dt + tau]]
+                ys += [Y[:j], y_minus[None, :]]
+                us += [probe.u.T[:j], hit.u[:, :1].T]
+                grfs += [probe.grf.T[:j], hit.grf[:, :1].T]
+                return Phase(np.concatenate(ts), np.vstack(ys), np.vstack(us),
+                             np.vstack(grfs), y_minus, aug.Delta(y_minus))  # fmt: skip
+            ts.append(t + dt * np.arange(1, len(s) + 1))
+            ys.append(Y)
+            us.append(probe.u.T)
+            grfs.append(probe.grf.T)
+            t = float(ts[-1][-1])
             s0, y = float(s[-1]), Y[-1]
             if t >= t_max:
                 raise NoImpactError(

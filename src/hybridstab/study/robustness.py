@@ -786,10 +786,22 @@ def _probe(address: str) -> None:
         ) from None
 
 
+#: A local cluster's settings: its servers' own periodic work (the workers' statistical
+#: profiler every 10 ms, event-loop health ticks every 20 ms, system and memory monitors)
+#: shares the cores with the walks; sampled less often it costs them less.
+QUIET_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
 def connect(scheduler: str | None = None, workers: int | None = None):
     """(client, cluster): a client of the scheduler at ``scheduler`` (or
     ``$DASK_SCHEDULER_ADDRESS``; cluster None), else of a new ``LocalCluster`` of
     ``workers`` single-threaded worker processes (default: one per core)."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
@@ -809,12 +821,13 @@ def connect(scheduler: str | None = None, workers: int | None = None):
                 f"scheduler {address}: no worker joined within {WORKER_TIMEOUT:g} s"
             ) from None
         return client, None
-    cluster = LocalCluster(
-        n_workers=workers or default_workers(),
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-    )
+    with dask.config.set(QUIET_CLUSTER):
+        cluster = LocalCluster(
+            n_workers=workers or default_workers(),
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+        )
     return Client(cluster, set_as_default=False), cluster
 
 
