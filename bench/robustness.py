@@ -37,10 +37,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from hybridstab.study.engine import connect
 from hybridstab.study.robustness import (
     STUDY_DT,
     STUDY_TOL,
-    connect,
     generate_scenarios,
     load_context,
     run_study,

@@ -44,7 +44,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import json
 import math
 import os
 import socket
@@ -60,6 +59,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..storage import sha256_file, write_json
+from .engine import (
+    StudyError,
+    append_record,
+    connect,
+    differences,
+    one_line,
+    read_records,
+)
 
 if TYPE_CHECKING:  # the workers import the numerics when they load a folder
     from ..control import NominalOrbit, ObserverGain
@@ -96,9 +103,6 @@ DEFAULT_MU = 0.6
 DEFAULT_NOISE_RATE = 1000.0
 #: The paper's initial velocity estimation error (a fraction).
 PAPER_VELOCITY_ERROR = 0.9
-#: Seconds to reach a scheduler, and to wait for its first worker.
-CONNECT_TIMEOUT = 5.0
-WORKER_TIMEOUT = 60.0
 
 FORMAT = "hybridstab-robustness/1"
 SUMMARY_FORMAT = "hybridstab-robustness-summary/1"
@@ -110,10 +114,6 @@ FIGURE = "robustness"
 DIGEST_FILES = ("gait.json", "gait.npz", "design.npz")
 #: z of a two-sided 95% interval.
 Z95 = 1.959963984540054
-
-
-class StudyError(ValueError):
-    """A study cannot run as asked (one line: which input, what is wrong)."""
 
 
 # -- records ---------------------------------------------------------------------------------
@@ -440,10 +440,6 @@ def _number(value) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _one_line(exc: BaseException) -> str:
-    return f"{type(exc).__name__}: {' '.join(str(exc).split())}".rstrip(": ")
-
-
 def _forget_compiled(forget: bool):
     """The numeric layer's :func:`~hybridstab.hybrid.numeric.compiled_scope` when ``forget``
     (a mismatched plant per scenario grew a rabbit worker by ~6 MB a scenario)."""
@@ -510,7 +506,7 @@ def run_scenario(
         record.seconds = time.perf_counter() - begin
         record.cpu_seconds = time.process_time() - cpu
     except Exception as exc:  # noqa: BLE001 — a scenario's failure is its outcome
-        record.error = _one_line(exc)
+        record.error = one_line(exc)
         record.seconds = time.perf_counter() - start
         return record.to_json()
     record.status = "fell" if result.fell else "walked"
@@ -698,137 +694,16 @@ def _check_inputs(
 
 
 def _read_results(path: Path) -> tuple[dict | None, list[Outcome], int]:
-    """(header, outcomes, bytes of whole lines) of a results file; a last line cut short
-    (a study killed while writing it) is left out."""
-    raw = path.read_bytes()
-    end = raw.rfind(b"\n") + 1
-    lines = raw[:end].decode("utf-8", "replace").splitlines()
-    header, outcomes = None, []
-    for number, line in enumerate(lines, start=1):
-        try:
-            data = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise StudyError(f"{path}: line {number}: not valid JSON ({exc.msg})") from None
-        if number == 1:
-            if not isinstance(data, dict) or data.get("format") != FORMAT:
-                raise StudyError(f"{path}: line 1: expected a {FORMAT!r} header")
-            header = data
-            continue
+    """(header, outcomes, bytes of whole lines) of a results file (see
+    :func:`~.engine.read_records`)."""
+    header, records, end = read_records(path, FORMAT)
+    outcomes = []
+    for number, data in records:
         try:
             outcomes.append(Outcome.from_json(data))
         except (TypeError, KeyError) as exc:
             raise StudyError(f"{path}: line {number}: not an outcome ({exc})") from None
     return header, outcomes, end
-
-
-def _differences(old: Mapping, new: Mapping) -> str:
-    keys = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
-    return ", ".join(f"{k} {json.dumps(old.get(k))} ≠ {json.dumps(new.get(k))}" for k in keys)
-
-
-def _append(fh, record: Mapping) -> None:
-    fh.write(json.dumps(record, allow_nan=False) + "\n")
-    fh.flush()
-    os.fsync(fh.fileno())
-
-
-# -- Dask -------------------------------------------------------------------------------------
-def default_workers() -> int:
-    """One worker per core this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
-
-
-def _short(exc: BaseException, limit: int = 160) -> str:
-    text = _one_line(exc)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _probe(address: str) -> None:
-    """Fail fast (one line) on an address that is malformed, where nothing listens or
-    where what answers is no Dask scheduler: a handshake of Dask's own transport, without
-    a client (a client whose start failed spends another 10 s closing)."""
-    import asyncio
-
-    from distributed.comm import connect as comm_connect
-    from distributed.comm.addressing import parse_address
-    from distributed.comm.registry import backends
-
-    try:
-        scheme, _ = parse_address(address)
-    except (ValueError, TypeError) as exc:
-        raise StudyError(f"scheduler {address!r}: {' '.join(str(exc).split())}") from None
-    if scheme not in backends:
-        raise StudyError(
-            f"scheduler {address!r}: unknown scheme {scheme!r} (expected one of "
-            f"{', '.join(sorted(backends))})"
-        )
-
-    async def handshake() -> None:
-        comm = await comm_connect(address, timeout=CONNECT_TIMEOUT)
-        await comm.close()
-
-    try:
-        asyncio.run(asyncio.wait_for(handshake(), CONNECT_TIMEOUT + 1))
-    except ValueError as exc:  # a malformed address
-        raise StudyError(f"scheduler {address!r}: {' '.join(str(exc).split())}") from None
-    except Exception as exc:  # noqa: BLE001 — refused, timed out, garbage: all unreachable
-        if isinstance(exc, OSError) and exc.strerror:
-            reason = exc.strerror
-        elif isinstance(exc, TimeoutError | asyncio.TimeoutError):
-            reason = "timed out"
-        else:
-            reason = _short(exc)
-        raise StudyError(
-            f"scheduler {address}: unreachable within {CONNECT_TIMEOUT:g} s ({reason})"
-        ) from None
-
-
-#: A local cluster's settings: its servers' own periodic work (the workers' statistical
-#: profiler every 10 ms, event-loop health ticks every 20 ms, system and memory monitors)
-#: shares the cores with the walks; sampled less often it costs them less.
-QUIET_CLUSTER = {
-    "distributed.worker.profile.enabled": False,
-    "distributed.admin.tick.interval": "1s",
-    "distributed.admin.system-monitor.interval": "2s",
-    "distributed.worker.memory.monitor-interval": "1s",
-}
-
-
-def connect(scheduler: str | None = None, workers: int | None = None):
-    """(client, cluster): a client of the scheduler at ``scheduler`` (or
-    ``$DASK_SCHEDULER_ADDRESS``; cluster None), else of a new ``LocalCluster`` of
-    ``workers`` single-threaded worker processes (default: one per core)."""
-    import dask
-    from dask.distributed import Client, LocalCluster
-
-    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
-    if address:
-        _probe(address)
-        try:
-            client = Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
-        except Exception as exc:  # noqa: BLE001 — whatever answered, it is no scheduler
-            raise StudyError(
-                f"scheduler {address}: cannot connect within {CONNECT_TIMEOUT:g} s ({_short(exc)})"
-            ) from None
-        try:
-            client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
-        except (TimeoutError, OSError):
-            client.close()
-            raise StudyError(
-                f"scheduler {address}: no worker joined within {WORKER_TIMEOUT:g} s"
-            ) from None
-        return client, None
-    with dask.config.set(QUIET_CLUSTER):
-        cluster = LocalCluster(
-            n_workers=workers or default_workers(),
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-        )
-    return Client(cluster, set_as_default=False), cluster
 
 
 # -- the study -------------------------------------------------------------------------------
@@ -951,7 +826,7 @@ def _prepare(path: Path, settings: dict, context: Context, resume: bool, restart
             if old.get("settings") != settings:
                 raise StudyError(
                     f"{path}: made with other settings "
-                    f"({_differences(old.get('settings', {}), settings)}); "
+                    f"({differences(old.get('settings', {}), settings)}); "
                     "resume with the same ones, or --restart"
                 )
             if end != path.stat().st_size:  # a line cut short by a kill: drop it
@@ -959,7 +834,7 @@ def _prepare(path: Path, settings: dict, context: Context, resume: bool, restart
                     fh.truncate(end)
             return outcomes
     with open(path, "w", encoding="utf-8") as fh:
-        _append(fh, header)
+        append_record(fh, header)
     return []
 
 
@@ -992,10 +867,10 @@ def _execute(client, context, pending, settings, path, recorded, total, progress
                 except Exception as exc:  # noqa: BLE001 — a lost worker, a cancelled task
                     outcome = Outcome(
                         sc.key, sc.family, sc.magnitude, sc.index, sc.seed, sc.parameters,
-                        "error", error=_one_line(exc),
+                        "error", error=one_line(exc),
                     )  # fmt: skip
                 future.release()
-                _append(fh, outcome.to_json())
+                append_record(fh, outcome.to_json())
                 recorded.append(outcome)
                 failures += outcome.fell
                 errors += outcome.status == "error"
