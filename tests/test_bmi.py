@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import pytest
 from hybridstab.design.bmi import (
     Iteration,
     bmi_design,
+    bmi_step,
     certificate,
     lyapunov_factor,
     reduced_basis,
@@ -313,3 +315,17 @@ def test_a_killed_design_resumes_to_the_same_result(tmp_path):
     with np.load(straight / "design.npz") as x, np.load(killed / "design.npz") as y:
         np.testing.assert_allclose(x["eta"], y["eta"], rtol=1e-9, atol=1e-12)
     assert b["rho_final"] < b["rho_initial"]
+
+
+def test_a_step_whose_lyapunov_matrix_is_lost_to_rounding_is_a_failed_step():
+    # An A of a rabbit observer design with four IMUs (ρ 1.15, β 1.17) where the
+    # Lyapunov solve returns a W that is not positive definite: the BMI step reports it
+    # as its status (the design goes on) instead of raising.
+    data = np.load(Path(__file__).parent / "data" / "lyapunov_nonnormal.npz")
+    A, beta = data["A"], float(data["beta"])
+    with pytest.raises(np.linalg.LinAlgError):
+        lyapunov_factor(A, beta)
+    dA = np.stack([np.eye(len(A)), np.ones_like(A)])
+    assert np.isclose(beta, 1.02 * spectral_radius(A))  # the step's own β for this A
+    dc, gamma, status, _ = bmi_step(A, dA, 0.1, 1.0)
+    assert status.startswith("metric error") and not dc.any() and gamma == 0.0

@@ -76,7 +76,10 @@ def transient_growth(A: np.ndarray, steps: int = 50) -> float:
 
 
 def lyapunov_factor(A: np.ndarray, beta: float) -> np.ndarray:
-    """R with W = R Rᵀ solving (A/β) W (A/β)ᵀ − W = −I (needs ρ(A) < β)."""
+    """R with W = R Rᵀ solving (A/β) W (A/β)ᵀ − W = −I (needs ρ(A) < β). Raises
+    ``numpy.linalg.LinAlgError`` where the computed W is not positive definite: W ≥ I in
+    exact arithmetic, but for a strongly non-normal A with ρ(A)/β near 1 the solve loses
+    all its digits."""
     W = scipy.linalg.solve_discrete_lyapunov(A / beta, np.eye(len(A)))
     W = (W + W.T) / 2
     return np.linalg.cholesky(W / np.linalg.norm(W, 2))
@@ -86,12 +89,16 @@ def certificate(A: np.ndarray) -> tuple[np.ndarray | None, float | None]:
     """Lyapunov certificate of ρ(A) < 1: (W, smallest eigenvalue of I(A, W, γ)) (paper eq.
     27, in its congruent form [[I, R⁻¹AR], [⋆, (1 − γ)I]] with W = R Rᵀ), for W the
     Lyapunov matrix of A at (ρ + β)/2, β = (1 + ρ)/2, and 1 − γ = β². Positive certifies
-    V = xᵀW⁻¹x decreasing by the factor β² per step; (None, None) when ρ(A) ≥ 1."""
+    V = xᵀW⁻¹x decreasing by the factor β² per step; (None, None) when ρ(A) ≥ 1 or W
+    cannot be computed (:func:`lyapunov_factor`)."""
     rho = spectral_radius(A)
     if rho >= 1:
         return None, None
     beta = (1 + rho) / 2
-    R = lyapunov_factor(A, (rho + beta) / 2)  # ‖R⁻¹AR‖ < (ρ + β)/2 < β: a margin
+    try:
+        R = lyapunov_factor(A, (rho + beta) / 2)  # ‖R⁻¹AR‖ < (ρ + β)/2 < β: a margin
+    except np.linalg.LinAlgError:
+        return None, None  # stable, but no certificate computable in floating point
     M = np.linalg.solve(R, A @ R)
     n = len(A)
     block = np.block([[np.eye(n), M], [M.T, beta**2 * np.eye(n)]])
@@ -133,10 +140,14 @@ def bmi_step(
     joint: bool = False,
 ) -> tuple[np.ndarray, float, str, float]:
     """One convex subproblem with W fixed to the Lyapunov matrix of ``metric`` (default A)
-    at β = 1.02 ρ(metric): Δc, γ, solver status and the solver's time."""
+    at β = 1.02 ρ(metric): Δc, γ, solver status and the solver's time (a zero step and
+    a "metric error" status where that W is not numerically positive definite)."""
     metric = A if metric is None else metric
-    R = lyapunov_factor(metric, 1.02 * spectral_radius(metric))
     k, r = len(A), len(dA)
+    try:
+        R = lyapunov_factor(metric, 1.02 * spectral_radius(metric))
+    except np.linalg.LinAlgError:
+        return np.zeros(r), 0.0, "metric error: W not positive definite", 0.0
     Rinv = np.linalg.inv(R)
     M0 = Rinv @ A @ R
     Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, k * k)
