@@ -13,7 +13,8 @@
 * ``hybridstab simulate DIR`` — the observer-based walk with the designed (ξ, η);
 * ``hybridstab report DIR`` — figures, summary.json and report.html of a folder;
 * ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above;
-* ``hybridstab robustness DIR`` — a Monte-Carlo study of the designed walk on Dask.
+* ``hybridstab robustness DIR`` — a Monte-Carlo study of the designed walk on Dask;
+* ``hybridstab sensors DIR`` — which sensor sets still give a walking observer design.
 
 MODEL is a shipped model's name or a robot file (``.toml``, ``.urdf``). Errors are one line
 on stderr: exit status 2 for bad input (an option, a model, a damaged file, a busy or
@@ -52,7 +53,7 @@ from .gait.collocation import (
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 from .models.base import ModelError
 from .storage import FileFormatError, FolderError, FolderLock, write_text
-from .study.cli import robustness
+from .study.cli import robustness, sensors
 
 if TYPE_CHECKING:
     from .control.walk import Walk
@@ -781,6 +782,7 @@ def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
 
 
 cli.add_command(robustness)
+cli.add_command(sensors)
 
 _INTERRUPTED: list[bool] = []  # set by SIGINT: code that swallows the exception (IPOPT's
 # callbacks turn it into a failed solve) still ends with status 130

@@ -293,7 +293,8 @@ class FixedStepLoop:
         first = self.probe(y)
         s0 = float(first.s[0, 0]) - ground
         # Blocks of rows (times, states, inputs, reactions), stacked once at the impact.
-        ts, ys = [np.zeros(1)], [y[None, :]]
+        ts: list = [np.zeros(1)]
+        ys = [y[None, :]]
         us, grfs = [first.u[:, :1].T], [first.grf[:, :1].T]
         t = 0.0
         while True:

@@ -54,6 +54,8 @@ GL_NODES = 8
 KEPT_PASSES = 2
 #: The most time constants of J (h max |eig J|) one quadrature sub-piece may span.
 STIFF_SPAN = 4.0
+#: Stretches of the step in :meth:`OrbitLinearization.error_segments`.
+ERROR_SEGMENTS = 16
 
 
 @dataclass
@@ -366,6 +368,53 @@ class OrbitLinearization:
         d = self._gain_derivative(fwd, bwd, gain, "22", lambda psi: psi.reshape(n, n))
         timings["quadrature"] = time.perf_counter() - start
         return ObserverJacobian(A22, d @ self.D, timings)
+
+    def error_segments(
+        self, gain: ObserverGain, segments: int = ERROR_SEGMENTS
+    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The estimation error's step at ``gain`` cut into ``segments`` stretches of the
+        step (whole pieces between kinks, about as many in each): per stretch k its
+        transition Φ_k = Φ22(t_{k+1}, t_k) and its output rows O_k, the sensors' view
+        √w C(t) Φ22(t, t_k) at the quadrature nodes of :meth:`_nodes` (C = ∂h/∂x), so that
+        ‖O_k e‖² is the stretch's ∫ ‖y − ŷ‖² dt from an error e at t_k. The step map is
+        A22 = Φ_{N−1} ⋯ Φ_0 D. Each Φ22 starts from I at its stretch's start, so no matrix
+        carries the whole step's growth (over 1e6 on the humanoid with L = 0)."""
+        n = self.n
+        loops = self._loops(None)
+        pieces = len(self.edges) - 1
+        count = max(1, min(int(segments), pieces))
+        starts = {int(round(k)) for k in np.linspace(0, pieces, count + 1)[:-1]}
+
+        def rhs(_t: float, y: np.ndarray, piece: int) -> np.ndarray:
+            F, _, J22, _ = self._jacobians(loops[piece], y[:n], gain, closed=False)
+            return np.concatenate((F, (J22 @ y[n:].reshape(n, n)).reshape(-1)))
+
+        fwd = Pass(blocks=["22"], loops=loops)
+        x = self.x0
+        Phi: list[np.ndarray] = []
+        with threadpool_limits(limits=1, user_api="blas"):
+            for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
+                if k in starts:
+                    if k:
+                        Phi.append(fwd.pieces[-1].y[n:, -1].reshape(n, n))
+                    y = np.concatenate((x, np.eye(n).reshape(-1)))
+                sol = solve_ivp(
+                    rhs, (a, b), y, method="DOP853", rtol=self.tol, atol=self.tol,
+                    dense_output=True, args=(k,),
+                )  # fmt: skip
+                if sol.status != 0:
+                    raise RuntimeError(f"error transition along the orbit: {sol.message}")
+                fwd.pieces.append(sol)
+                y = sol.y[:, -1]
+                x = y[:n]
+        Phi.append(y[n:].reshape(n, n))
+        segment = np.cumsum([k in starts for k in range(pieces)]) - 1
+        rows: list[list[np.ndarray]] = [[] for _ in range(count)]
+        for k, t, weight in self._nodes(fwd, gain, "22"):
+            z = fwd(t, k)
+            C = loops[k].output(z[:n])[1]
+            rows[segment[k]].append(np.sqrt(weight) * C @ z[n:].reshape(n, n))
+        return Phi, [np.vstack(r) for r in rows]
 
     def kick(self, H: np.ndarray, gain: ObserverGain, sensitivities: bool = True) -> KickJacobian:
         """The first step's kick K(ξ, η) = Π Φ12(T*, 0) and A22(η), with ``sensitivities``

@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from ..storage import FolderError, FolderLock
+from .engine import StudyError
 from .robustness import (
     DEFAULT_NOISE_RATE,
     DEFAULT_SCENARIOS,
@@ -22,10 +23,10 @@ from .robustness import (
     STUDY_DT,
     STUDY_TOL,
     SUBSPACES,
-    StudyError,
     result_line,
     run_study,
 )
+from .sensors import CANDIDATES, row_line, run_sensor_study
 
 
 class StudyInputError(click.UsageError):
@@ -150,6 +151,80 @@ def robustness(
         f"{count['total']} scenarios ({count['walked_now']} walked now), {count['failures']} "
         f"falls, {count['errors']} errors; wrote {result.results_path}, {result.summary_path}"
         + "".join(f", {p}" for p in result.figures),
+        err=True,
+    )
+
+
+@click.command()
+@click.argument("folder", metavar="DIR", type=click.Path(path_type=Path, file_okay=False))
+@click.option(
+    "--candidates", type=click.Choice(CANDIDATES), default="imu", show_default=True,
+    help="imu: every subset of the sensor set's IMUs, each IMU with all its angles.",
+)  # fmt: skip
+@click.option("--max-size", type=int, default=None,
+              help="Only candidates of at most this many IMUs (default: all).")  # fmt: skip
+@click.option("--steps", type=int, default=100, show_default=True,
+              help="Steps of each candidate's walk from the paper's 90% error.")  # fmt: skip
+@click.option(
+    "--dt", type=float, default=STUDY_DT, show_default=True,
+    help="Step (s) of the walks' compiled RK4; 0: the walk's exact DOP853 (1e-12).",
+)  # fmt: skip
+@click.option("--max-iter-observer", type=int, default=25, show_default=True,
+              help="BMI iterations of each candidate's observer design.")  # fmt: skip
+@click.option("--max-iter-transient", type=int, default=16, show_default=True,
+              help="Iterations of its transient refinement (0: none).")  # fmt: skip
+@click.option("--workers", type=int, default=None,
+              help="Local worker processes (default: one per core).")  # fmt: skip
+@click.option(
+    "--scheduler", metavar="ADDRESS", default=None,
+    help="A running Dask scheduler (tcp://HOST:PORT); default $DASK_SCHEDULER_ADDRESS, "
+    "else a local cluster.",
+)  # fmt: skip
+@click.option("--resume", is_flag=True, help="Continue DIR/sensors.jsonl (same settings).")
+@click.option("--restart", is_flag=True, help="Replace an earlier study's DIR/sensors.jsonl.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--json", "as_json", is_flag=True, help="Print sensors.json to stdout.")
+def sensors(
+    folder: Path, candidates: str, max_size: int | None, steps: int, dt: float,
+    max_iter_observer: int, max_iter_transient: int, workers: int | None,
+    scheduler: str | None, resume: bool, restart: bool, quiet: bool, as_json: bool,
+) -> None:  # fmt: skip
+    """Minimal sensor sets of the designed run folder DIR: for every candidate set, a
+    detectability test, then the observer design with those sensors alone and the paper's
+    walk, on Dask; results appended to DIR/sensors.jsonl as each finishes, the summary in
+    DIR/sensors.json (with the robot-file blocks of the smallest walking sets) and
+    DIR/sensors.png/.svg."""
+    if resume and restart:
+        raise StudyInputError("--resume and --restart: expected one of them, not both")
+    if not folder.is_dir():
+        raise StudyInputError(f"sensors: {folder}: no such folder")
+    try:
+        with FolderLock(folder, "sensors"):
+            result = run_sensor_study(
+                folder, candidates=candidates, max_size=max_size, steps=steps, dt=dt,
+                max_iter_observer=max_iter_observer, max_iter_transient=max_iter_transient,
+                workers=workers, scheduler=scheduler, resume=resume, restart=restart,
+                show_progress=not quiet,
+            )  # fmt: skip
+    except StudyError as exc:
+        raise StudyInputError(f"sensors: {exc}") from None
+    except FolderError as exc:
+        raise click.ClickException(" ".join(str(exc).split())) from None
+    summary = result.summary
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        for row in summary["rows"]:
+            click.echo(row_line(row))
+        if summary["smallest"]:
+            click.echo("smallest sets that walk (robot-file blocks):")
+            for entry in summary["smallest"]:
+                click.echo(entry["toml"], nl=False)
+    click.echo(
+        f"{summary['candidates']} candidates: {summary['refused']} refused as undetectable, "
+        f"{summary['reached']} reached ρ(A22) ≤ 0.0053, {summary['walking']} walk, "
+        f"{summary['errors']} errors ({summary['wall_seconds']:.0f} s); wrote "
+        f"{result.results}, {result.summary_path}" + "".join(f", {p}" for p in result.figures),
         err=True,
     )
 
