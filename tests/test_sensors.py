@@ -126,3 +126,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, folder, capsys):
     assert "max-size: expected a count ≥ 1" in capsys.readouterr().err
     assert hybridstab_main(["sensors", str(folder), "--resume", "--restart"]) == 2
     assert "expected one of them" in capsys.readouterr().err
+
+
+def test_the_report_shows_the_study(study, folder):
+    assert hybridstab_main(["report", str(folder)]) == 0
+    page = (folder / "report.html").read_text()
+    assert "<h2>Sensor sets</h2>" in page and 'id="sensors"' in page
+    summary = json.loads((folder / "summary.json").read_text())["sensors"]
+    assert summary["candidates"] == 31 and summary["walking"] == study.summary["walking"]

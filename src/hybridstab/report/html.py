@@ -185,6 +185,17 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
                 for row in study["results"]
             ],
         }
+    if res.sensors is not None and res.sensors.get("stale"):
+        summary["sensors"] = {"stale": True}
+    elif res.sensors is not None:
+        study = res.sensors
+        summary["sensors"] = {
+            "settings": {k: study["settings"][k] for k in ("steps", "dt")},
+            "candidates": study["candidates"],
+            "walking": study["walking"],
+            "smallest": [s["name"] for s in study["smallest"]],
+            "rows": study["rows"],
+        }
     summary["timings"] = timings
     summary["versions"] = versions()
     return summary
@@ -231,6 +242,9 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
     fresh = res.robustness is not None and not res.robustness.get("stale")
     if fresh and (folder / "robustness.png").is_file():
         written.append("robustness")  # drawn by the study itself
+    fresh = res.sensors is not None and not res.sensors.get("stale")
+    if fresh and (folder / "sensors.png").is_file():
+        written.append("sensors")
     return written
 
 
@@ -248,6 +262,8 @@ CAPTIONS = {
     "walk": "Animation of the first steps of the closed-loop walk.",
     "robustness": "Robustness study: the share of perturbed walks that did not fall, per "
     "family and magnitude, with 95% Wilson intervals.",
+    "sensors": "Sensor sets: the ρ(A22) each candidate's observer design reached against its "
+    "number of channels; sets refused as undetectable are drawn at the top.",
 }
 
 
@@ -408,6 +424,35 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                 header=("family, magnitude", "outcome"),
             ),  # fmt: skip
         ]
+    sensors = summary.get("sensors")
+    if sensors and sensors.get("stale"):
+        parts += [
+            "<h2>Sensor sets</h2>",
+            "<p>The folder's sensors.json was made for another gait or design; run "
+            "<code>hybridstab sensors</code> again.</p>",
+        ]
+    elif sensors:
+        st = sensors["settings"]
+        walk = f"RK4 dt {st['dt']:g} s" if st["dt"] else "DOP853 1e-12"
+        parts += [
+            "<h2>Sensor sets</h2>",
+            f"<p>Each candidate set of IMUs (`hybridstab sensors`): a detectability test, the "
+            f"observer design with those sensors alone, then the paper's walk of "
+            f"{st['steps']} steps from its 90% velocity error ({walk}). "
+            f"{sensors['walking']} of {sensors['candidates']} walk; the smallest: "
+            f"{html.escape(', '.join(sensors['smallest']) or 'none')}.</p>",
+            _table(
+                [
+                    (
+                        row["name"],
+                        f"{row['imus']} IMU, {row['size']} channels",
+                        _sensor_outcome(row),
+                    )
+                    for row in sensors["rows"]
+                ],
+                header=("set", "sensors", "outcome"),
+            ),  # fmt: skip
+        ]
     ve = sim["velocity_error"] if sim else 0.9
     for stem in written:
         mime, ext = ("image/gif", "gif") if stem == "walk" else ("image/png", "png")
@@ -467,6 +512,21 @@ def _json(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"not JSON-serializable: {type(value).__name__}")
+
+
+def _sensor_outcome(row: Mapping) -> str:
+    """What became of one candidate set, in words."""
+    if row["status"] == "refused":
+        return f"refused: {row.get('reason')}"
+    if row["status"] == "error":
+        return f"error: {row.get('error')}"
+    rho = row.get("rho_final")
+    text = f"ρ(A22) {_fmt(rho)} in {row.get('observer_iterations')} iterations"
+    if not row.get("reached"):
+        return text + ", target 0.0053 not reached"
+    if row.get("walks"):
+        return text + f"; walks {row.get('walk_steps')} steps"
+    return text + f"; walk: {row.get('cause') or 'not converged'} after {row.get('walk_steps')}"
 
 
 def _study_walk(settings: Mapping) -> str:

@@ -3,13 +3,15 @@
 A folder holds, stage by stage, ``gait.json``/``gait.npz`` (``hybridstab gait``),
 ``analysis.json``/``analysis.npz`` (``hybridstab analyze``), ``design.json``/``design.npz``
 (``hybridstab design``) and ``simulation.json``/``simulation.npz`` (``hybridstab
-simulate``). :class:`Results` loads whichever are there, each checked field by field and
-array by array against its format and the gait's robot; a missing stage is ``None`` and a
-malformed file raises :class:`ResultsError` naming the file and the field.
+simulate``), and the studies' summaries ``robustness.json`` and ``sensors.json``.
+:class:`Results` loads whichever are there, each checked field by field and array by array
+against its format and the gait's robot; a missing stage is ``None`` and a malformed file
+raises :class:`ResultsError` naming the file and the field.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -99,6 +101,20 @@ ROBUSTNESS_SCHEMA = obj(
     },
     {"wall_seconds": NUMBER},
 )  # fmt: skip
+#: sensors.json (``hybridstab sensors``): what the report shows of a sensor-set study.
+SENSORS_SCHEMA = obj(
+    {
+        "format": {"const": "hybridstab-sensors-summary/1"},
+        "model": STRING,
+        "settings": obj({"folder_digest": STRING, "steps": INTEGER, "dt": NUMBER}),
+        "candidates": INTEGER,
+        "walking": INTEGER,
+        "rows": {"type": "array", "items": obj({"name": STRING, "imus": INTEGER,
+                                                 "size": INTEGER, "status": STRING})},
+        "smallest": {"type": "array", "items": obj({"name": STRING, "toml": STRING})},
+    },
+    {"wall_seconds": NUMBER, "refused": INTEGER, "reached": INTEGER},
+)  # fmt: skip
 SIMULATION_ARRAYS = {
     "t": ArraySpec(("samples",)),
     "x": ArraySpec(("samples", "n")),
@@ -151,6 +167,7 @@ class Results:
     design: Stage | None
     simulation: Stage | None
     robustness: dict | None = None
+    sensors: dict | None = None
 
     @classmethod
     def load(cls, folder: Path) -> Results:
@@ -195,19 +212,28 @@ class Results:
                         f"{folder / 'simulation.json'}: simulation.{key}: expected "
                         f"{record['steps']} entries (one per step), got {len(record[key])}"
                     )
-        return cls(folder, gait, **stages, robustness=_robustness(folder))
+        return cls(
+            folder, gait, **stages, robustness=_robustness(folder),
+            sensors=_study(folder, "sensors.json", SENSORS_SCHEMA),
+        )  # fmt: skip
 
 
 def _robustness(folder: Path) -> dict | None:
-    """robustness.json when the folder has one: the study, or ``{"stale": True}`` when it
-    was made for another gait or design (the report says so instead of showing it)."""
+    """robustness.json when the folder has one (see :func:`_study`)."""
+    return _study(folder, "robustness.json", ROBUSTNESS_SCHEMA)
+
+
+def _study(folder: Path, name: str, schema: Mapping) -> dict | None:
+    """A study's summary ``name`` when the folder has one: the study, or ``{"stale":
+    True}`` when it was made for another gait or design (the report says so instead of
+    showing it)."""
     from ..study.robustness import folder_digest
 
-    path = folder / "robustness.json"
+    path = folder / name
     if not path.is_file():
         return None
     try:
-        study = read_json(path, ROBUSTNESS_SCHEMA)
+        study = read_json(path, schema)
     except FileFormatError as exc:
         raise ResultsError(str(exc)) from None
     if study["settings"]["folder_digest"] != folder_digest(folder):
