@@ -62,6 +62,37 @@ def read_records(path: Path, fmt: str) -> tuple[dict | None, list[tuple[int, dic
     return header, records, end
 
 
+def open_results(
+    path: Path, header: Mapping, resume: bool, restart: bool
+) -> list[tuple[int, dict]]:
+    """The records a results file already holds for ``header``'s settings (``resume``),
+    or a new file with ``header`` as its first line. Refuses a file that holds results
+    unless ``resume`` (same settings only) or ``restart``; a last line cut short by a kill
+    is cut off the file."""
+    settings = header["settings"]
+    if path.is_file() and not restart:
+        old, records, end = read_records(path, header["format"])
+        if old is not None and (resume or records):
+            if not resume:
+                raise StudyError(
+                    f"{path}: holds {len(records)} results of an earlier study; pass "
+                    "--resume to continue it or --restart to start over"
+                )
+            if old.get("settings") != settings:
+                raise StudyError(
+                    f"{path}: made with other settings "
+                    f"({differences(old.get('settings', {}), settings)}); "
+                    "resume with the same ones, or --restart"
+                )
+            if end != path.stat().st_size:
+                with open(path, "r+b") as fh:
+                    fh.truncate(end)
+            return records
+    with open(path, "w", encoding="utf-8") as fh:
+        append_record(fh, header)
+    return []
+
+
 def default_workers() -> int:
     """One worker per core this process may use."""
     try:

@@ -63,9 +63,8 @@ from .engine import (
     StudyError,
     append_record,
     connect,
-    differences,
     one_line,
-    read_records,
+    open_results,
 )
 
 if TYPE_CHECKING:  # the workers import the numerics when they load a folder
@@ -693,19 +692,6 @@ def _check_inputs(
     return families, chosen
 
 
-def _read_results(path: Path) -> tuple[dict | None, list[Outcome], int]:
-    """(header, outcomes, bytes of whole lines) of a results file (see
-    :func:`~.engine.read_records`)."""
-    header, records, end = read_records(path, FORMAT)
-    outcomes = []
-    for number, data in records:
-        try:
-            outcomes.append(Outcome.from_json(data))
-        except (TypeError, KeyError) as exc:
-            raise StudyError(f"{path}: line {number}: not an outcome ({exc})") from None
-    return header, outcomes, end
-
-
 # -- the study -------------------------------------------------------------------------------
 def run_study(
     folder: Path | str,
@@ -808,34 +794,20 @@ def run_study(
 
 def _prepare(path: Path, settings: dict, context: Context, resume: bool, restart: bool):
     """The outcomes a results file already holds for these settings (resume), or a new
-    file with its header line; refuses another study's file."""
+    file with its header line (:func:`~.engine.open_results`)."""
     header = {
         "format": FORMAT,
         "model": context.robot.desc.name,
         "folder": context.folder,
         "settings": settings,
     }
-    if path.is_file() and not restart:
-        old, outcomes, end = _read_results(path)
-        if old is not None and (resume or outcomes):
-            if not resume:
-                raise StudyError(
-                    f"{path}: holds {len(outcomes)} results of an earlier study; pass "
-                    "--resume to continue it or --restart to start over"
-                )
-            if old.get("settings") != settings:
-                raise StudyError(
-                    f"{path}: made with other settings "
-                    f"({differences(old.get('settings', {}), settings)}); "
-                    "resume with the same ones, or --restart"
-                )
-            if end != path.stat().st_size:  # a line cut short by a kill: drop it
-                with open(path, "r+b") as fh:
-                    fh.truncate(end)
-            return outcomes
-    with open(path, "w", encoding="utf-8") as fh:
-        append_record(fh, header)
-    return []
+    outcomes = []
+    for number, data in open_results(path, header, resume, restart):
+        try:
+            outcomes.append(Outcome.from_json(data))
+        except (TypeError, KeyError) as exc:
+            raise StudyError(f"{path}: line {number}: not an outcome ({exc})") from None
+    return outcomes
 
 
 def _execute(client, context, pending, settings, path, recorded, total, progress, show):

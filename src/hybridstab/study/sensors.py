@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..storage import read_json, write_json
-from .engine import StudyError, append_record, connect, differences, one_line, read_records
+from .engine import StudyError, append_record, connect, one_line, open_results
 from .robustness import PAPER_VELOCITY_ERROR, STUDY_DT, load_context
 
 CANDIDATES = ("imu",)
@@ -320,28 +320,7 @@ def run_sensor_study(
 def _prepare(path: Path, settings: dict, context, resume: bool, restart: bool) -> list[dict]:
     header = {"format": FORMAT, "model": context.robot.desc.name, "folder": context.folder,
               "settings": settings}  # fmt: skip
-    if path.is_file() and not restart:
-        old, numbered, end = read_records(path, FORMAT)
-        records = [data for _, data in numbered]
-        if old is not None and (resume or records):
-            if not resume:
-                raise StudyError(
-                    f"{path}: holds {len(records)} results of an earlier study; pass "
-                    "--resume to continue it or --restart to start over"
-                )
-            if old.get("settings") != settings:
-                raise StudyError(
-                    f"{path}: made with other settings "
-                    f"({differences(old.get('settings', {}), settings)}); "
-                    "resume with the same ones, or --restart"
-                )
-            if end != path.stat().st_size:  # a line cut short by a kill: drop it
-                with open(path, "r+b") as fh:
-                    fh.truncate(end)
-            return records
-    with open(path, "w", encoding="utf-8") as fh:
-        append_record(fh, header)
-    return []
+    return [data for _, data in open_results(path, header, resume, restart)]
 
 
 def _execute(client, context, pending, settings, path, recorded, total, show) -> None:
