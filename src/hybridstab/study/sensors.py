@@ -19,7 +19,9 @@ Each candidate, one task on the robustness study's Dask engine (:mod:`.engine`):
    to ρ(A22) ≤ 0.0053), then, where that is reached, the transient refinement of κ
    (the folder's kick horizon) with the folder's controller ξ;
 3. the paper's walk: ``steps`` steps from the 90% velocity estimation error, by the study's
-   compiled RK4 steps (``dt``; ``dt = 0``: the walk's exact DOP853 at 1e-12).
+   compiled RK4 steps (``dt``; ``dt = 0``: the walk's exact DOP853 at 1e-12); where the RK4
+   walk fails in the integrator (a high-gain observer too stiff for the fixed step), the
+   exact walk is taken instead (``walk_integrator`` says which).
 
 A candidate **walks** when its walk did not fall, and its estimation error and section
 error at the last step are at most ``WALK_ESTIMATION`` and ``WALK_SECTION`` of their
@@ -198,9 +200,17 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
         record["status"] = "designed"
         if record["reached"]:
             begin = time.perf_counter()
+            gain = observer_gain(p, lin.n)
             options = {"dt": settings["dt"]} if settings["dt"] > 0 else {}
-            result = walk(nominal, context.H, observer_gain(p, lin.n), steps=settings["steps"],
+            result = walk(nominal, context.H, gain, steps=settings["steps"],
                           velocity_error=PAPER_VELOCITY_ERROR, keep=0, **options)  # fmt: skip
+            record["walk_integrator"] = f"RK4 {settings['dt']:g} s" if options else "DOP853"
+            if options and result.fell and result.cause == "integration":
+                # A high-gain observer can be too stiff for the fixed step: the exact walk
+                # decides (an integrator's failure is no outcome of the robot's).
+                result = walk(nominal, context.H, gain, steps=settings["steps"],
+                              velocity_error=PAPER_VELOCITY_ERROR, keep=0)  # fmt: skip
+                record["walk_integrator"] = "DOP853 (the RK4 walk's integration failed)"
             record |= _walk_record(result, settings["steps"])
             record["walk_seconds"] = time.perf_counter() - begin
     except Exception as exc:  # noqa: BLE001 — a candidate's failure is its record
