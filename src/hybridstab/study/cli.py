@@ -61,6 +61,33 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
     return result
 
 
+def _engine_options(fn):
+    """The studies' ``--workers`` and ``--scheduler``."""
+    fn = click.option(
+        "--scheduler", metavar="ADDRESS", default=None,
+        help="A running Dask scheduler (tcp://HOST:PORT); default $DASK_SCHEDULER_ADDRESS, "
+        "else a local cluster.",
+    )(fn)  # fmt: skip
+    return click.option("--workers", type=int, default=None,
+                        help="Local worker processes (default: one per core).")(fn)  # fmt: skip
+
+
+def _results_options(stem: str):
+    """The studies' ``--resume``, ``--restart``, ``--quiet`` and ``--json`` for the results
+    files DIR/STEM.jsonl and DIR/STEM.json."""
+
+    def wrap(fn):
+        fn = click.option("--json", "as_json", is_flag=True,
+                          help=f"Print {stem}.json to stdout.")(fn)  # fmt: skip
+        fn = click.option("--quiet", is_flag=True, help="No progress bar.")(fn)
+        fn = click.option("--restart", is_flag=True,
+                          help=f"Replace an earlier study's DIR/{stem}.jsonl.")(fn)  # fmt: skip
+        return click.option("--resume", is_flag=True,
+                            help=f"Continue DIR/{stem}.jsonl (same settings).")(fn)  # fmt: skip
+
+    return wrap
+
+
 @click.command()
 @click.argument("folder", metavar="DIR", type=click.Path(path_type=Path, file_okay=False))
 @click.option(
@@ -81,13 +108,7 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
 @click.option("--steps", type=int, default=DEFAULT_STEPS, show_default=True,
               help="Steps each scenario walks.")  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the scenarios.")
-@click.option("--workers", type=int, default=None,
-              help="Local worker processes (default: one per core).")  # fmt: skip
-@click.option(
-    "--scheduler", metavar="ADDRESS", default=None,
-    help="A running Dask scheduler (tcp://HOST:PORT); default $DASK_SCHEDULER_ADDRESS, "
-    "else a local cluster.",
-)  # fmt: skip
+@_engine_options
 @click.option(
     "--dt", type=float, default=STUDY_DT, show_default=True,
     help="Step (s) of the walks' compiled RK4; 0: the adaptive DOP853 at --tol.",
@@ -108,10 +129,7 @@ def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[
     "--out", type=click.Path(path_type=Path, file_okay=False), default=None,
     help="Results folder (default DIR; the report of DIR shows the study in DIR).",
 )  # fmt: skip
-@click.option("--resume", is_flag=True, help="Continue DIR/robustness.jsonl (same settings).")
-@click.option("--restart", is_flag=True, help="Replace an earlier study's DIR/robustness.jsonl.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-@click.option("--json", "as_json", is_flag=True, help="Print robustness.json to stdout.")
+@_results_options("robustness")
 def robustness(
     folder: Path, families: tuple[str, ...], scenarios: int, magnitudes: tuple[str, ...],
     steps: int, seed: int, workers: int | None, scheduler: str | None, dt: float, tol: float,
@@ -173,17 +191,8 @@ def robustness(
               help="BMI iterations of each candidate's observer design.")  # fmt: skip
 @click.option("--max-iter-transient", type=int, default=16, show_default=True,
               help="Iterations of its transient refinement (0: none).")  # fmt: skip
-@click.option("--workers", type=int, default=None,
-              help="Local worker processes (default: one per core).")  # fmt: skip
-@click.option(
-    "--scheduler", metavar="ADDRESS", default=None,
-    help="A running Dask scheduler (tcp://HOST:PORT); default $DASK_SCHEDULER_ADDRESS, "
-    "else a local cluster.",
-)  # fmt: skip
-@click.option("--resume", is_flag=True, help="Continue DIR/sensors.jsonl (same settings).")
-@click.option("--restart", is_flag=True, help="Replace an earlier study's DIR/sensors.jsonl.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-@click.option("--json", "as_json", is_flag=True, help="Print sensors.json to stdout.")
+@_engine_options
+@_results_options("sensors")
 def sensors(
     folder: Path, candidates: str, max_size: int | None, steps: int, dt: float,
     max_iter_observer: int, max_iter_transient: int, workers: int | None,
