@@ -186,6 +186,6 @@ def connect(scheduler: str | None = None, workers: int | None = None):
             n_workers=workers or default_workers(),
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # a free port: 8787 clashes with a second study
         )
     return Client(cluster, set_as_default=False), cluster
