@@ -129,6 +129,8 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
     """Test, design and walk one candidate (a :meth:`Candidate.to_json` dict) on the
     designed ``folder`` (see the module docstring); returns its record. Never raises for
     the candidate's own failures: an exception is recorded as status ``"error"``."""
+    from threadpoolctl import threadpool_limits
+
     from ..control import NominalOrbit
     from ..control.observer import default_gain
     from ..control.walk import walk
@@ -154,9 +156,13 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
         context = load_context(folder, digest)
         desc = context.robot.desc
         record["physical_imus"] = list(physical_imus(desc, cand.links))
-        robot = context.robot.with_sensor_set(PREFIX + cand.name, cand.channels)
-        gait = dataclasses.replace(context.nominal.gait, robot=robot)
-        nominal = NominalOrbit.from_gait(gait, PREFIX + cand.name)
+        own = context.nominal.sensors or context.robot.sensor_sets[0]
+        if cand.channels == desc.sensors[own]:
+            nominal = context.nominal  # the folder's own set: the main job's design again
+        else:
+            robot = context.robot.with_sensor_set(PREFIX + cand.name, cand.channels)
+            gait = dataclasses.replace(context.nominal.gait, robot=robot)
+            nominal = NominalOrbit.from_gait(gait, PREFIX + cand.name)
         lin = OrbitLinearization(nominal)
         test = detectability(lin)
         record |= {
@@ -171,9 +177,11 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
             return record
         omega, horizon, kick_target = _design_settings(Path(folder))
         begin = time.perf_counter()
-        state = design_observer(
-            lin, default_gain(nominal, omega=omega), max_iter=settings["max_iter_observer"]
-        )
+        # One BLAS thread, as run_plan's: the iterates must not depend on the core count.
+        with threadpool_limits(limits=1):
+            state = design_observer(
+                lin, default_gain(nominal, omega=omega), max_iter=settings["max_iter_observer"]
+            )
         record |= {
             "rho_initial": _number(state.value_initial),
             "rho_final": _number(state.value),
@@ -183,10 +191,12 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
         }
         p = state.p
         if record["reached"] and settings["max_iter_transient"] > 0:
-            refined = design_observer_transient(
-                lin, context.H, observer_gain(p, lin.n), rho_max=OBSERVER_TARGET,
-                target=kick_target, max_iter=settings["max_iter_transient"], horizon=horizon,
-            )  # fmt: skip
+            with threadpool_limits(limits=1):
+                refined = design_observer_transient(
+                    lin, context.H, observer_gain(p, lin.n), rho_max=OBSERVER_TARGET,
+                    target=kick_target, max_iter=settings["max_iter_transient"],
+                    horizon=horizon,
+                )  # fmt: skip
             p = refined.p
             record |= {
                 "kick_initial": _number(refined.value_initial),
