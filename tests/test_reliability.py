@@ -315,6 +315,12 @@ def test_a_busy_folder_fails_at_once_naming_the_holder(run, tmp_path):
     assert proc.returncode == 0, proc.stderr  # usable once the holder is gone
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT's default action, whatever the test runner's (a
+    runner started in the background inherits SIGINT ignored, and so would the command)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _wait_for_lock(proc: subprocess.Popen, folder: Path) -> None:
     """Until ``proc`` holds the folder's lock (its PID is in the lock file)."""
     lock = folder / LOCK_NAME
@@ -342,8 +348,10 @@ def test_sigint_exits_130_with_one_line(run, tmp_path):
     folder = tmp_path / "interrupted"
     shutil.copytree(run, folder)
     before = _snapshot(folder)
-    proc = subprocess.Popen([EXE, "simulate", str(folder), "--steps", "500"],
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [EXE, "simulate", str(folder), "--steps", "500"],
+        stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
+    )  # fmt: skip
     _wait_for_lock(proc, folder)
     time.sleep(1.0)  # inside the walk
     proc.send_signal(signal.SIGINT)
@@ -487,8 +495,10 @@ def test_a_falling_walk_over_a_damaged_record_still_writes_its_own(run, tmp_path
 
 
 def test_sigint_during_ipopt_exits_130(tmp_path):
-    proc = subprocess.Popen([EXE, "gait", "rabbit", "--out", str(tmp_path / "g")],
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [EXE, "gait", "rabbit", "--out", str(tmp_path / "g")],
+        stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
+    )  # fmt: skip
     deadline = time.monotonic() + 60
     while not (tmp_path / "g" / LOCK_NAME).exists():  # past the imports, inside the command
         assert time.monotonic() < deadline and proc.poll() is None
