@@ -1,27 +1,35 @@
-"""Minimal sensor sets (issue 19): the detectability test and the sensors study.
+"""Minimal sensor sets (issue 19): the detectability test, the sensors study and a run
+folder's own sensor sets.
 
 The detectability test runs on the shipped humanoid gait (its set without yaw channels
 must be refused, the full one not); the study runs on a RABBIT quick folder, every one of
 its 31 IMU subsets, with the observer design cut to 0 iterations (each candidate's η0 is
 evaluated, the full set's already meets the target) and 25-step walks (enough for
-ρ(A11)ᵏ to bring the section error below 1% of its start).
+ρ(A11)ᵏ to bring the section error below 1% of its start); the greedy elimination's first
+round runs the same way (none of RABBIT's 4-channel sets walks from its η0, which ends
+it). A folder's ``sensor_sets.toml`` is then used by ``reproduce --sensors`` and the stage
+commands alike. The slow test runs the greedy elimination with the real design settings.
 """
 
 import dataclasses
 import json
+import shutil
 import tomllib
 
+import numpy as np
 import pytest
 
 from hybridstab.cli import main as hybridstab_main
 from hybridstab.control import NominalOrbit
 from hybridstab.design.sensitivity import OrbitLinearization
 from hybridstab.design.sensors import DETECT_TOL, detectability
-from hybridstab.gait.files import REFERENCE_DIR, load_gait
+from hybridstab.gait.files import REFERENCE_DIR, SENSOR_SETS, load_gait
 from hybridstab.study.engine import StudyError
 from hybridstab.study.sensors import (
     RESULTS,
     Candidate,
+    channel_candidates,
+    choose,
     imu_candidates,
     physical_imus,
     run_sensor_study,
@@ -77,6 +85,28 @@ def test_candidates_blocks_and_physical_imus():
     assert desc.with_sensors("torso_stance_femur", desc.imu_channels(("torso", "stance_femur")))
 
 
+def test_the_greedy_rounds_drop_one_channel_each_and_continue_from_the_least_kick():
+    gait = load_gait(REFERENCE_DIR / "humanoid3d")
+    desc = gait.robot.desc
+    links = desc.sensor_links(gait.robot.sensor_sets[0])
+    full = Candidate("+".join(links), links, desc.imu_channels(links))
+    first = channel_candidates(full)
+    assert len(first) == 15 and first[0].name == "-torso.yaw" and first[0].key == "greedy14"
+    second = channel_candidates(first[4])  # the set without stance_femur.roll
+    assert second[0].name == "-stance_femur.roll-torso.yaw" and len(second) == 14
+    assert all("stance_femur.roll" not in c.channels for c in second)
+    block = tomllib.loads(toml_block(second[0]))["sensors"]["greedy13"]
+    assert tuple(block["channels"]) == second[0].channels
+    records = [
+        {"name": "a", "walks": True, "kick_final": 0.3, "rho_final": 1e-4},
+        {"name": "b", "walks": True, "kick_final": 0.2, "rho_final": 4e-3},
+        {"name": "c", "walks": False, "kick_final": 0.1, "rho_final": 1e-5},
+        {"name": "d", "walks": True, "kick_final": 0.2, "rho_final": 1e-3},
+    ]
+    assert choose(records)["name"] == "d"
+    assert choose([r | {"walks": False} for r in records]) is None
+
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory, _isolated_cache):
     out = tmp_path_factory.mktemp("sensors") / "rabbit"
@@ -102,6 +132,8 @@ def test_the_study_tries_every_subset_and_finds_the_walking_ones(study, folder):
         name for name, r in records.items() if r.get("walks") and r["imus"] == fewest
     }
     assert study.summary["walking"] == sum(bool(r.get("walks")) for r in records.values()) >= 1
+    walking = {name for name, r in records.items() if r.get("walks")}
+    assert {f["name"] for f in study.summary["found"]} == walking - {full["name"]}
     smallest = study.summary["smallest"]
     assert smallest and all(tomllib.loads(s["toml"]) for s in smallest)
     lines = (folder / RESULTS).read_text().splitlines()
@@ -134,3 +166,81 @@ def test_the_report_shows_the_study(study, folder):
     assert "<h2>Sensor sets</h2>" in page and 'id="sensors"' in page
     summary = json.loads((folder / "summary.json").read_text())["sensors"]
     assert summary["candidates"] == 31 and summary["walking"] == study.summary["walking"]
+
+
+def test_a_greedy_round_with_no_walking_set_ends_the_elimination(folder, tmp_path):
+    copy = _copy(folder, tmp_path / "greedy")
+    result = run_sensor_study(copy, candidates="channels", workers=2, show_progress=False,
+                              **QUICK)  # fmt: skip
+    names = [r["name"] for r in result.records]
+    assert names == [
+        f"-{link}.pitch"
+        for link in ("torso", "stance_femur", "swing_femur", "stance_tibia", "swing_tibia")
+    ]
+    assert all(r["size"] == 4 and not r.get("walks") for r in result.records)
+    assert result.summary["chain"] == [] and result.summary["found"] == []
+    assert not (copy / SENSOR_SETS).exists()
+    assert hybridstab_main(["sensors", str(copy), "--candidates", "channels",
+                            "--max-size", "2"]) == 2  # fmt: skip
+
+
+def _copy(folder, to):
+    shutil.copytree(folder, to, ignore=shutil.ignore_patterns("sensors*", "*.lock"))
+    return to
+
+
+REVERSED = ["swing_tibia.pitch", "stance_tibia.pitch", "swing_femur.pitch",
+            "stance_femur.pitch", "torso.pitch"]  # fmt: skip
+
+
+def test_a_folder_set_is_used_by_reproduce_and_by_the_stages_alike(folder, tmp_path, capsys):
+    main_job, stages = tmp_path / "main", tmp_path / "stages"
+    for out in (main_job, stages):
+        out.mkdir()
+        (out / SENSOR_SETS).write_text(f"[sensors.reversed]\nchannels = {json.dumps(REVERSED)}\n")
+    assert hybridstab_main(["reproduce", "--model", "rabbit", "--quick", "--out",
+                            str(main_job), "--sensors", "reversed"]) == 0  # fmt: skip
+    design = json.loads((main_job / "design.json").read_text())
+    assert design["sensors"] == "reversed"
+    eta = np.load(main_job / "design.npz")["eta"]
+    assert eta.size == 10 * 5 + 1
+    # The same stages one by one give the same design and walk.
+    shutil.copy(main_job / "gait.json", stages)
+    shutil.copy(main_job / "gait.npz", stages)
+    assert hybridstab_main(["analyze", str(stages), "--sensors", "reversed", "--no-fd",
+                            "--no-sensitivities"]) == 0  # fmt: skip
+    # reproduce --quick: 2 iterations per part, 1 of the transient refinement.
+    assert hybridstab_main(["design", str(stages), "--sensors", "reversed", "--max-iter", "2",
+                            "--no-transient"]) == 0  # fmt: skip
+    assert hybridstab_main(["design", str(stages), "--no-controller", "--no-observer",
+                            "--max-iter", "1"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert np.array_equal(np.load(stages / "design.npz")["eta"], eta)
+    assert hybridstab_main(["simulate", str(stages), "--steps", "4", "--json"]) == 0
+    walked = json.loads(capsys.readouterr().out)["simulation"]
+    reproduced = json.loads((main_job / "simulation.json").read_text())["simulation"]
+    assert walked["section_error"] == reproduced["section_error"]
+    # A set the folder does not have is one line, before any work.
+    assert hybridstab_main(["reproduce", "--model", "rabbit", "--out", str(tmp_path / "x"),
+                            "--sensors", "nope"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "no sensor set 'nope'" in err and SENSOR_SETS in err and not (tmp_path / "x").exists()
+    # The walk refuses sensors other than the design's; a broken folder file is one line.
+    assert hybridstab_main(["simulate", str(stages), "--sensors", "imu5"]) == 2
+    assert "was designed for sensor set 'reversed'" in capsys.readouterr().err
+    (stages / SENSOR_SETS).write_text("[sensors.reversed]\nchannels = ['torso.yaw']\n")
+    assert hybridstab_main(["simulate", str(stages)]) == 2
+    assert "sensor_sets.toml: sensors.reversed.channels[0]: expected" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_greedy_elimination_finds_rabbit_a_four_channel_set_that_walks(folder, tmp_path):
+    copy = _copy(folder, tmp_path / "greedy")
+    result = run_sensor_study(copy, candidates="channels", workers=2, show_progress=False,
+                              steps=20)  # fmt: skip
+    chain = result.summary["chain"]
+    assert chain and chain[0] == "-swing_femur.pitch"
+    sets = tomllib.loads((copy / SENSOR_SETS).read_text())["sensors"]
+    assert "greedy4" in sets and "swing_femur.pitch" not in sets["greedy4"]["channels"]
+    assert hybridstab_main(["reproduce", "--model", "rabbit", "--out", str(copy),
+                            "--sensors", "greedy4", "--steps", "20"]) == 0  # fmt: skip

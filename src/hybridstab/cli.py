@@ -301,7 +301,12 @@ def _print_figures(figures: dict[str, float], as_json: bool) -> None:
 
 @cli.command()
 @click.argument("folder", type=click.Path(path_type=Path))
-@click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
+@click.option(
+    "--sensors",
+    default=None,
+    help="Sensor set: the model's or the folder's own (sensor_sets.toml) "
+    "[default: the model's first].",
+)
 @click.option(
     "--fd/--no-fd",
     default=True,
@@ -396,7 +401,10 @@ KICK = Number(0, 100, min_open=True)
 @click.option("--omega", type=OMEGA, default=None,
               help=f"ω of the initial observer gain η0 (see control.default_gain) [default: "
                    f"the saved one, else {_PLAN.omega:g}].")  # fmt: skip
-@click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
+@click.option("--sensors", default=None,
+              help="Sensor set of the observer: the model's or the folder's own "
+                   "(sensor_sets.toml) [default: the saved design's, else the model's "
+                   "first].")  # fmt: skip
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
            observer_method: str | None, transient: bool, kick_target: float,
            kick_directions: KickDirections, kick_norm: KickNormName, kick_horizon: int,
@@ -463,7 +471,9 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
 @click.option(
     "--initial", is_flag=True, help="Use ξ0 and η0 instead of FOLDER/design.npz (no design needed)."
 )
-@click.option("--sensors", default=None, help="Sensor set of the model (default: its first).")
+@click.option(
+    "--sensors", default=None, help="Sensor set [default: the design's]; another one is refused."
+)
 @click.option("--json", "as_json", is_flag=True, help="Print simulation.json to stdout.")
 def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
              sensors: str | None, as_json: bool) -> None:  # fmt: skip
@@ -562,9 +572,14 @@ def report(folder: Path) -> None:
 @click.option("--robustness", is_flag=True,
               help="Also run a small robustness study (random estimation-error directions; "
                    "`hybridstab robustness` runs bigger ones) and report it.")  # fmt: skip
+@click.option("--sensors", default=None,
+              help="Sensor set of the observer: the model's, or one of the run folder's "
+                   "sensor_sets.toml (as `hybridstab sensors` writes) [default: the "
+                   "model's first].")  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, kick_target: float,
-              steps: int, velocity_error: float, robustness: bool) -> None:  # fmt: skip
+              steps: int, velocity_error: float, robustness: bool,
+              sensors: str | None) -> None:  # fmt: skip
     """The paper's experiment in one command: gait → analyze → design → simulate → report.
 
     Writes every stage's files, the figures, walk.gif, summary.json and a self-contained
@@ -578,7 +593,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
                       omega=omega, transient=transient, kick_target=kick_target)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
-                      velocity_error=velocity_error, robustness=robustness)  # fmt: skip
+                      velocity_error=velocity_error, robustness=robustness,
+                      sensors=sensors)  # fmt: skip
     start = time.perf_counter()
 
     def progress(message: str) -> None:

@@ -42,7 +42,7 @@ from threadpoolctl import threadpool_limits
 
 from ..control.constraints import NominalOrbit, selector, unvec, vec
 from ..control.observer import default_gain
-from ..gait.files import GaitFileError, load_gait
+from ..gait.files import GaitFileError, load_gait, unknown_sensors
 from ..storage import (
     ANY_NUMBER,
     BOOLEAN,
@@ -323,17 +323,18 @@ class DesignRun:
         An existing design.json (checked field by field) is kept as far as it is valid:
         all of it only for the same gait; the observer and its transient refinement only
         for the same ``omega`` (None: the saved one, or ``DesignPlan.omega`` for a new
-        design). A finished part that is dropped is named through ``notify``. With
+        design); ``sensors``, the observer's sensor set, likewise (None: the saved
+        design's, else the robot's first). A finished part that is dropped is named
+        through ``notify``. With
         ``resume`` design.json must exist, and unfinished parts continue where their
         checkpoint stopped."""
         folder = Path(folder)
         gait = load_gait(folder)
         if sensors is not None and sensors not in gait.robot.sensor_sets:
-            raise GaitFileError(f"sensors: {gait.robot.desc.name} has no sensor set {sensors!r}")
+            raise GaitFileError(f"--sensors: {unknown_sensors(gait.robot.desc, sensors, folder)}")
         robot = gait.robot
         path, npz = folder / "design.json", folder / "design.npz"
         fingerprint = gait_sha256(folder)
-        sensor_set = sensors or next(iter(robot.sensor_sets), None)
         saved, arrays = None, {}
         if path.is_file():
             try:
@@ -355,6 +356,14 @@ class DesignRun:
                 saved = None
         elif resume:
             raise DesignFileError(f"{path}: no such file to resume from")
+        if saved is not None and saved.get("sensors") not in (None, *robot.sensor_sets):
+            raise DesignFileError(
+                f"{path}: sensors: {unknown_sensors(robot.desc, saved['sensors'], folder)}"
+            )
+        if saved is not None and sensors is None:  # the saved design's sensors
+            sensors = saved.get("sensors")
+            sensors = None if sensors == next(iter(robot.sensor_sets)) else sensors
+        sensor_set = sensors or next(iter(robot.sensor_sets), None)
         if saved is not None:
             try:
                 arrays = read_npz(npz, design_arrays(robot), optional=OPTIONAL_ARRAYS)

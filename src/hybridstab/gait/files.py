@@ -24,6 +24,10 @@
 (θ − θ_k); ``orbit_t``, ``orbit_x``, ``orbit_u`` (the exact orbit at the simulator's steps);
 ``x_star``; ``colloc_t``, ``colloc_q``, ``colloc_dq``, ``colloc_u``. Loading uses
 ``allow_pickle=False``: no code runs.
+
+An optional ``sensor_sets.toml`` beside them holds more ``[sensors.NAME]`` tables (the robot
+file's format; ``hybridstab sensors`` writes the sets it finds there): the stages'
+``--sensors NAME`` can then name them on this folder without a robot file of its own.
 """
 
 from __future__ import annotations
@@ -35,7 +39,13 @@ import numpy as np
 
 from ..models import ROBOTS, ModelError
 from ..models import load as load_model
-from ..models.description import DescriptionError, parse, to_data
+from ..models.description import (
+    Description,
+    DescriptionError,
+    parse,
+    read_sensor_sets,
+    to_data,
+)
 from ..models.robot import Robot
 from ..storage import (
     NUMBER,
@@ -56,6 +66,9 @@ FORMAT = "hybridstab-gait/1"
 
 #: Shipped reference gaits, one folder per robot (regenerate: ``tools/reference_gaits.py``).
 REFERENCE_DIR = Path(__file__).parent / "data"
+#: A run folder's own sensor sets (``[sensors.NAME]`` tables, e.g. written by
+#: ``hybridstab sensors``), added to the gait's robot by :func:`load_gait`.
+SENSOR_SETS = "sensor_sets.toml"
 
 
 class GaitFileError(FileFormatError):
@@ -172,7 +185,7 @@ def load_gait(folder: Path) -> Gait:
             raise GaitFileError(f"{p}: no such file (is {folder} a gait folder?)")
     try:
         meta = read_json(json_path, SCHEMA)
-        robot = _robot(json_path, meta)
+        robot = _with_folder_sensors(folder, _robot(json_path, meta))
         if len(meta["fixed_point"]) != robot.n:
             raise GaitFileError(
                 f"{json_path}: fixed_point: expected {robot.n} entries for {robot.desc.name}, "
@@ -198,6 +211,29 @@ def load_gait(folder: Path) -> Gait:
     ctrl_meta = meta["controller"]
     controller = build_controller(robot, c, desired, float(ctrl_meta["k0"]), float(ctrl_meta["k1"]))
     return Gait(folder, meta, robot, controller, arrays)
+
+
+def unknown_sensors(desc: Description, name: str, folder: Path) -> str:
+    """What an error says of a sensor set ``name`` that the robot ``desc`` lacks."""
+    return (
+        f"no sensor set {name!r}: {desc.name} has "
+        f"{', '.join(desc.sensors) or 'none'} (a run folder's own sets are "
+        f"[sensors.NAME] tables in {Path(folder) / SENSOR_SETS})"
+    )
+
+
+def _with_folder_sensors(folder: Path, robot: Robot) -> Robot:
+    """``robot`` with the sensor sets of ``folder``'s SENSOR_SETS file, where it has one."""
+    path = folder / SENSOR_SETS
+    if not path.is_file():
+        return robot
+    try:
+        sets = read_sensor_sets(robot.desc, path)
+    except DescriptionError as exc:
+        raise GaitFileError(str(exc)) from None
+    for name, channels in sets.items():
+        robot = robot.with_sensor_set(name, channels)
+    return robot
 
 
 def _robot(json_path: Path, meta: dict) -> Robot:

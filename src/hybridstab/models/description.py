@@ -428,11 +428,18 @@ def parse(data: dict, path: str = "<memory>") -> Description:
         path=path,
     )
     relabel = _parse_relabel(r, data.get("relabel", {}), desc.coordinates)
+    sensors = _parse_sensors(r, desc, data.get("sensors", {}))
+    return dataclasses.replace(desc, relabel=relabel, sensors=sensors)
+
+
+def _parse_sensors(r: _Reader, desc: Description, raw: Any) -> dict[str, tuple[str, ...]]:
+    """The ``[sensors.NAME]`` tables: each a list of whole IMUs (``links``) and/or single
+    ``channels``, checked against ``desc``'s links and angles."""
+    if not isinstance(raw, dict):
+        raise r.fail("sensors", "a table of named sensor sets [sensors.NAME]", raw)
+    link_names = {link.name for link in desc.links}
     sensors = {}
-    raw_sensors = data.get("sensors", {})
-    if not isinstance(raw_sensors, dict):
-        raise r.fail("sensors", "a table of named sensor sets [sensors.NAME]", raw_sensors)
-    for set_name, item in raw_sensors.items():
+    for set_name, item in raw.items():
         where = f"sensors.{set_name}"
         if not isinstance(item, dict):
             raise r.fail(where, "a table with links = [...] or channels = [...]", item)
@@ -448,7 +455,25 @@ def parse(data: dict, path: str = "<memory>") -> Description:
         if not imus and not extra:
             raise r.fail(f"{where}.links", "a non-empty list of link names (or channels)", None)
         sensors[set_name] = _channels(r, desc, where, [*desc.imu_channels(imus), *extra])
-    return dataclasses.replace(desc, relabel=relabel, sensors=sensors)
+    return sensors
+
+
+def read_sensor_sets(desc: Description, path: str | Path) -> dict[str, tuple[str, ...]]:
+    """The sensor sets of a TOML file holding only ``[sensors.NAME]`` tables (a run
+    folder's ``sensor_sets.toml``), checked against ``desc``; a name the robot already
+    uses is refused."""
+    p = Path(path)
+    data = _read_toml(p)
+    r = _Reader(str(p))
+    for key in data:
+        if key != "sensors":
+            raise r.fail(key, "only [sensors.NAME] tables (unknown table)")
+    sets = _parse_sensors(r, desc, data.get("sensors", {}))
+    for name in sets:
+        if name in desc.sensors:
+            raise r.fail(f"sensors.{name}", f"a name other than the robot's own sets "
+                         f"({', '.join(desc.sensors)})")  # fmt: skip
+    return sets
 
 
 def _check_tree(r: _Reader, base_link: str, links: list[Link], joints: list[Joint]) -> None:
@@ -581,12 +606,10 @@ def to_toml(desc: Description, header: str = "") -> str:
     return comments + ("\n" if comments else "") + tomli_w.dumps(to_data(desc))
 
 
-def load_file(path: str | Path) -> Description:
-    """Read and validate a TOML description file."""
-    p = Path(path)
+def _read_toml(p: Path) -> dict:
     try:
         with p.open("rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise DescriptionError(f"{p}: no such file") from None
     except UnicodeDecodeError as exc:
@@ -595,4 +618,9 @@ def load_file(path: str | Path) -> Description:
         raise DescriptionError(f"{p}: not valid TOML ({exc})") from None
     except OSError as exc:
         raise DescriptionError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    return parse(data, str(p))
+
+
+def load_file(path: str | Path) -> Description:
+    """Read and validate a TOML description file."""
+    p = Path(path)
+    return parse(_read_toml(p), str(p))

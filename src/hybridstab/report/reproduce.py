@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, TypedDict
 
 from ..design.runs import DesignPlan
+from ..gait.files import SENSOR_SETS
 from ..storage import (
     NUMBER,
     FileFormatError,
@@ -102,6 +103,9 @@ class Options:
     velocity_error: float = 0.9
     animate_steps: int = 6
     robustness: bool = False
+    #: The sensor set of the observer (None: the robot's first): the robot's own, or one
+    #: of the run folder's ``sensor_sets.toml`` (see :mod:`hybridstab.gait.files`).
+    sensors: str | None = None
 
     def effective(self) -> Options:
         """The options with ``quick``'s reductions applied."""
@@ -138,6 +142,8 @@ class Reproduction:
     ) -> None:
         self.robot_file = stages.check_model(options.model)  # fail before any work
         self.folder = Path(folder)
+        if options.sensors is not None:
+            stages.check_sensors(options.model, self.folder, options.sensors)
         self.options = options.effective()
         self.progress = progress
         self.manifest_path = self.folder / "stages.json"
@@ -171,6 +177,9 @@ class Reproduction:
             chosen["omega"] = self.options.design.omega
         if stage == "design":
             chosen |= self.options.design.key()
+        if stage in ("analysis", "design", "simulation") and self.options.sensors is not None:
+            chosen["sensors"] = self.options.sensors
+            chosen["sensor_sets"] = sha256_file(self.folder / SENSOR_SETS)
         return chosen
 
     def _outputs(self, stage: str) -> dict[str, str]:
@@ -242,8 +251,9 @@ class Reproduction:
     def _analysis(self, resume: bool) -> None:
         self.progress("analysis: A11, A22 and the augmented Jacobian at (ξ0, η0)")
         stages.analyze(
-            self.folder, fd=False, sensitivities=not self.options.quick,
-            omega=self.options.design.omega, progress=lambda m: self.progress(f"analysis: {m}"),
+            self.folder, sensors=self.options.sensors, fd=False,
+            sensitivities=not self.options.quick, omega=self.options.design.omega,
+            progress=lambda m: self.progress(f"analysis: {m}"),
         )  # fmt: skip
 
     def _design(self, resume: bool) -> None:
@@ -257,8 +267,9 @@ class Reproduction:
                 (self.folder / name).unlink(missing_ok=True)
         try:
             run = DesignRun.open(
-                self.folder, resume=resume and (self.folder / "design.json").is_file(),
-                omega=plan.omega, notify=lambda m: self.progress(f"design: {m}"),
+                self.folder, sensors=self.options.sensors,
+                resume=resume and (self.folder / "design.json").is_file(), omega=plan.omega,
+                notify=lambda m: self.progress(f"design: {m}"),
             )  # fmt: skip
         except DesignFileError as exc:
             raise stages.StageError(str(exc)) from None
@@ -282,7 +293,11 @@ class Reproduction:
                 )
 
         summary, _ = stages.simulate(
-            self.folder, steps=o.steps, velocity_error=o.velocity_error, progress=show
+            self.folder,
+            steps=o.steps,
+            velocity_error=o.velocity_error,
+            sensors=o.sensors,
+            progress=show,
         )
         sim = summary["simulation"]
         self.progress(

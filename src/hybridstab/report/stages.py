@@ -13,7 +13,7 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -22,7 +22,15 @@ from ..control.constraints import ControlError
 from ..control.walk import Walk, walk
 from ..design.runs import OPTIONAL_ARRAYS, design_arrays, gait_sha256
 from ..design.runs import SCHEMA as DESIGN_SCHEMA
-from ..gait.files import REFERENCE_DIR, Gait, GaitFileError, load_gait, reference_models
+from ..gait.files import (
+    REFERENCE_DIR,
+    SENSOR_SETS,
+    Gait,
+    GaitFileError,
+    load_gait,
+    reference_models,
+    unknown_sensors,
+)
 from ..models.description import DescriptionError
 from ..storage import (
     FileFormatError,
@@ -81,6 +89,27 @@ def check_model(model: str) -> Path | None:
     except (DescriptionError, models.ModelError) as exc:
         raise StageError(str(exc)) from None
     return Path(model)
+
+
+def check_sensors(model: str, folder: Path, name: str) -> None:
+    """That sensor set ``name`` is the robot ``model``'s or one of ``folder``'s own
+    (:data:`~hybridstab.gait.files.SENSOR_SETS`); raises :class:`StageError` otherwise."""
+    from .. import models
+    from ..models.description import read_sensor_sets
+
+    try:
+        if models.is_robot_file(model):
+            desc = models.robot_file(model)
+        else:
+            desc = models.robot_description(model)
+        path = Path(folder) / SENSOR_SETS
+        extra = read_sensor_sets(desc, path) if path.is_file() else {}
+    except (DescriptionError, models.ModelError) as exc:
+        raise StageError(str(exc)) from None
+    if name not in desc.sensors and name not in extra:
+        for set_name, channels in extra.items():
+            desc = desc.with_sensors(set_name, channels)
+        raise StageError(f"--sensors: {unknown_sensors(desc, name, folder)}")
 
 
 def copy_reference_gait(model: str, folder: Path) -> None:
@@ -159,10 +188,7 @@ def _open_gait(folder: Path, sensors: str | None) -> Gait:
     except (GaitFileError, DescriptionError) as exc:
         raise StageError(str(exc)) from None
     if sensors is not None and sensors not in gait.robot.sensor_sets:
-        raise StageError(
-            f"--sensors {sensors!r}: {gait.robot.desc.name} has "
-            f"{', '.join(gait.robot.sensor_sets) or 'no sensor sets'}"
-        )
+        raise StageError(f"--sensors: {unknown_sensors(gait.robot.desc, sensors, folder)}")
     if not gait.robot.sensor_sets:
         raise StageError(f"{gait.robot.desc.name} has no sensors for an observer")
     return gait
@@ -196,8 +222,17 @@ def analyze(
     return summary
 
 
-def designed_parameters(folder: Path, robot: Robot) -> tuple[np.ndarray, ObserverGain]:
-    """(H, observer gain) from ``folder/design.npz``."""
+class Designed(NamedTuple):
+    """A folder's designed parameters: ``H`` (ξ), the observer ``gain`` (η) and the sensor
+    set it was designed for (None: the robot's first)."""
+
+    H: np.ndarray
+    gain: ObserverGain
+    sensors: str | None
+
+
+def designed_parameters(folder: Path, robot: Robot) -> Designed:
+    """The design of ``folder/design.npz`` (and design.json's sensor set)."""
     path = folder / "design.npz"
     if not path.is_file():
         raise StageError(
@@ -214,7 +249,11 @@ def designed_parameters(folder: Path, robot: Robot) -> tuple[np.ndarray, Observe
                 f"{record}: gait_sha256: the design was made for another gait than "
                 f"{folder / 'gait.json'} (run `hybridstab design {folder}` again)"
             )
-        return unvec(data["xi"], robot.m), ObserverGain.from_eta(data["eta"], robot.n)
+        sensors = meta.get("sensors")
+        if sensors is not None and sensors not in robot.sensor_sets:
+            raise StageError(f"{record}: sensors: {unknown_sensors(robot.desc, sensors, folder)}")
+        gain = ObserverGain.from_eta(data["eta"], robot.n)
+        return Designed(unvec(data["xi"], robot.m), gain, sensors)
     except FileFormatError as exc:
         raise StageError(str(exc)) from None
     except ControlError as exc:
@@ -261,7 +300,15 @@ def simulate(
     robot = gait.robot
     start = time.perf_counter()
     if not initial:
-        H, gain = designed_parameters(folder, robot)
+        H, gain, designed_for = designed_parameters(folder, robot)
+        first = robot.sensor_sets[0]
+        if sensors is not None and (sensors or first) != (designed_for or first):
+            raise StageError(
+                f"--sensors {sensors!r}: {folder / 'design.json'} was designed for sensor "
+                f"set {designed_for or first!r} (walk it without --sensors, or design for "
+                f"{sensors!r} first)"
+            )
+        sensors = designed_for
     nominal = NominalOrbit.from_gait(gait, sensors)
     if initial:
         H, gain = selector(robot), default_gain(nominal)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import click
 
+from ..gait.files import SENSOR_SETS
 from ..storage import FolderError, FolderLock
 from .engine import StudyError
 from .robustness import (
@@ -177,10 +178,12 @@ def robustness(
 @click.argument("folder", metavar="DIR", type=click.Path(path_type=Path, file_okay=False))
 @click.option(
     "--candidates", type=click.Choice(CANDIDATES), default="imu", show_default=True,
-    help="imu: every subset of the sensor set's IMUs, each IMU with all its angles.",
+    help="imu: every subset of the sensor set's IMUs, each IMU with all its angles; "
+         "channels: greedy backward elimination of single angles, round by round, while "
+         "a set still walks.",
 )  # fmt: skip
 @click.option("--max-size", type=int, default=None,
-              help="Only candidates of at most this many IMUs (default: all).")  # fmt: skip
+              help="Only candidates of at most this many IMUs (imu; default: all).")  # fmt: skip
 @click.option("--steps", type=int, default=100, show_default=True,
               help="Steps of each candidate's walk from the paper's 90% error.")  # fmt: skip
 @click.option(
@@ -229,6 +232,10 @@ def sensors(
             click.echo("smallest sets that walk (robot-file blocks):")
             for entry in summary["smallest"]:
                 click.echo(entry["toml"], nl=False)
+        if summary["found"]:
+            names = ", ".join(entry["key"] for entry in summary["found"])
+            click.echo(f"on this folder: --sensors {names} (in {folder / SENSOR_SETS})",
+                       err=True)  # fmt: skip
     click.echo(
         f"{summary['candidates']} candidates: {summary['refused']} refused as undetectable, "
         f"{summary['reached']} reached ρ(A22) ≤ 0.0053, {summary['walking']} walk, "

@@ -44,12 +44,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import json
 import math
 import os
 import socket
 import statistics
 import sys
 import time
+import tomllib
 import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -58,6 +60,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..gait.files import SENSOR_SETS
 from ..storage import sha256_file, write_json
 from .engine import (
     StudyError,
@@ -266,11 +269,31 @@ _CONTEXTS: dict[tuple[str, str], Context] = {}
 
 
 def folder_digest(folder: Path) -> str:
-    """SHA-256 over the files a study reads (:data:`DIGEST_FILES`)."""
+    """SHA-256 over the files a study reads (:data:`DIGEST_FILES`), and the table of the
+    design's sensor set where that is one of the folder's own (its SENSOR_SETS file may
+    gain other sets without changing the design)."""
     digest = hashlib.sha256()
     for name in DIGEST_FILES:
         digest.update(f"{name}:{sha256_file(Path(folder) / name)};".encode())
+    table = _own_sensor_table(Path(folder))
+    if table is not None:
+        digest.update(f"{SENSOR_SETS}:{json.dumps(table, sort_keys=True)};".encode())
     return digest.hexdigest()
+
+
+def _own_sensor_table(folder: Path):
+    """The folder's own ``[sensors.NAME]`` table of the design's set NAME, None where the
+    design uses none of them ("unreadable" where a file cannot be read: a digest that
+    the loaders' own errors then explain)."""
+    path = folder / SENSOR_SETS
+    if not path.is_file():
+        return None
+    try:
+        name = json.loads((folder / "design.json").read_text(encoding="utf-8")).get("sensors")
+        with open(path, "rb") as fh:
+            return tomllib.load(fh).get("sensors", {}).get(name)
+    except (OSError, ValueError, AttributeError):  # TOMLDecodeError is a ValueError
+        return "unreadable"
 
 
 def load_context(folder: Path | str, digest: str | None = None) -> Context:
@@ -298,10 +321,10 @@ def load_context(folder: Path | str, digest: str | None = None) -> Context:
         return _CONTEXTS[(str(path), before)]
     try:
         gait = _open_gait(path, None)
-        H, gain = designed_parameters(path, gait.robot)
+        H, gain, sensors = designed_parameters(path, gait.robot)
     except StageError as exc:
         raise StudyError(" ".join(str(exc).split())) from None
-    nominal = NominalOrbit.from_gait(gait)
+    nominal = NominalOrbit.from_gait(gait, sensors)
     if folder_digest(path) != before:
         raise StudyError(f"{folder}: its gait or design changed while it was loaded")
     loop = numeric(nominal.closed_loop(H))

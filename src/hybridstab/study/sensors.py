@@ -10,6 +10,12 @@ other leg's femur every other step, so it needs an IMU on both femurs (``physica
 counts the IMUs a set needs on the robot: the set closed under
 :attr:`~hybridstab.models.description.Description.link_mirror`).
 
+With ``candidates="channels"`` the study is a greedy backward elimination over the single
+angle channels instead: each round tries the current set without each one of its channels
+(14 candidates from the humanoid's 15, then 13, ...), continues from the walking one whose
+observer kicks least (smallest κ, then ρ(A22); :func:`choose`) and ends at the first round
+in which none walks; the last set it continued from is the greedy minimum.
+
 Each candidate, one task on the robustness study's Dask engine (:mod:`.engine`):
 
 1. the detectability test of :mod:`hybridstab.design.sensors` (well under a second of the
@@ -29,8 +35,11 @@ initial values (RK4 settles on its own discrete orbit, ~5e-5 from x* on the huma
 
 Files (in the run folder): ``sensors.jsonl`` (header with the settings, then one record per
 candidate, appended and flushed as each finishes; ``--resume`` continues it), ``sensors.json``
-(the summary, with the smallest walking sets and their ``[sensors.NAME]`` blocks) and
-``sensors.png``/``.svg`` (achieved ρ(A22) against the number of channels).
+(the summary, with the smallest walking sets and their ``[sensors.NAME]`` blocks),
+``sensors.png``/``.svg`` (achieved ρ(A22) against the number of channels), and the sets
+found (every walking IMU subset but the folder's own set; the greedy elimination's chain,
+``greedyN`` for N channels) added to ``sensor_sets.toml``, where ``--sensors NAME`` of the
+folder's stages and of ``reproduce --out`` finds them.
 """
 
 from __future__ import annotations
@@ -48,11 +57,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..storage import read_json, write_json
+from ..gait.files import SENSOR_SETS
+from ..storage import read_json, write_json, write_text
 from .engine import StudyError, append_record, connect, one_line, open_results
 from .robustness import PAPER_VELOCITY_ERROR, STUDY_DT, load_context
 
-CANDIDATES = ("imu",)
+CANDIDATES = ("imu", "channels")
 FORMAT = "hybridstab-sensors/1"
 SUMMARY_FORMAT = "hybridstab-sensors-summary/1"
 RESULTS = "sensors.jsonl"
@@ -68,18 +78,28 @@ PREFIX = "study:"
 
 @dataclass(frozen=True)
 class Candidate:
-    """A sensor set to try: its ``links`` (whole IMUs) and ``channels`` ("LINK.ANGLE")."""
+    """A sensor set to try: the ``links`` it reads and its ``channels`` ("LINK.ANGLE");
+    ``whole``: every angle of each link's IMU (written as ``links`` in a robot file)."""
 
     name: str
     links: tuple[str, ...]
     channels: tuple[str, ...]
+    whole: bool = True
 
     def to_json(self) -> dict:
-        return {"name": self.name, "links": list(self.links), "channels": list(self.channels)}
+        return {"name": self.name, "links": list(self.links), "channels": list(self.channels),
+                "whole": self.whole}  # fmt: skip
 
     @classmethod
     def from_json(cls, data: Mapping) -> Candidate:
-        return cls(str(data["name"]), tuple(data["links"]), tuple(data["channels"]))
+        return cls(str(data["name"]), tuple(data["links"]), tuple(data["channels"]),
+                   bool(data.get("whole", True)))  # fmt: skip
+
+    @property
+    def key(self) -> str:
+        """Its name in a robot file: the IMUs' links joined by "_", or ``greedyN`` for the
+        greedy elimination's set of N channels."""
+        return self.name.replace("+", "_") if self.whole else f"greedy{len(self.channels)}"
 
 
 def imu_candidates(desc, sensors: str, max_size: int | None = None) -> list[Candidate]:
@@ -96,6 +116,30 @@ def imu_candidates(desc, sensors: str, max_size: int | None = None) -> list[Cand
     return out
 
 
+def channel_candidates(current: Candidate) -> list[Candidate]:
+    """One round of the greedy backward elimination: ``current`` without each one of its
+    channels, in channel order. A candidate's name is the chain of channels dropped so
+    far ("-torso.yaw-swing_tibia.roll"), so a study's rounds are the same on resume."""
+    prefix = current.name if current.name.startswith("-") else ""
+    out = []
+    for channel in current.channels:
+        kept = tuple(c for c in current.channels if c != channel)
+        links = tuple(dict.fromkeys(c.split(".")[0] for c in kept))
+        out.append(Candidate(f"{prefix}-{channel}", links, kept, whole=False))
+    return out
+
+
+def choose(records: list[dict]) -> dict | None:
+    """The round's set to continue from: among the candidates that walk, the one whose
+    observer makes the smallest first-step kick κ (then the smallest ρ(A22)); None when
+    none walks, which ends the elimination."""
+    walking = [r for r in records if r.get("walks")]
+    return min(walking, default=None, key=lambda r: (
+        math.inf if r.get("kick_final") is None else r["kick_final"],
+        math.inf if r.get("rho_final") is None else r["rho_final"],
+    ))  # fmt: skip
+
+
 def physical_imus(desc, links) -> tuple[str, ...]:
     """The IMUs a set of (stance/swing-labelled) links needs on the robot: the links and
     their counterparts after the impact's relabelling."""
@@ -103,12 +147,12 @@ def physical_imus(desc, links) -> tuple[str, ...]:
     return tuple(sorted(set(links) | {mirror[link] for link in links}))
 
 
-def toml_block(candidate: Candidate | Mapping, name: str | None = None) -> str:
-    """The robot file's ``[sensors.NAME]`` block of a candidate."""
-    data = candidate.to_json() if isinstance(candidate, Candidate) else candidate
-    key = name or data["name"].replace("+", "_")
-    links = ", ".join(json.dumps(link) for link in data["links"])
-    return f"[sensors.{key}]\nlinks = [{links}]\n"
+def toml_block(candidate: Candidate | Mapping) -> str:
+    """The robot file's ``[sensors.NAME]`` block of a candidate (or of its record)."""
+    cand = candidate if isinstance(candidate, Candidate) else Candidate.from_json(candidate)
+    if cand.whole:
+        return f"[sensors.{cand.key}]\nlinks = {json.dumps(list(cand.links))}\n"
+    return f"[sensors.{cand.key}]\nchannels = {json.dumps(list(cand.channels))}\n"
 
 
 def _design_settings(folder: Path) -> tuple[float, int, float]:
@@ -296,16 +340,15 @@ def run_sensor_study(
         raise StudyError(f"dt: expected a step ≥ 0 s, got {dt}")
     if min(max_iter_observer, max_iter_transient) < 0:
         raise StudyError("max-iter: expected counts ≥ 0")
-    own_client = client is None
-    cluster = None
-    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
-    if own_client and address:  # fail fast on an unreachable scheduler
-        client, cluster = connect(address)
+    if candidates == "channels" and max_size is not None:
+        raise StudyError("max-size: counts IMUs of --candidates imu; the channels' greedy "
+                         "elimination runs until no set walks")  # fmt: skip
+    engine = _Engine(client, scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS"), workers)
     try:
+        engine.check()  # fail fast on an unreachable scheduler
         context = load_context(folder)
         desc = context.robot.desc
         sensors = context.nominal.sensors or context.robot.sensor_sets[0]
-        plan = imu_candidates(desc, sensors, max_size)
         settings = {
             "folder_digest": context.digest, "candidates": candidates, "sensors": sensors,
             "max_size": max_size, "steps": steps, "dt": float(dt),
@@ -313,28 +356,106 @@ def run_sensor_study(
         }  # fmt: skip
         path = folder / RESULTS
         recorded = _prepare(path, settings, context, resume, restart)
-        names = {c.name for c in plan}
-        recorded = [r for r in recorded if r.get("name") in names]
-        done = {r["name"] for r in recorded}
-        pending = [c for c in plan if c.name not in done]
         start = time.perf_counter()
-        if pending:
-            if client is None:
-                client, cluster = connect(None, workers)
-            _execute(client, context, pending, settings, path, recorded, len(plan), show_progress)
+        chain: list[str] = []
+        if candidates == "imu":
+            plan = imu_candidates(desc, sensors, max_size)
+            recorded, evaluated = _run_round(engine, context, plan, settings, path, recorded,
+                                             "sensors", show_progress)  # fmt: skip
+        else:
+            links, own = desc.sensor_links(sensors), desc.sensors[sensors]
+            current = Candidate("+".join(links), links, own, desc.imu_channels(links) == own)
+            kept, evaluated = [], 0
+            while len(current.channels) > 1:
+                round_plan = channel_candidates(current)
+                done, now = _run_round(engine, context, round_plan, settings, path, recorded,
+                                       f"round {len(chain) + 1}", show_progress)  # fmt: skip
+                kept += done
+                evaluated += now
+                best = choose(done)
+                if best is None:
+                    break
+                chain.append(best["name"])
+                current = Candidate.from_json(best)
+            recorded = kept
         elapsed = time.perf_counter() - start
     finally:
-        if own_client and client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    order = {c.name: k for k, c in enumerate(plan)}
-    recorded.sort(key=lambda r: order[r["name"]])
-    summary = summarize(context, settings, recorded, elapsed, len(pending))
+        engine.close()
+    summary = summarize(context, settings, recorded, elapsed, evaluated, chain)
     summary_path = folder / SUMMARY
     write_json(summary_path, summary)
+    write_sensor_sets(folder, desc, summary)
     written = plot(summary, recorded, folder) if figures else []
     return SensorStudy(summary, recorded, path, summary_path, written)
+
+
+class _Engine:
+    """The study's Dask client, made on first use (a resumed study that is complete needs
+    none): ``client`` given, the scheduler at ``address``, else a local cluster."""
+
+    def __init__(self, client, address: str | None, workers: int | None) -> None:
+        self.client, self.address, self.workers = client, address, workers
+        self.own = client is None
+        self.cluster = None
+
+    def check(self) -> None:
+        if self.own and self.address and self.client is None:
+            self.client, self.cluster = connect(self.address)
+
+    def get(self):
+        if self.client is None:
+            self.client, self.cluster = connect(None, self.workers)
+        return self.client
+
+    def close(self) -> None:
+        if self.own and self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _run_round(engine, context, plan, settings, path, recorded, label, show) -> tuple[list, int]:
+    """Evaluate the candidates of ``plan`` that ``recorded`` lacks; returns (the plan's
+    records in plan order, how many were evaluated now)."""
+    names = {c.name for c in plan}
+    done = {r["name"]: r for r in recorded if r.get("name") in names}
+    pending = [c for c in plan if c.name not in done]
+    if pending:
+        fresh: list[dict] = []
+        _execute(engine.get(), context, pending, settings, path, fresh, len(plan),
+                 len(done), label, show)  # fmt: skip
+        done |= {r["name"]: r for r in fresh}
+    return [done[c.name] for c in plan if c.name in done], len(pending)
+
+
+def write_sensor_sets(folder: Path, desc, summary: Mapping) -> Path | None:
+    """Add the study's walking sets (``sensors.json``'s ``found``) to the folder's
+    SENSOR_SETS file as ``[sensors.NAME]`` tables, keeping its other tables; the stages'
+    ``--sensors NAME`` then use them on this folder. None when there is nothing to add."""
+    from ..models.description import DescriptionError, read_sensor_sets
+
+    path = Path(folder) / SENSOR_SETS
+    found = {e["key"]: e for e in summary["found"]}
+    if not found:
+        return None
+    try:
+        existing = read_sensor_sets(desc, path) if path.is_file() else {}
+    except DescriptionError as exc:
+        raise StudyError(f"{exc} (fix or remove it to let the study add its sets)") from None
+    blocks = [
+        f"[sensors.{name}]\nchannels = {json.dumps(list(channels))}\n"
+        for name, channels in existing.items() if name not in found
+    ]  # fmt: skip
+    blocks += [entry["toml"] for entry in found.values()]
+    text = (
+        "# Sensor sets of this run folder: `--sensors NAME` of its stages reads them.\n"
+        "# `hybridstab sensors` adds the sets it finds to walk; copy a block into the\n"
+        "# robot file to use it elsewhere.\n\n" + "\n".join(blocks)
+    )
+    if path.is_file() and path.read_text(encoding="utf-8") == text:
+        return path
+    write_text(path, text)
+    return path
 
 
 def _prepare(path: Path, settings: dict, context, resume: bool, restart: bool) -> list[dict]:
@@ -343,7 +464,8 @@ def _prepare(path: Path, settings: dict, context, resume: bool, restart: bool) -
     return [data for _, data in open_results(path, header, resume, restart)]
 
 
-def _execute(client, context, pending, settings, path, recorded, total, show) -> None:
+def _execute(client, context, pending, settings, path, recorded, total, initial, label,
+             show) -> None:  # fmt: skip
     from dask.distributed import as_completed
     from tqdm import tqdm
 
@@ -360,8 +482,8 @@ def _execute(client, context, pending, settings, path, recorded, total, show) ->
         ): c  # fmt: skip
         for c in pending
     }
-    walking = sum(bool(r.get("walks")) for r in recorded)
-    bar = tqdm(total=total, initial=len(recorded), desc="sensors", unit="set",
+    walking = 0
+    bar = tqdm(total=total, initial=initial, desc=label, unit="set",
                file=sys.stderr, disable=not show, dynamic_ncols=True)  # fmt: skip
     bar.set_postfix(walking=walking)
     try:
@@ -392,14 +514,27 @@ ROW_FIELDS = ("name", "imus", "size", "physical_imus", "status", "detectable", "
 
 
 def summarize(
-    context, settings: Mapping, records: list[dict], elapsed: float, evaluated_now: int
+    context,
+    settings: Mapping,
+    records: list[dict],
+    elapsed: float,
+    evaluated_now: int,
+    chain: list[str] | None = None,
 ) -> dict:
     """The study's summary: counts (``evaluated_now``: the candidates this run evaluated,
-    the others came from the results file), the smallest walking sets with their
-    robot-file blocks, and one row per candidate."""
+    the others came from the results file), the smallest walking sets, the sets ``found``
+    (written to the folder's SENSOR_SETS: every walking set but the folder's own for the
+    IMU subsets, the accepted ``chain`` of the greedy elimination), one row per candidate."""
     walking = [r for r in records if r.get("walks")]
-    fewest = min((r["imus"] for r in walking), default=None)
-    smallest = [r for r in walking if r["imus"] == fewest]
+    size = "imus" if settings["candidates"] == "imu" else "size"
+    fewest = min((r[size] for r in walking), default=None)
+    smallest = [r for r in walking if r[size] == fewest]
+    own = tuple(context.robot.desc.sensors[settings["sensors"]])
+    if settings["candidates"] == "imu":
+        found = [r for r in walking if tuple(r["channels"]) != own]
+    else:
+        by_name = {r["name"]: r for r in records}
+        found = [by_name[name] for name in chain or []]
     return {
         "format": SUMMARY_FORMAT,
         "model": context.robot.desc.name,
@@ -412,18 +547,25 @@ def summarize(
         "errors": sum(r["status"] == "error" for r in records),
         "evaluated_now": evaluated_now,
         "wall_seconds": elapsed,
-        "smallest": [
-            {
-                "name": r["name"],
-                "links": r["links"],
-                "physical_imus": r.get("physical_imus"),
-                "rho_final": r.get("rho_final"),
-                "kick_final": r.get("kick_final"),
-                "toml": toml_block(r),
-            }  # fmt: skip
-            for r in smallest
-        ],
+        "smallest": [_entry(r) for r in smallest],
+        "found": [_entry(r) for r in found],
+        "chain": list(chain or []),
         "rows": [{k: r.get(k) for k in ROW_FIELDS} for r in records],
+    }
+
+
+def _entry(record: Mapping) -> dict:
+    """A walking set in the summary: what a robot file needs, and its figures."""
+    cand = Candidate.from_json(record)
+    return {
+        "name": cand.name,
+        "key": cand.key,
+        "links": list(cand.links),
+        "channels": list(cand.channels),
+        "physical_imus": record.get("physical_imus"),
+        "rho_final": record.get("rho_final"),
+        "kick_final": record.get("kick_final"),
+        "toml": toml_block(cand),
     }
 
 
