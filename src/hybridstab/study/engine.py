@@ -157,10 +157,19 @@ QUIET_CLUSTER = {
 }
 
 
-def connect(scheduler: str | None = None, workers: int | None = None):
+#: What Dask sets in a local worker's environment before it starts, without its
+#: ``OMP/MKL/OPENBLAS_NUM_THREADS=1``: a design run under ``OPENBLAS_NUM_THREADS=1`` takes
+#: other iterates than the same design in a plain process (measured: the humanoid's
+#: observer, 7 BMI iterations instead of 8), so tasks that design limit BLAS to one thread
+#: with threadpoolctl instead, as the main job does.
+DESIGN_WORKER_ENVIRON = {"MALLOC_TRIM_THRESHOLD_": 65536}
+
+
+def connect(scheduler: str | None = None, workers: int | None = None, environ: dict | None = None):
     """(client, cluster): a client of the scheduler at ``scheduler`` (or
     ``$DASK_SCHEDULER_ADDRESS``; cluster None), else of a new ``LocalCluster`` of
-    ``workers`` single-threaded worker processes (default: one per core)."""
+    ``workers`` single-threaded worker processes (default: one per core), started with
+    ``environ`` where given instead of Dask's ``distributed.nanny.pre-spawn-environ``."""
     import dask
     from dask.distributed import Client, LocalCluster
 
@@ -181,7 +190,10 @@ def connect(scheduler: str | None = None, workers: int | None = None):
                 f"scheduler {address}: no worker joined within {WORKER_TIMEOUT:g} s"
             ) from None
         return client, None
-    with dask.config.set(QUIET_CLUSTER):
+    config = dict(QUIET_CLUSTER)
+    if environ is not None:
+        config["distributed.nanny.pre-spawn-environ"] = environ
+    with dask.config.set(config):
         cluster = LocalCluster(
             n_workers=workers or default_workers(),
             threads_per_worker=1,

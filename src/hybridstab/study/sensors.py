@@ -59,7 +59,14 @@ from pathlib import Path
 
 from ..gait.files import SENSOR_SETS
 from ..storage import read_json, write_json, write_text
-from .engine import StudyError, append_record, connect, one_line, open_results
+from .engine import (
+    DESIGN_WORKER_ENVIRON,
+    StudyError,
+    append_record,
+    connect,
+    one_line,
+    open_results,
+)
 from .robustness import PAPER_VELOCITY_ERROR, STUDY_DT, load_context
 
 CANDIDATES = ("imu", "channels")
@@ -404,7 +411,7 @@ class _Engine:
 
     def get(self):
         if self.client is None:
-            self.client, self.cluster = connect(None, self.workers)
+            self.client, self.cluster = connect(None, self.workers, DESIGN_WORKER_ENVIRON)
         return self.client
 
     def close(self) -> None:
