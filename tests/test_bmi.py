@@ -9,8 +9,11 @@ import sys
 import time
 from pathlib import Path
 
+import cvxpy as cp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hybridstab.design.bmi import (
     Iteration,
@@ -174,6 +177,24 @@ def test_kick_norms_and_their_gradients():
     assert KickNorm("spectral", 4).gap(double.reshape(-1)) == 0.0
     with pytest.raises(ValueError, match="kick norm"):
         KickNorm("nuclear", 4)  # type: ignore[arg-type]
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    rows=st.integers(1, 8), r=st.integers(1, 30), seed=st.integers(0, 2**31 - 1),
+    kind=st.sampled_from(["frobenius", "spectral"]),
+)  # fmt: skip
+def test_the_subproblems_kick_expression_is_the_norm_at_every_step(rows, r, seed, kind):
+    """The convex model of κ(k + dkᵀ Δc) (the Frobenius norm through dkᵀ's QR factors,
+    with fewer or more directions r than entries) is κ itself at any Δc."""
+    rng = np.random.default_rng(seed)
+    norm = KickNorm(kind, 3)
+    k, dk = rng.normal(size=3 * rows), rng.normal(size=(r, 3 * rows))
+    dc = cp.Variable(r)
+    expression = norm.model_expression(k, dk, dc)
+    for step in (np.zeros(r), rng.normal(size=r), 1e3 * rng.normal(size=r)):
+        dc.value = step
+        assert expression.value == pytest.approx(norm(k + dk.T @ step), rel=1e-10, abs=1e-10)
 
 
 def test_spectral_kick_design_shrinks_the_worst_kick():

@@ -88,11 +88,18 @@ class KickNorm:
         s = np.linalg.svd(self.matrix(k), compute_uv=False)
         return float((s[0] - s[1]) / s[0]) if len(s) > 1 and s[0] > 0 else float("inf")
 
-    def expression(self, k: cp.Expression) -> cp.Expression:
-        """κ of an affine cvxpy vector k (convex: the norm of an affine matrix)."""
+    def model_expression(self, k: np.ndarray, dk: np.ndarray, dc: cp.Variable) -> cp.Expression:
+        """κ(k + dkᵀ Δc) as a convex cvxpy expression of Δc. The Frobenius norm takes the
+        thin QR factors dkᵀ = Q R: ‖k + Q R Δc‖² = ‖Qᵀk + R Δc‖² + ‖k − Q Qᵀk‖², the same
+        function with a cone of r + 1 entries instead of len k (3222 for the humanoid's
+        20-step kick, r ≈ 130): a smaller problem for the interior point."""
         if self.kind == "frobenius":
-            return cp.norm(k)
-        return cp.sigma_max(cp.reshape(k, (k.size // self.columns, self.columns), order="C"))
+            Q, R = np.linalg.qr(dk.T)
+            inside = Q.T @ k
+            outside = float(np.linalg.norm(k - Q @ inside))
+            return cp.norm(cp.hstack([inside + R @ dc, outside]))
+        K = cp.reshape(k + dk.T @ dc, (len(k) // self.columns, self.columns), order="C")
+        return cp.sigma_max(K)
 
 
 @dataclass
@@ -157,7 +164,7 @@ def kick_step(
         M = M0 + cp.reshape(Mk.T @ dc, (n, n), order="C")
         lmi = cp.bmat([[b * np.eye(n), M], [M.T, b * np.eye(n)]])
         problem = cp.Problem(
-            cp.Minimize(norm.expression(k + dk.T @ dc)),
+            cp.Minimize(norm.model_expression(k, dk, dc)),
             [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
         )
         status, sec = solve(problem, solver)
