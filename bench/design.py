@@ -1,109 +1,134 @@
-"""Benchmark: wall time of the controller and observer designs, by part and by method.
+"""Benchmark: wall time of the main job's design, by part and by kind of work.
 
-Run: ``python bench/design.py [--model humanoid3d] [--methods bmi,spectral]
-[--controller-iter 10] [--observer-iter 25] [--transient]``.
+Run: ``python bench/design.py [--model humanoid3d] [--compare]``.
 
-On the model's shipped reference gait, after compiling its model (the orbit and one
-A11/A22 pass warm every cache), each method designs the controller from ξ0 and the
-observer from η0 (ω = 20) in the same process. Per design it prints the iterations, ρ
-initial → final, and the wall time split into the parts of an iteration: exact
-sensitivities, the step's convex or smooth subproblem, and the true-ρ check on the nonlinear
-model. The goal (issue 6) is ≤ 20 s for both designs together on 2 cores; the last JSON
-line has each method's total and its ratio to that goal. ``--transient`` then times the
-observer's transient refinement (``design_observer_transient``, target 0.2) from the first
-method's designed (ξ, η), split the same way (its true check is κ and ρ(A22)).
+On the model's shipped reference gait, after one controller and one observer pass with
+sensitivities (which compile or load every function the design calls), it runs the design
+of ``hybridstab reproduce`` (``DesignPlan()``: controller, observer, transient refinement)
+on a fresh run folder in this process, as ``hybridstab design`` does. Per part it prints the
+iterations, the objective initial → final and the wall time, split into the exact
+sensitivities, the convex subproblems (SDP) and the true-value checks on the nonlinear
+model; then the total and its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare``
+also designs the controller and the observer by each method (``bmi``, ``spectral``) from
+ξ0 and η0. The last line is the same as JSON.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import tempfile
 import time
+from pathlib import Path
 
-from hybridstab.control import NominalOrbit, default_gain, selector, unvec
+from hybridstab.control import NominalOrbit, default_gain, selector
 from hybridstab.design import OrbitLinearization
-from hybridstab.design.stabilize import (
-    design_controller,
-    design_observer,
-    design_observer_transient,
-    observer_gain,
-)
-from hybridstab.gait.files import reference_gait
+from hybridstab.design.runs import DesignPlan, DesignRun, run_plan
+from hybridstab.design.stabilize import design_controller, design_observer
+from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 GOAL_SECONDS = 20.0
 
 
-def run(kind: str, lin: OrbitLinearization, method: str, max_iter: int, start_from=None) -> dict:
-    nominal = lin.nominal
-    start = time.perf_counter()
-    if kind == "controller":
-        state = design_controller(lin, selector(nominal.robot), method=method, max_iter=max_iter)
-    elif kind == "observer":
-        state = design_observer(lin, default_gain(nominal), method=method, max_iter=max_iter)
-    else:
-        H, gain = start_from
-        state = design_observer_transient(lin, H, gain, target=0.2, max_iter=max_iter)
-    wall = time.perf_counter() - start
+def by_kind(iterations: list[dict]) -> dict[str, float]:
+    """Seconds of a part's iterations summed by kind of work."""
     parts: dict[str, float] = {}
-    for it in state.iterations:
-        for key, value in it.seconds.items():
+    for it in iterations:
+        for key, value in it["seconds"].items():
             parts[key] = parts.get(key, 0.0) + value
-    return {
-        "design": kind,
-        "method": method,
-        "iterations": len(state.iterations),
-        "rho_initial": state.value_initial,
-        "rho_final": state.value,
-        "finished": state.finished,
-        "seconds": wall,
-        "by_part": parts,
-        "p": state.p,
-    }
+    return parts
 
 
-def show(row: dict, symbol: str) -> dict:
-    """Print one design's line (``symbol``: its objective, ρ or κ); returns the row."""
-    parts = ", ".join(f"{k} {v:.1f} s" for k, v in row["by_part"].items())
-    print(
-        f"{row['design']:10} {row['method']:8} {symbol} {row['rho_initial']:.4g} → "
-        f"{row['rho_final']:.4g} in {row['iterations']:2d} iterations, {row['seconds']:7.1f} s "
-        f"({parts})",
-        flush=True,
-    )
-    return row
+def main_job_design(model: str) -> dict:
+    """The main job's design on a fresh copy of the shipped gait: per part its figures and
+    wall time (from the part's end to the next one's)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for name in ("gait.json", "gait.npz"):
+            shutil.copy(REFERENCE_DIR / model / name, folder / name)
+        run = DesignRun.open(folder)
+        start = time.perf_counter()
+        ends: dict[str, float] = {}
+        run_plan(run, DesignPlan(), done=lambda part, record: ends.setdefault(
+            part, time.perf_counter() - start))  # fmt: skip
+        total = time.perf_counter() - start
+        rows, previous = [], 0.0
+        for part in ("controller", "observer", "transient"):
+            record = run.record.get(part)
+            if record is None:
+                continue
+            iterations = record["iterations"]
+            key = "kick" if part == "transient" else "rho"
+            rows.append({
+                "part": part,
+                "iterations": len(iterations),
+                "initial": record[f"{key}_initial"],
+                "final": record[f"{key}_final"],
+                "seconds": ends[part] - previous,
+                "by_kind": by_kind(iterations),
+            })  # fmt: skip
+            previous = ends[part]
+        rows.append({"part": "separation check", "seconds": total - previous})
+        return {"total_seconds": total, "parts": rows}
+
+
+def compare(model: str) -> list[dict]:
+    """Controller and observer designs from ξ0, η0 by each method."""
+    nominal = NominalOrbit.from_gait(reference_gait(model))
+    lin = OrbitLinearization(nominal)
+    rows = []
+    for method in ("bmi", "spectral"):
+        for kind in ("controller", "observer"):
+            start = time.perf_counter()
+            if kind == "controller":
+                state = design_controller(lin, selector(nominal.robot), method=method,
+                                          max_iter=10)  # fmt: skip
+            else:
+                state = design_observer(lin, default_gain(nominal), method=method, max_iter=25)
+            rows.append({
+                "part": kind, "method": method, "iterations": len(state.iterations),
+                "initial": state.value_initial, "final": state.value,
+                "seconds": time.perf_counter() - start,
+                "by_kind": by_kind([it.to_json() for it in state.iterations]),
+            })  # fmt: skip
+    return rows
+
+
+def line(row: dict) -> str:
+    head = f"{row['part']:17} {row.get('method', ''):9}"
+    if "iterations" not in row:
+        return f"{head} {row['seconds']:6.1f} s"
+    kinds = ", ".join(f"{k} {v:.1f} s" for k, v in row["by_kind"].items())
+    return (f"{head} {row['initial']:.4g} → {row['final']:.4g} in {row['iterations']:2d} "
+            f"iterations, {row['seconds']:6.1f} s ({kinds})")  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="humanoid3d")
-    parser.add_argument("--methods", default="bmi,spectral")
-    parser.add_argument("--controller-iter", type=int, default=10)
-    parser.add_argument("--observer-iter", type=int, default=25)
-    parser.add_argument("--transient", action="store_true")
+    parser.add_argument("--compare", action="store_true")
     args = parser.parse_args()
 
     nominal = NominalOrbit.from_gait(reference_gait(args.model))
     lin = OrbitLinearization(nominal)
-    lin.controller(selector(nominal.robot), sensitivities=False)  # warm the caches
-    lin.observer(default_gain(nominal), sensitivities=False)
-    rows = []
-    for method in args.methods.split(","):
-        for kind, cap in (("controller", args.controller_iter), ("observer", args.observer_iter)):
-            rows.append(show(run(kind, lin, method, cap), "ρ"))
-    if args.transient:
-        first = [r for r in rows if r["method"] == args.methods.split(",")[0]]
-        H = unvec(first[0]["p"], nominal.m)
-        gain = observer_gain(first[1]["p"], nominal.robot.n)
-        rows.append(show(run("transient", lin, "kick", 16, start_from=(H, gain)), "κ"))
-    for row in rows:
-        row.pop("p")
-    totals = {}
-    for method in args.methods.split(","):
-        total = sum(r["seconds"] for r in rows if r["method"] == method)
-        totals[method] = {"seconds": total, "ratio_to_goal": total / GOAL_SECONDS}
-        print(f"{method:8} both designs {total:.1f} s = {total / GOAL_SECONDS:.1f}× the goal")
-    print(json.dumps({"model": args.model, "goal_seconds": GOAL_SECONDS, "totals": totals,
-                      "runs": rows}))  # fmt: skip
+    start = time.perf_counter()
+    lin.controller(selector(nominal.robot))  # warm up: compile or load every function
+    lin.observer(default_gain(nominal))
+    print(f"warm-up (compile or load, one pass of each block) {time.perf_counter() - start:.1f} s")
+    result = main_job_design(args.model)
+    print("the main job's design (DesignPlan(): controller, observer, transient)")
+    for row in result["parts"]:
+        print(line(row), flush=True)
+    total = result["total_seconds"]
+    print(f"total {total:.1f} s = {total / GOAL_SECONDS:.2f}× the goal ({GOAL_SECONDS:g} s)")
+    out = {"model": args.model, "goal_seconds": GOAL_SECONDS, **result,
+           "ratio_to_goal": total / GOAL_SECONDS}  # fmt: skip
+    if args.compare:
+        out["methods"] = compare(args.model)
+        for row in out["methods"]:
+            print(line(row), flush=True)
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

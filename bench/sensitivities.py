@@ -3,7 +3,8 @@
 Run: ``python bench/sensitivities.py [--model humanoid3d] [--sample 6] [--all]``.
 
 Both methods run on the same orbit, in the same process, at the same integration
-tolerance (1e-10):
+tolerance (1e-10), after a warm-up pass of each block that builds (or loads from the
+cache) every compiled function they call; it prints what it compiled:
 
 * exact: one forward pass (Φ), one adjoint pass (Ψ) and Gauss–Legendre quadrature per
   block (``OrbitLinearization.controller`` / ``.observer``), all 54 + 271 parameters;
@@ -30,6 +31,7 @@ import numpy as np
 from hybridstab.control import NominalOrbit, default_gain, selector, vec
 from hybridstab.design import OrbitLinearization
 from hybridstab.gait.files import reference_gait
+from hybridstab.hybrid.compiled import cache_dir
 
 
 def error(values: np.ndarray, reference: np.ndarray) -> float:
@@ -49,7 +51,17 @@ def main() -> None:
     lin = OrbitLinearization(nominal, tol=1e-10)
     H0, gain = selector(nominal.robot), default_gain(nominal)
     xi, eta = vec(H0), gain.eta
-    lin.controller(H0, sensitivities=False)  # warm up: compile and cache
+    # Warm up: every compiled function both timed passes call (model, closed loop, its
+    # Jacobians) is built, or loaded from the cache, before the clock starts.
+    cache = cache_dir()
+    before = set(cache.glob("*")) if cache.is_dir() else set()
+    t0 = time.perf_counter()
+    lin.controller(H0)
+    lin.observer(gain)
+    compiled = sorted(p.name for p in set(cache.glob("*")) - before) if cache.is_dir() else []
+    print(f"warm-up {time.perf_counter() - t0:.1f} s: compiled {len(compiled)} new "
+          f"librar{'y' if len(compiled) == 1 else 'ies'} into {cache}"
+          + "".join(f"\n  {name}" for name in compiled))  # fmt: skip
     lin.forget()  # time the forward passes too
 
     t0 = time.perf_counter()
