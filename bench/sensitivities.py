@@ -47,15 +47,16 @@ def main() -> None:
     parser.add_argument("--all", action="store_true")
     args = parser.parse_args()
 
+    # Warm up: the orbit, then one pass of each block, so that every compiled function the
+    # timed passes call (model, closed loop, their Jacobians) is built, or loaded from the
+    # cache, before the clock starts.
+    cache = cache_dir()
+    before = set(cache.glob("*")) if cache.is_dir() else set()
+    t0 = time.perf_counter()
     nominal = NominalOrbit.from_gait(reference_gait(args.model))
     lin = OrbitLinearization(nominal, tol=1e-10)
     H0, gain = selector(nominal.robot), default_gain(nominal)
     xi, eta = vec(H0), gain.eta
-    # Warm up: every compiled function both timed passes call (model, closed loop, its
-    # Jacobians) is built, or loaded from the cache, before the clock starts.
-    cache = cache_dir()
-    before = set(cache.glob("*")) if cache.is_dir() else set()
-    t0 = time.perf_counter()
     lin.controller(H0)
     lin.observer(gain)
     compiled = sorted(p.name for p in set(cache.glob("*")) - before) if cache.is_dir() else []
