@@ -433,7 +433,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
                 notify=lambda m: click.echo(f"design: {m}", err=True),
             )  # fmt: skip
         except (GaitFileError, ModelError, DesignFileError) as exc:
-            raise InputError(str(exc)) from None
+            raise InputError(f"design: {exc}") from None
 
         def saved_method(part: str) -> str:
             record = run.record.get(part)
