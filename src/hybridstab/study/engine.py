@@ -106,6 +106,38 @@ def short(exc: BaseException, limit: int = 160) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+class Engine:
+    """A study's Dask client as a context manager: ``client`` when given (left open),
+    else the scheduler at ``scheduler`` or ``$DASK_SCHEDULER_ADDRESS`` (connected on
+    entry, so an unreachable one fails before any work), else a local cluster of
+    ``workers`` started with ``environ`` (see :func:`connect`) on the first :meth:`get`:
+    a resumed study with nothing left to do starts none."""
+
+    def __init__(self, client=None, scheduler: str | None = None, workers: int | None = None,
+                 environ: dict | None = None) -> None:  # fmt: skip
+        self.client, self.workers, self.environ = client, workers, environ
+        self.address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+        self.own = client is None
+        self.cluster = None
+
+    def __enter__(self) -> Engine:
+        if self.own and self.address:
+            self.client, self.cluster = connect(self.address)
+        return self
+
+    def get(self):
+        """The client, a local cluster's started now where there is none yet."""
+        if self.client is None:
+            self.client, self.cluster = connect(None, self.workers, self.environ)
+        return self.client
+
+    def __exit__(self, *exc) -> None:
+        if self.own and self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
 def probe(address: str) -> None:
     """Fail fast (one line) on an address that is malformed, where nothing listens or
     where what answers is no Dask scheduler: a handshake of Dask's own transport, without

@@ -63,9 +63,9 @@ import numpy as np
 from ..gait.files import SENSOR_SETS
 from ..storage import sha256_file, write_json
 from .engine import (
+    Engine,
     StudyError,
     append_record,
-    connect,
     one_line,
     open_results,
 )
@@ -762,12 +762,7 @@ def run_study(
         raise StudyError(
             f"{folder}: no design (design.npz): run `hybridstab design {folder}` first"
         )
-    own_client = client is None
-    cluster = None
-    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
-    if own_client and address:  # fail fast on an unreachable scheduler
-        client, cluster = connect(address)
-    try:
+    with Engine(client, scheduler, workers) as engine:
         context = load_context(folder)
         plan = generate_scenarios(
             context, families, chosen, scenarios, seed, subspace, float(noise_rate)
@@ -794,18 +789,11 @@ def run_study(
         pending = [s for s in plan if s.key not in done_keys]
         start = time.perf_counter()
         if pending:
-            if client is None:
-                client, cluster = connect(None, workers)
             _execute(
-                client, context, pending, settings, path, recorded, len(plan), progress,
+                engine.get(), context, pending, settings, path, recorded, len(plan), progress,
                 show_progress,
             )  # fmt: skip
         elapsed = time.perf_counter() - start
-    finally:
-        if own_client and client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
     order = {s.key: k for k, s in enumerate(plan)}
     recorded.sort(key=lambda o: order[o.key])
     summary = _summary(context, settings, recorded, elapsed, len(pending))

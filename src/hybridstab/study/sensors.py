@@ -61,9 +61,9 @@ from ..gait.files import SENSOR_SETS
 from ..storage import read_json, write_json, write_text
 from .engine import (
     DESIGN_WORKER_ENVIRON,
+    Engine,
     StudyError,
     append_record,
-    connect,
     one_line,
     open_results,
 )
@@ -350,9 +350,7 @@ def run_sensor_study(
     if candidates == "channels" and max_size is not None:
         raise StudyError("max-size: counts IMUs of --candidates imu; the channels' greedy "
                          "elimination runs until no set walks")  # fmt: skip
-    engine = _Engine(client, scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS"), workers)
-    try:
-        engine.check()  # fail fast on an unreachable scheduler
+    with Engine(client, scheduler, workers, DESIGN_WORKER_ENVIRON) as engine:
         context = load_context(folder)
         desc = context.robot.desc
         sensors = context.nominal.sensors or context.robot.sensor_sets[0]
@@ -386,39 +384,12 @@ def run_sensor_study(
                 current = Candidate.from_json(best)
             recorded = kept
         elapsed = time.perf_counter() - start
-    finally:
-        engine.close()
     summary = summarize(context, settings, recorded, elapsed, evaluated, chain)
     summary_path = folder / SUMMARY
     write_json(summary_path, summary)
     write_sensor_sets(folder, desc, summary)
     written = plot(summary, recorded, folder) if figures else []
     return SensorStudy(summary, recorded, path, summary_path, written)
-
-
-class _Engine:
-    """The study's Dask client, made on first use (a resumed study that is complete needs
-    none): ``client`` given, the scheduler at ``address``, else a local cluster."""
-
-    def __init__(self, client, address: str | None, workers: int | None) -> None:
-        self.client, self.address, self.workers = client, address, workers
-        self.own = client is None
-        self.cluster = None
-
-    def check(self) -> None:
-        if self.own and self.address and self.client is None:
-            self.client, self.cluster = connect(self.address)
-
-    def get(self):
-        if self.client is None:
-            self.client, self.cluster = connect(None, self.workers, DESIGN_WORKER_ENVIRON)
-        return self.client
-
-    def close(self) -> None:
-        if self.own and self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
 
 
 def _run_round(engine, context, plan, settings, path, recorded, label, show) -> tuple[list, int]:
