@@ -95,11 +95,12 @@ def test_design_stabilizes_an_affine_family(method):
     assert state.finished.startswith("target"), state.finished
     assert state.value <= 0.5
     assert spectral_radius(evaluate(state.p)) == pytest.approx(state.value)
-    # Equal up to rounding, amplified where minimizing ρ makes eigenvalues coalesce (a
-    # defective eigenvalue of multiplicity k moves like the k-th root of a perturbation):
-    # with OMP_NUM_THREADS=1 the spectral steps' last trial differed by 1.7e-3 relative.
+    # Equal up to rounding, amplified where minimizing ρ makes eigenvalues coalesce: a
+    # defective eigenvalue of multiplicity k moves like the k-th root of a perturbation, so
+    # a rounding of A by n ε ‖A‖ can move ρ by up to (n ε ‖A‖)^(1/n) (n = 5 here: 1e-3).
+    coalesced = (5 * np.finfo(float).eps * np.linalg.norm(A0, 2)) ** (1 / 5)
     for it in state.iterations:
-        assert it.rho_trial == pytest.approx(it.rho_predicted, rel=5e-3)
+        assert it.rho_trial == pytest.approx(it.rho_predicted, rel=5e-3, abs=coalesced)
     rhos = [it.rho for it in state.iterations]
     assert all(b <= a for a, b in zip(rhos, rhos[1:], strict=False))
     assert len(checkpoints) >= len(state.iterations)

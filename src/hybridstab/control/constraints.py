@@ -35,6 +35,7 @@ from ..gait.orbit import (
 from ..hybrid import (
     Breaks,
     HybridSystem,
+    NumericSystem,
     PeriodicOrbit,
     PhaseConstraints,
     find_periodic_orbit,
@@ -164,6 +165,12 @@ class NominalOrbit:
         object.__setattr__(self, "_last_loop", (H.tobytes(), loop))
         return loop
 
+    def _any_loop(self) -> NumericSystem:
+        """The numeric closed loop of the last H asked for (or of the selector): for what
+        does not depend on H, without building a loop per H."""
+        kept = self.__dict__.get("_last_loop")
+        return numeric(kept[1] if kept is not None else self.closed_loop(selector(self.robot)))
+
     def _closed_loop(self, H: np.ndarray) -> HybridSystem:
         plant = self.robot.hybrid_system(self.sensors)
         constraints = PhaseConstraints(self.c, H, self.reference, self.k0, self.k1)
@@ -191,7 +198,7 @@ class NominalOrbit:
         """The largest condition number of the decoupling matrix L_g L_f z = H N M⁻¹ B along
         the orbit; raises :class:`ControlError` (with where) when it is singular or above
         ``limit``."""
-        num = numeric(self.closed_loop(H))
+        num = self._any_loop()  # M and B do not depend on H
         nq = self.robot.nq
         t, X = self.samples(count)
         worst = 0.0

@@ -156,6 +156,8 @@ class AugmentedLoop:
     def F(self, y: np.ndarray) -> np.ndarray:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]
+        if self.plant.same_model(loop):
+            return np.concatenate(loop.augmented(x, xh, self.L))
         Fh, u = loop.feedback(xh)
         innovation = self.plant.output(x)[0] - loop.output(xh)[0]
         return np.concatenate((self.plant.plant(x, u), Fh + self.L @ innovation))

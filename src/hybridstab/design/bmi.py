@@ -60,8 +60,8 @@ from .trust_region import (
     trust_region_design,
 )
 
-#: SDP solves per BMI step, alternating W and Δc on the Taylor model: each round's W is
-#: the Lyapunov matrix of the previous round's prediction.
+#: The most SDP solves per BMI step, alternating W and Δc on the Taylor model: each
+#: round's W is the Lyapunov matrix of the previous round's prediction.
 INNER_ITERATIONS = 3
 
 
@@ -150,7 +150,7 @@ def bmi_step(
         return np.zeros(r), 0.0, "metric error: W not positive definite", 0.0
     Rinv = np.linalg.inv(R)
     M0 = Rinv @ A @ R
-    Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, k * k)
+    Mk = (Rinv @ dA @ R).reshape(r, k * k)
     dc = cp.Variable(r)
     gamma = cp.Variable()
     delta = cp.Variable()
@@ -200,7 +200,7 @@ def spectral_step(A: np.ndarray, dA: np.ndarray, radius: float) -> tuple[np.ndar
         value = mod.max() + np.log(w.sum()) / sharp
         w /= w.sum()
         # yᴴ dA_j x / yᴴx for every j and eigenvalue, weighted.
-        num = np.einsum("ai,jab,bi->ji", yl.conj(), dA, xr)
+        num = np.einsum("ai,jai->ji", yl.conj(), dA @ xr)
         den = np.einsum("ai,ai->i", yl.conj(), xr)
         phase = np.where(mod > 0, lam.conj() / np.where(mod > 0, mod, 1.0), 0.0)
         grad = np.real(num / den * phase) @ w
@@ -255,7 +255,9 @@ class Iteration(Record):
 class BMIStep:
     """The BMI subproblem: up to ``INNER_ITERATIONS`` solves of :func:`bmi_step` with w =
     ``weight0``/ρ(A)², each after the first with W from the previous prediction, keeping
-    the step of smallest predicted ρ (ρ(A) itself when none solved)."""
+    the step of smallest predicted ρ (ρ(A) itself when none solved). The rounds stop at
+    the first one that does not lower the predicted ρ: a W that made the prediction worse
+    is one the alternation has moved away from, and each round is a whole SDP solve."""
 
     weight0: float = 1.0
     joint: bool = False
@@ -274,8 +276,9 @@ class BMIStep:
                 break
             metric = model.A_model(dc_new)
             rho_new = spectral_radius(metric)
-            if rho_new < rho_pred:
-                dc, gamma, status, rho_pred = dc_new, gamma_new, status_new, rho_new
+            if rho_new >= rho_pred:
+                break
+            dc, gamma, status, rho_pred = dc_new, gamma_new, status_new, rho_new
             if previous is not None and np.linalg.norm(dc_new - previous) < 1e-6:
                 break
             previous = dc_new
@@ -311,7 +314,7 @@ class SpectralRadius:
         A, dA = self.sensitivity(p)
         rho, S = spectral_radius(A), self.scale(p)
         B = reduced_basis(dA, S)
-        return TaylorModel(p, rho, rho, A, np.einsum("pr,pab->rab", B * S[:, None], dA), S, B)
+        return TaylorModel(p, rho, rho, A, np.tensordot(B * S[:, None], dA, axes=(0, 0)), S, B)
 
     def attempt(self, model: TaylorModel, proposal: Proposal, radius: float) -> Attempt:
         """Accepted when the true ρ falls below the model's point's, the point is

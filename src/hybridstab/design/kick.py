@@ -157,7 +157,7 @@ def kick_step(
     n, r = len(A), len(dA)
     Rinv = np.linalg.inv(R)
     M0 = Rinv @ A @ R
-    Mk = np.einsum("ab,jbc,cd->jad", Rinv, dA, R).reshape(r, n * n)
+    Mk = (Rinv @ dA @ R).reshape(r, n * n)
     seconds = 0.0
     for b in [bound] + ([floor] if floor > bound else []):
         dc = cp.Variable(r)
@@ -233,7 +233,7 @@ class Kick:
         stacked = np.concatenate((dA.reshape(len(dA), -1), dk), axis=1)
         B = reduced_basis(stacked[:, :, None], S)
         BS = B * S[:, None]
-        dA_red = np.einsum("pr,pab->rab", BS, dA)
+        dA_red = np.tensordot(BS, dA, axes=(0, 0))
         kick, rho = self.norm(k), spectral_radius(A)
         return KickModel(p, kick, rho, A, dA_red, S, B, k, BS.T @ dk)
 

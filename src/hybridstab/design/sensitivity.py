@@ -176,14 +176,11 @@ class OrbitLinearization:
         """(F, J11, J22, Jp) at x on the orbit (J22 and Jp None without a gain, J11 None
         unless ``closed``); Jp is the plant's ∂(f + g u*)/∂x at the fixed input, so
         Jp − J11 = −g ∂Γ/∂x is how an estimation error e (x̂ = x − e) drives the plant."""
-        if closed:
-            F, J11, u, _ = loop.feedback_jacobian(x)
-        else:
-            (F, u), J11 = loop.feedback(x), None
         if gain is None:
-            return F, J11, None, None
-        _, Jp, _ = loop.plant(x, u, jacobian=True)
-        return F, J11, Jp - gain.L @ loop.output(x)[1], Jp
+            return (*loop.feedback_jacobian(x)[:2], None, None) if closed else (
+                loop.F(x), None, None, None)  # fmt: skip
+        F, J11, _, _, Jp = loop.linearization(x)
+        return F, J11 if closed else None, Jp - gain.L @ loop.output(x)[1], Jp
 
     def _forward(self, H: np.ndarray | None, gain: ObserverGain | None, kick: bool = False) -> Pass:
         """x, Φ11 (if H is given and not ``kick``), Φ22 (if gain is given) and, with
@@ -224,20 +221,32 @@ class OrbitLinearization:
         y = np.concatenate([self.x0] + [start_of[b].reshape(-1) for b in blocks])
         result = Pass()
         start = time.perf_counter()
+        step = None
         with threadpool_limits(limits=1, user_api="blas"):
             for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
-                sol = solve_ivp(
-                    rhs, (a, b), y, method="DOP853", rtol=self.tol, atol=self.tol,
-                    dense_output=True, args=(k,),
-                )  # fmt: skip
-                if sol.status != 0:
-                    raise RuntimeError(f"variational equation along the orbit: {sol.message}")
+                sol, step = self._piece(rhs, (a, b), y, k, step, "variational equation")
                 result.pieces.append(sol)
                 y = sol.y[:, -1]
         result.seconds = time.perf_counter() - start
         result.blocks, result.loops = blocks, loops
         self._kept = dict(list(self._kept.items())[-(KEPT_PASSES - 1) :]) | {key: result}
         return result
+
+    def _piece(self, rhs, span: tuple[float, float], y: np.ndarray, k: int,
+               step: float | None, what: str):  # fmt: skip
+        """DOP853 with dense output over one piece (``span``, either direction) from the
+        step size the previous piece reached: (solution, the step size to go on with, the
+        larger of its last two steps, as the last is clipped to the piece's end). Why: a
+        restart at each of the kinks would otherwise pay for the step-size selection and
+        the rejected steps of a fresh start, a third of a pass's evaluations."""
+        first = None if step is None else min(step, abs(span[1] - span[0]))
+        sol = solve_ivp(
+            rhs, span, y, method="DOP853", rtol=self.tol, atol=self.tol, dense_output=True,
+            args=(k,), first_step=first,
+        )  # fmt: skip
+        if sol.status != 0:
+            raise RuntimeError(f"{what} along the orbit: {sol.message}")
+        return sol, float(np.abs(np.diff(sol.t))[-2:].max())
 
     def _final(self, fwd: Pass, block: str) -> np.ndarray:
         n = self.n
@@ -275,15 +284,11 @@ class OrbitLinearization:
             psi = np.concatenate((psi, np.zeros(n * n), psi))
         result = Pass(pieces=[None] * (len(self.edges) - 1))
         start = time.perf_counter()
+        step = None
         with threadpool_limits(limits=1, user_api="blas"):
             for k in reversed(range(len(self.edges) - 1)):
                 a, b = self.edges[k], self.edges[k + 1]
-                sol = solve_ivp(
-                    rhs, (b, a), psi, method="DOP853", rtol=self.tol, atol=self.tol,
-                    dense_output=True, args=(k,),
-                )  # fmt: skip
-                if sol.status != 0:
-                    raise RuntimeError(f"adjoint equation along the orbit: {sol.message}")
+                sol, step = self._piece(rhs, (b, a), psi, k, step, "adjoint equation")
                 result.pieces[k] = sol
                 psi = sol.y[:, -1]
         result.seconds = time.perf_counter() - start
@@ -322,36 +327,50 @@ class OrbitLinearization:
         bwd = self._backward(fwd, "11", None)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
-        S = np.zeros((m, nq, n, n))
+        lefts, rights = [], []
         for k, t, wt in self._nodes(fwd, None, "11"):
             y = fwd(t, k)
             x, Phi = y[:n], y[n : n + n * n].reshape(n, n)
             Psi = bwd(t, k).reshape(n, n)
             G, rho = fwd.loops[k].constraint_sensitivity(x)
-            a = Psi[:, nq:] @ G  # (n, m)
-            b = rho @ Phi  # (nq, n)
-            S -= wt * np.einsum("pi,jq->ijpq", a, b)
+            lefts.append(wt * (Psi[:, nq:] @ G))  # (n, m)
+            rights.append(rho @ Phi)  # (nq, n)
+        # S[i, j, p, q] = −Σ_nodes a[p, i] b[j, q]: one matrix product over the nodes.
+        a, b = (
+            np.asarray(lefts).reshape(len(lefts), -1),
+            np.asarray(rights).reshape(len(rights), -1),
+        )
+        S = -(a.T @ b).reshape(n, m, nq, n).transpose(1, 2, 0, 3)
         # ∂A11/∂H_ij = liftᵀ Π ∂Φ11/∂H_ij D lift, ordered as ξ = vec H (column-major).
         left, right = lift.T @ Pi, self.D @ lift
-        dA = np.einsum("ap,ijpq,qb->jiab", left, S, right).reshape(m * nq, n - 1, n - 1)
+        dA = np.einsum("ap,ijpq,qb->jiab", left, S, right, optimize=True)
+        dA = dA.reshape(m * nq, n - 1, n - 1)
         timings["quadrature"] = time.perf_counter() - start
         return ControllerJacobian(A11, dA, timings)
 
-    def _gain_derivative(self, fwd: Pass, bwd: Pass, gain: ObserverGain, block: str, left):
-        """∂Y/∂η_r, η = (vec L0, ε), for Y = ∫-weighted left(Ψ) Φ22: the quadrature of
-        left(Ψ(s)) ∂J22/∂L0_kl(s) Φ22(s, 0) with ∂J22/∂L0_kl = −(1/ε) e_k C[l, :], ordered
-        as vec L0 (column-major), then ε (∂/∂ε = −(1/ε) Σ L0_kl ∂/∂L0_kl)."""
+    def _gain_derivative(self, fwd: Pass, bwd: Pass, gain: ObserverGain, block: str, *lefts):
+        """∂Y/∂η_r, η = (vec L0, ε), for each Y = ∫-weighted left(Ψ) Φ22 of ``lefts``: the
+        quadrature of left(Ψ(s)) ∂J22/∂L0_kl(s) Φ22(s, 0) with ∂J22/∂L0_kl = −(1/ε) e_k
+        C[l, :], ordered as vec L0 (column-major), then ε (∂/∂ε = −(1/ε) Σ L0_kl ∂/∂L0_kl).
+        The node values are stacked first, so each sum over the nodes is one matrix product."""
         n, nu = self.n, self.nu
         j = fwd.blocks.index("22")
-        S = np.zeros((n, nu, n, n))
+        weights, psis, outputs = [], [], []
         for k, t, wt in self._nodes(fwd, gain, block):
             y = fwd(t, k)
             x, Phi = y[:n], y[n + j * n * n : n + (j + 1) * n * n].reshape(n, n)
-            b = fwd.loops[k].output(x)[1] @ Phi  # (ν, n)
-            S += wt * np.einsum("pk,lq->klpq", left(bwd(t, k)), b)
-        dL0 = (-S / gain.eps).transpose(1, 0, 2, 3).reshape(n * nu, n, n)
-        d_eps = -np.einsum("r,rab->ab", vec(gain.L0), dL0) / gain.eps
-        return np.concatenate((dL0, d_eps[None]))
+            outputs.append(fwd.loops[k].output(x)[1] @ Phi)  # (ν, n)
+            psis.append(bwd(t, k))
+            weights.append(wt)
+        b = (np.asarray(weights)[:, None, None] * np.asarray(outputs)).reshape(len(weights), -1)
+        stacks = []
+        for left in lefts:
+            a = np.asarray([left(psi) for psi in psis]).reshape(len(psis), -1)  # (N, p·k)
+            S = (a.T @ b).reshape(n, n, nu, n).transpose(1, 2, 0, 3)  # (k, l, p, q)
+            dL0 = (-S / gain.eps).transpose(1, 0, 2, 3).reshape(n * nu, n, n)
+            d_eps = -np.einsum("r,rab->ab", vec(gain.L0), dL0) / gain.eps
+            stacks.append(np.concatenate((dL0, d_eps[None])))
+        return stacks
 
     def observer(self, gain: ObserverGain, sensitivities: bool = True) -> ObserverJacobian:
         """A22(η) and, with ``sensitivities``, ∂A22/∂η_r for η = (vec L0, ε) (271 for the
@@ -365,7 +384,7 @@ class OrbitLinearization:
         bwd = self._backward(fwd, "22", gain)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
-        d = self._gain_derivative(fwd, bwd, gain, "22", lambda psi: psi.reshape(n, n))
+        (d,) = self._gain_derivative(fwd, bwd, gain, "22", lambda psi: psi.reshape(n, n))
         timings["quadrature"] = time.perf_counter() - start
         return ObserverJacobian(A22, d @ self.D, timings)
 
@@ -392,18 +411,14 @@ class OrbitLinearization:
         fwd = Pass(blocks=["22"], loops=loops)
         x = self.x0
         Phi: list[np.ndarray] = []
+        step = None
         with threadpool_limits(limits=1, user_api="blas"):
             for k, (a, b) in enumerate(zip(self.edges[:-1], self.edges[1:], strict=True)):
                 if k in starts:
                     if k:
                         Phi.append(fwd.pieces[-1].y[n:, -1].reshape(n, n))
                     y = np.concatenate((x, np.eye(n).reshape(-1)))
-                sol = solve_ivp(
-                    rhs, (a, b), y, method="DOP853", rtol=self.tol, atol=self.tol,
-                    dense_output=True, args=(k,),
-                )  # fmt: skip
-                if sol.status != 0:
-                    raise RuntimeError(f"error transition along the orbit: {sol.message}")
+                sol, step = self._piece(rhs, (a, b), y, k, step, "error transition")
                 fwd.pieces.append(sol)
                 y = sol.y[:, -1]
                 x = y[:n]
@@ -438,12 +453,11 @@ class OrbitLinearization:
         bwd = self._backward(fwd, "12", gain)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
-        dK = self._gain_derivative(
-            fwd, bwd, gain, "12", lambda psi: Pi @ psi[n * n : 2 * n * n].reshape(n, n)
-        )
-        d22 = self._gain_derivative(
-            fwd, bwd, gain, "12", lambda psi: psi[2 * n * n :].reshape(n, n)
-        )
+        dK, d22 = self._gain_derivative(
+            fwd, bwd, gain, "12",
+            lambda psi: Pi @ psi[n * n : 2 * n * n].reshape(n, n),
+            lambda psi: psi[2 * n * n :].reshape(n, n),
+        )  # fmt: skip
         timings["quadrature"] = time.perf_counter() - start
         return KickJacobian(A22, K, d22 @ self.D, dK, timings)
 

@@ -251,7 +251,7 @@ def design_observer_transient(
         dA, dK = computed(kick.dA22, "dA22").copy(), computed(kick.dK, "dK").copy()
         dA[-1] *= gain.eps  # ∂/∂log ε
         dK[-1] *= gain.eps
-        dk = np.einsum("ab,rbc,cd->rad", G, dK, E).reshape(len(dK), -1)
+        dk = (G @ (dK @ E)).reshape(len(dK), -1)
         return kick.A22, dA, (G @ kick.K @ E).reshape(-1), dk
 
     return kick_design(

@@ -23,7 +23,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -161,19 +161,29 @@ def _compile(source: str, label: str, optimize: str = "-O1") -> Path | None:
 
 
 def compile_functions(
-    functions: Sequence[ca.Function], label: str, optimize: str = "-O1"
+    functions: Sequence[ca.Function],
+    label: str,
+    optimize: str = "-O1",
+    composites: Sequence[Callable[[dict[str, ca.Function]], ca.Function]] = (),
 ) -> dict[str, NativeFunction | VMFunction]:
     """Compile ``functions`` (unique names) into one cached library; return callables by name.
     ``optimize``: the compiler's optimization flag (-O1 by default: the models' large
     expressions compile in seconds; a library called in a tight loop may pay for -O2).
 
+    ``composites``: builders of MX functions with dense outputs that call the others (given
+    the compiled copies by name), e.g. one function for what a right-hand side would
+    otherwise ask of five: the generated code calls the shared copies, so composing adds no
+    second copy of them (they are not expanded to SX, which would inline them).
+
     Each callable takes NumPy arrays shaped like the function's inputs and returns a tuple
     of dense NumPy arrays: 1-D for column-vector outputs, (rows, cols) for matrices.
     """
-    names = [fn.name() for fn in functions]
+    dense = [_densified(fn) for fn in functions]
+    by_name = {fn.name(): fn for fn in dense}
+    dense += [build(by_name) for build in composites]
+    names = [fn.name() for fn in dense]
     if len(set(names)) != len(names):
         raise ValueError(f"compile_functions: function names must be unique, got {names}")
-    dense = [_densified(fn) for fn in functions]
     gen = ca.CodeGenerator(f"{label}.c", {"with_header": False})
     for fn in dense:
         gen.add(fn)

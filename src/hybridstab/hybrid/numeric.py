@@ -156,6 +156,65 @@ def _functions(system: HybridSystem) -> list[ca.Function]:
     return fns
 
 
+def pc_linearization(fns: dict[str, ca.Function], plant: bool) -> ca.Function:
+    """``hs_pc_fj(x, jet, H, c, k)`` → (F, J, u, ∂u/∂x) of a phase-constrained loop, and
+    with ``plant`` ``hs_pc_lin`` → also Jp, the plant's ∂(f + g u)/∂x at the fixed u:
+    w = (q̈, u) from A w = b (``hs_pc``), ∂w/∂x = A⁻¹ ∂(b − A w)/∂x at that w
+    (``hs_pc_x``), F = (q̇, q̈) and J = [0, I; ∂q̈/∂x]; Jp's rows −M⁻¹ ∂(τ − B u)/∂x at the
+    same q̈ (``hs_dyn``, ``hs_dyn_x``; M q̈ = B u − bias is the first block row of A w = b).
+    One MX function with the linear solves as QR nodes in C, where the numeric layer would
+    otherwise make five calls and three LAPACK solves from Python."""
+    pc, pc_x = fns["hs_pc"], fns["hs_pc_x"]
+    x, jet, H, c, k = pc.mx_in()
+    nq = x.numel() // 2
+    A, b = pc(x, jet, H, c, k)
+    w = ca.solve(A, b, "qr")
+    dyn_x, nu_x = pc_x(x, w, jet, H, c, k)
+    w_x = ca.solve(A, -ca.vertcat(dyn_x, ca.mtimes(H, nu_x)), "qr")
+    qdd, u = w[:nq], w[nq:]
+    top = ca.horzcat(ca.MX.zeros(nq, nq), ca.MX.eye(nq))
+    out = [ca.vertcat(x[nq:], qdd), ca.vertcat(top, w_x[:nq, :]), u, w_x[nq:, :]]
+    name = "hs_pc_fj"
+    if plant:
+        M, _, _ = fns["hs_dyn"](x)
+        out.append(ca.vertcat(top, -ca.solve(M, fns["hs_dyn_x"](x, qdd, u), "qr")))
+        name = "hs_pc_lin"
+    return ca.Function(name, [x, jet, H, c, k], [ca.densify(o) for o in out])
+
+
+def augmented_flow(fns: dict[str, ca.Function]) -> ca.Function:
+    """``hs_aug(x, x̂, jet, H, c, k, L)`` → (ẋ, x̂̇) of the plant-plus-observer loop on this
+    model (``control.AugmentedLoop``): u = Γ(x̂) from A w = b at x̂ (``hs_pc``), the plant
+    M q̈ = B u − bias at x (``hs_dyn``), and x̂̇ = F(x̂) + L (h(x) − h(x̂)) (``hs_h``); the
+    jet is q_d's at θ(x̂). One call where the loop would otherwise make five."""
+    pc, dyn, h = fns["hs_pc"], fns["hs_dyn"], fns["hs_h"]
+    xh, jet, H, c, k = pc.mx_in()
+    x = ca.MX.sym("x", xh.numel())
+    nq = xh.numel() // 2
+    L = ca.MX.sym("L", xh.numel(), h.size_out(0)[0])
+    A, b = pc(xh, jet, H, c, k)
+    w = ca.solve(A, b, "qr")
+    M, bias, B = dyn(x)
+    qdd = ca.solve(M, ca.mtimes(B, w[nq:]) - bias, "qr")
+    innovation = h(x)[0] - h(xh)[0]
+    out = [ca.vertcat(x[nq:], qdd), ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, innovation)]
+    return ca.Function("hs_aug", [x, xh, jet, H, c, k, L], [ca.densify(o) for o in out])
+
+
+def _composites(system: HybridSystem) -> list[Callable[[dict[str, ca.Function]], ca.Function]]:
+    """Builders of the functions composed of :func:`_functions`' ones (for
+    ``compile_functions``' ``composites``): a phase-constrained loop's one-call
+    linearizations, and with sensors its plant-plus-observer flow."""
+    mech = system.mechanics
+    if mech is None or mech.constraints is None:
+        return []
+    builders: list[Callable[[dict[str, ca.Function]], ca.Function]] = [
+        lambda fns: pc_linearization(fns, plant=False),
+        lambda fns: pc_linearization(fns, plant=True),
+    ]
+    return builders + ([augmented_flow] if system.nu else [])
+
+
 class Flow:
     """ẋ = F(x), its Jacobian and the input u(x), evaluated one way from compiled pieces
     (``fn``: :func:`compile_functions`' callables by name). :func:`flow_of` picks the
@@ -289,9 +348,20 @@ class ConstrainedFlow(Flow):
     def feedback_jacobian(
         self, x: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        nq = self.nq
-        w, w_x = self.w_jacobian(x)[:2]
-        return np.concatenate((x[nq:], w[:nq])), self._jacobian(nq, w_x[:nq]), w[nq:], w_x[nq:]
+        return self._fn["hs_pc_fj"](x, *self._numbers(x))
+
+    def linearization(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self._fn["hs_pc_lin"](x, *self._numbers(x))
+
+    def augmented(self, x: np.ndarray, xh: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, ...]:
+        return self._fn["hs_aug"](x, xh, *self._numbers(xh), L)
+
+    def _numbers(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The constraints' numbers at x: q_d's jet at θ = c·q, H, c and the gains."""
+        vc = self.vc
+        return vc.reference.jet(float(vc.c @ x[: self.nq])), vc.H, vc.c, vc.gains
 
     def sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, ρ) of :meth:`NumericSystem.constraint_sensitivity`."""
@@ -330,7 +400,10 @@ class NumericSystem:
         else:
             sources += (system.f, system.Delta)
         label = re.sub(r"[^A-Za-z0-9_]+", "_", system.name).strip("_") or "system"
-        self._fn = cached_functions(sources, lambda: compile_functions(_functions(system), label))
+        self._fn = cached_functions(
+            sources,
+            lambda: compile_functions(_functions(system), label, composites=_composites(system)),
+        )
         self._s = self._fn["hs_s"]
         self._fall = self._fn.get("hs_fall")
         self.flow = flow_of(self._fn, self.n, self.mech)
@@ -443,6 +516,26 @@ class NumericSystem:
         """(F, ∂F/∂x, u, ∂u/∂x) of a phase-constrained loop: the vector field, the input
         u = Γ(x) and their Jacobians, from one linear solve."""
         return self._constrained("feedback_jacobian").feedback_jacobian(x)
+
+    def linearization(
+        self, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(F, ∂F/∂x, u, ∂u/∂x, Jp) of a phase-constrained loop in one call: those of
+        :meth:`feedback_jacobian` and the plant's ∂(f + g u)/∂x at the fixed input u = Γ(x)
+        (:meth:`plant`'s Jacobian there)."""
+        return self._constrained("linearization").linearization(x)
+
+    def augmented(
+        self, x: np.ndarray, x_hat: np.ndarray, L: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(ẋ, x̂̇) of the plant-plus-observer loop whose plant is this model: ẋ = f(x) +
+        g(x) Γ(x̂) with this loop's feedback Γ, x̂̇ = F(x̂) + L (h(x) − h(x̂)), in one call."""
+        return self._constrained("augmented").augmented(x, x_hat, L)  # type: ignore[return-value]
+
+    def same_model(self, other: NumericSystem) -> bool:
+        """Whether ``other`` evaluates the same compiled model (e.g. a stretch of this loop,
+        or this loop with other constraint numbers)."""
+        return self._fn is other._fn
 
     def _constrained(self, what: str) -> ConstrainedFlow:
         if not isinstance(self.flow, ConstrainedFlow):
