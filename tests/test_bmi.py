@@ -351,3 +351,27 @@ def test_a_step_whose_lyapunov_matrix_is_lost_to_rounding_is_a_failed_step():
     assert np.isclose(beta, 1.02 * spectral_radius(A))  # the step's own β for this A
     dc, gamma, status, _ = bmi_step(A, dA, 0.1, 1.0)
     assert status.startswith("metric error") and not dc.any() and gamma == 0.0
+
+
+def test_bmi_rounds_stop_at_the_first_that_predicts_no_better(monkeypatch):
+    """BMIStep re-solves with W from its last prediction only while that lowers the
+    predicted ρ, and keeps the best step."""
+    import hybridstab.design.bmi as bmi
+    from hybridstab.design.trust_region import TaylorModel
+
+    A = np.diag([0.9, 0.5])
+    dA = np.stack([np.diag([1.0, 0.0]), np.diag([0.0, 1.0])])
+    steps = iter([np.array([-0.4, 0.0]), np.array([-0.2, 0.0]), np.array([-0.8, 0.0])])
+    calls = []
+
+    def fake_step(A, dA, radius, weight, metric=None, joint=False):
+        calls.append(metric)
+        return next(steps), 0.1, "optimal", 0.0
+
+    monkeypatch.setattr(bmi, "bmi_step", fake_step)
+    model = TaylorModel(np.zeros(2), 0.9, 0.9, A, dA, np.ones(2), np.eye(2))
+    proposal = bmi.BMIStep()(model, 1.0, [])
+    # Round 1 predicts 0.5, round 2 0.7: no third round (which would have predicted 0.5).
+    assert len(calls) == 2
+    np.testing.assert_array_equal(proposal.dc, [-0.4, 0.0])
+    assert proposal.predicted == pytest.approx(0.5)

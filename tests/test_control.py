@@ -59,6 +59,41 @@ def test_numeric_feedback_matches_the_symbolic_loop(nominal):
         assert np.abs(fd - J).max() <= 1e-6 * np.abs(J).max()
 
 
+def test_one_call_linearization_matches_its_pieces(nominal):
+    """``linearization`` (one compiled call): F and u as ``feedback``, ∂u/∂x and the
+    plant's Jacobian Jp at the fixed u by central differences; and the one-call flow of the
+    observer loop as the loop's pieces composed."""
+    num = numeric(nominal.closed_loop(perturbed_H(nominal)))
+    gain = default_gain(nominal)
+    rng = np.random.default_rng(4)
+    _, X = nominal.samples(5)
+    h = 1e-6
+    for x in X:
+        x = x + 1e-3 * rng.normal(size=x.size)
+        F, J, u, u_x, Jp = num.linearization(x)
+        F_ref, u_ref = num.feedback(x)
+        np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(u, u_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(J, num.FJ(x)[1], rtol=1e-12, atol=1e-10)
+        steps = h * np.eye(x.size)
+        fd_u = np.column_stack(
+            [(num.feedback(x + e)[1] - num.feedback(x - e)[1]) / (2 * h) for e in steps]
+        )
+        assert np.abs(fd_u - u_x).max() <= 1e-6 * np.abs(u_x).max()
+        fd_p = np.column_stack(
+            [(num.plant(x + e, u) - num.plant(x - e, u)) / (2 * h) for e in steps]
+        )
+        assert np.abs(fd_p - Jp).max() <= 1e-6 * np.abs(Jp).max()
+        x_hat = x + 1e-2 * rng.normal(size=x.size)
+        F_hat, u_hat = num.feedback(x_hat)
+        composed = np.concatenate((
+            num.plant(x, u_hat),
+            F_hat + gain.L @ (num.output(x)[0] - num.output(x_hat)[0]),
+        ))  # fmt: skip
+        fused = AugmentedLoop(num, gain).F(np.concatenate((x, x_hat)))
+        np.testing.assert_allclose(fused, composed, rtol=1e-12, atol=1e-10)
+
+
 def test_the_orbit_is_invariant_under_every_H(nominal):
     """Assumption 3: on the orbit the feedback applies u*(t) whatever H."""
     H = perturbed_H(nominal, seed=2)
