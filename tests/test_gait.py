@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hybridstab import models
 from hybridstab.gait import GaitSpec, design_step
@@ -71,6 +73,22 @@ def test_piecewise_quintic_is_exact_on_quintics_and_matches_its_symbolic_form():
         np.array([np.array(f(p)).ravel() for p in probe]), pq(probe), atol=1e-13
     )
     np.testing.assert_allclose(pq.select([1])(probe)[:, 0], poly[1](probe), atol=1e-11)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-0.3, 2.3), st.integers(0, 3), st.integers(0, 2**31))
+def test_jet_is_the_pieces_derivatives(theta, order, seed):
+    """jet(θ)[j] = the j-th derivative of θ's piece (the end pieces outside the knots), by
+    NumPy's own polynomial derivative."""
+    from numpy.polynomial import polynomial
+
+    knots = np.array([0.0, 0.4, 1.1, 1.5, 2.0])
+    pq = PiecewisePolynomial(knots, np.random.default_rng(seed).normal(size=(4, 6, 3)))
+    k = int(np.clip(np.searchsorted(knots, theta, side="right") - 1, 0, 3))
+    d = theta - knots[k]
+    a = pq.coefficients[k]
+    want = [polynomial.polyval(d, polynomial.polyder(a, j)) for j in range(order + 1)]
+    np.testing.assert_allclose(pq.jet(theta, order), np.array(want), rtol=1e-12, atol=1e-12)
 
 
 def test_between_keeps_the_pieces_and_extrapolates_them_past_the_ends():

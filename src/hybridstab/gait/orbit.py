@@ -111,23 +111,32 @@ class PiecewisePolynomial:
         return cls(theta, np.transpose(coefficients, (1, 0, 2)))
 
     def jet(self, theta: float, order: int = 3) -> np.ndarray:
-        """(q, q′, …, q⁽ᵒʳᵈᵉʳ⁾) at one θ, shape (order + 1, n)."""
+        """(q, q′, …, q⁽ᵒʳᵈᵉʳ⁾) at one θ, shape (order + 1, n): Σ_m (θ − θ_k)^m D_j[m] with
+        D_j[m] = (m + j)!/m! a_{m+j} the piece's j-th derivative's coefficients, so one
+        power and one product per call (a right-hand side along the orbit calls this every
+        evaluation)."""
         k = min(max(bisect.bisect_right(self._knot_list, theta) - 1, 0), len(self.knots) - 2)
-        factors, powers = self._jet_tables(order)
-        return (factors * (theta - self._knot_list[k]) ** powers) @ self.coefficients[k]
+        derivatives = self._derivative_coefficients(order)
+        return (theta - self._knot_list[k]) ** self._exponents @ derivatives[k]
 
     @cached_property
     def _knot_list(self) -> list[float]:
         return [float(v) for v in self.knots]
 
-    def _jet_tables(self, order: int) -> tuple[np.ndarray, np.ndarray]:
-        """i!/(i − j)! and max(i − j, 0) for derivative j of the power i."""
+    @cached_property
+    def _exponents(self) -> np.ndarray:
+        return np.arange(self.coefficients.shape[1], dtype=float)
+
+    def _derivative_coefficients(self, order: int) -> np.ndarray:
+        """(K, order + 1, d + 1, n): [k, j, m] = (m + j)!/m! a_{k, m+j} (0 past the degree)."""
         tables = self.__dict__.setdefault("_jet_cache", {})
         if order not in tables:
-            i = np.arange(self.coefficients.shape[1])[None, :]
-            j = np.arange(order + 1)[:, None]
-            factors = np.array([[falling(a, b) for a in i[0]] for b in j[:, 0]], dtype=float)
-            tables[order] = (factors, np.maximum(i - j, 0))
+            K, D, n = self.coefficients.shape
+            out = np.zeros((K, order + 1, D, n))
+            for j in range(order + 1):
+                for m in range(D - j):
+                    out[:, j, m] = falling(m + j, j) * self.coefficients[:, m + j]
+            tables[order] = out
         return tables[order]
 
     def between(self, lo: float, hi: float) -> PiecewisePolynomial:
