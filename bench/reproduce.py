@@ -1,12 +1,13 @@
-"""Benchmark: wall time of the main job, ``hybridstab reproduce``, cold and warm.
+"""Benchmark: wall time of the main job, ``hybridstab reproduce``: cold, warm-cache, again.
 
-Run: ``python bench/reproduce.py [--model humanoid3d] [--quick]``. Both runs happen side by
-side in this process's session: first into a fresh run folder with an empty compiled-model
-cache (cold: every CasADi function is generated and compiled, every stage computed), then
-the same command again on that folder and cache (warm: every stage reused). It prints both
-wall times, their ratios to issue 7's goals (cold ≤ 300 s, warm ≤ 60 s on 2 cores), the
-stage times from ``summary.json`` and the walk's convergence figures; the last line is
-the same as JSON.
+Run: ``python bench/reproduce.py [--model humanoid3d] [--quick]``. Three runs side by side
+in this process's session: into a fresh run folder with an empty compiled-model cache
+(cold: every CasADi function is generated and compiled, every stage computed); into a
+second fresh folder with that cache (warm-cache: every stage computed, nothing compiled);
+and the same command again on that folder (again: every stage reused). It prints the three
+wall times, their ratios to issue 20's goals (≤ 60 s, ≤ 45 s and ≤ 3 s on 2 cores), the
+stage times of both computing runs from ``summary.json`` and the walk's convergence
+figures; the last line is the same as JSON.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-GOALS = {"cold": 300.0, "warm": 60.0}
+GOALS = {"cold": 60.0, "warm-cache": 45.0, "again": 3.0}
 
 
 def run(args: list[str], cache: Path, out: Path) -> float:
@@ -40,16 +41,20 @@ def main() -> None:
     opts = parser.parse_args()
     args = ["--model", opts.model, *(["--quick"] if opts.quick else [])]
     with tempfile.TemporaryDirectory() as tmp:
-        cache, out = Path(tmp) / "cache", Path(tmp) / "run"
-        seconds = {"cold": run(args, cache, out), "warm": run(args, cache, out)}
-        summary = json.loads((out / "summary.json").read_text())
+        cache, cold, warm = Path(tmp) / "cache", Path(tmp) / "cold", Path(tmp) / "warm"
+        seconds = {"cold": run(args, cache, cold)}
+        stages = {"cold": json.loads((cold / "summary.json").read_text())["timings"]}
+        seconds["warm-cache"] = run(args, cache, warm)
+        summary = json.loads((warm / "summary.json").read_text())
+        stages["warm-cache"] = summary["timings"]
+        seconds["again"] = run(args, cache, warm)
     sim = summary["simulation"]
     print(f"hybridstab reproduce {' '.join(args)}  (cores: {os.cpu_count()})")
     for kind, value in seconds.items():
         goal = GOALS[kind]
-        print(f"  {kind}  {value:7.1f} s   goal ≤ {goal:.0f} s   ratio {value / goal:.2f}")
-    stages = ", ".join(f"{k} {v:.1f} s" for k, v in summary["timings"].items())
-    print(f"  cold stages: {stages}")
+        print(f"  {kind:10s} {value:7.1f} s   goal ≤ {goal:.0f} s   ratio {value / goal:.2f}")
+    for kind, timings in stages.items():
+        print(f"  {kind} stages: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     print(
         f"  walk: {sim['steps']} steps, converged {sim.get('converged')}, section error "
         f"ratio {sim.get('section_error_ratio', float('nan')):.3g}, estimation error ratio "
@@ -63,7 +68,7 @@ def main() -> None:
                 "seconds": seconds,
                 "goals": GOALS,
                 "ratio_to_goal": ratios,
-                "stages": summary["timings"],
+                "stages": stages,
             }
         )
     )
