@@ -57,3 +57,30 @@ def test_native_inputs_are_checked(monkeypatch, tmp_path):
         f(np.zeros(3))
     with pytest.raises(ValueError, match="t_mat: input 1 must have 6 elements, got 4"):
         f(np.zeros(3), np.zeros((2, 2)))
+
+
+def test_large_sets_compile_side_by_side_with_composites_beside_their_callees(
+    monkeypatch, tmp_path
+):
+    """Above SPLIT_INSTRUCTIONS the functions go to one library per core; a composite
+    (an MX function calling two of them through QR solves) shares a library with what it
+    calls, and every function evaluates as CasADi does."""
+    import hybridstab.hybrid.compiled as compiled
+
+    monkeypatch.setenv("HYBRIDSTAB_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiled, "SPLIT_INSTRUCTIONS", 1)
+    monkeypatch.setattr(compiled.os, "cpu_count", lambda: 2)
+
+    def composite(fns):
+        x = ca.MX.sym("x", 3)
+        F, J = fns["t_vec"](x)
+        return ca.Function("t_both", [x], [ca.densify(ca.solve(J + 3 * ca.MX.eye(3), F, "qr"))])
+
+    fns = compile_functions(functions(), "split", composites=[composite])
+    libs = sorted(tmp_path.glob("split.*.so"))
+    assert len(libs) == 2
+    assert fns["t_both"].library == fns["t_vec"].library != fns["t_mat"].library
+    x = np.array([0.3, -0.2, 0.5])
+    F, J = (np.array(v) for v in functions()[0](x))
+    np.testing.assert_allclose(fns["t_both"](x)[0], np.linalg.solve(J + 3 * np.eye(3), F.ravel()))
+    np.testing.assert_allclose(fns["t_mat"](x, np.ones((2, 3)))[0], np.ones((2, 3)) @ x)

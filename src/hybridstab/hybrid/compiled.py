@@ -24,6 +24,7 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -48,6 +49,7 @@ class NativeFunction:
 
     def __init__(self, lib: ctypes.CDLL, fn: ca.Function) -> None:
         self.name = fn.name()
+        self.library = str(lib._name)  # the shared library's path
         self._fn = getattr(lib, self.name)
         self._fn.restype = ctypes.c_int
         sizes = [ctypes.c_longlong() for _ in range(4)]
@@ -125,39 +127,104 @@ def _densified(fn: ca.Function) -> ca.Function:
     return ca.Function(fn.name(), args, [ca.densify(o) for o in fn.call(args)])
 
 
-def _compile(source: str, label: str, optimize: str = "-O1") -> Path | None:
+#: Below this many SX instructions in all, a set of functions compiles as one library;
+#: above it, as up to one library per core (at most 4), compiled side by side.
+SPLIT_INSTRUCTIONS = 20_000
+
+
+@dataclass
+class _Build:
+    """One library: its cached path, or the compiler still running on its source."""
+
+    label: str
+    target: Path
+    proc: subprocess.Popen | None = None
+    tmp: tempfile.TemporaryDirectory | None = None
+    failure: str | None = None
+
+
+def _start(source: str, label: str, optimize: str) -> _Build | None:
+    """The library of ``source`` from the cache, or its compilation started (None without
+    a compiler)."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None or os.environ.get("HYBRIDSTAB_NO_COMPILE") == "1":
         return None
     flags = (optimize, *_CFLAGS)
     key = hashlib.sha256("\0".join((source, cc, *flags)).encode()).hexdigest()[:24]
-    target = cache_dir() / f"{label}-{key}.so"
-    if target.exists():
-        return target
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        c_file = Path(tmp) / f"{label}.c"
-        c_file.write_text(source)
-        so_tmp = Path(tmp) / "lib.so"
-        try:
-            proc = subprocess.run(
-                [cc, *flags, str(c_file), "-o", str(so_tmp), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            failure = proc.stderr.strip()[:300] if proc.returncode != 0 else None
-        except OSError as exc:
-            failure = str(exc)
-        if failure is not None:
-            warnings.warn(
-                f"C compilation of {label} failed ({failure}); "
-                "falling back to CasADi's virtual machine",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            return None
-        os.replace(so_tmp, target)
-    return target
+    build = _Build(label, cache_dir() / f"{label}-{key}.so")
+    if build.target.exists():
+        return build
+    build.target.parent.mkdir(parents=True, exist_ok=True)
+    build.tmp = tempfile.TemporaryDirectory(dir=build.target.parent)
+    c_file = Path(build.tmp.name) / f"{label}.c"
+    c_file.write_text(source)
+    try:
+        build.proc = subprocess.Popen(
+            [cc, *flags, str(c_file), "-o", str(Path(build.tmp.name) / "lib.so"), "-lm"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+    except OSError as exc:
+        build.failure = str(exc)
+    return build
+
+
+def _finish(build: _Build | None) -> Path | None:
+    """Wait for a started compilation; its library's path, or None (with a warning) where
+    it failed."""
+    if build is None:
+        return None
+    if build.proc is not None:
+        _, err = build.proc.communicate()
+        if build.proc.returncode != 0:
+            build.failure = err.strip()[:300]
+        else:
+            os.replace(Path(build.tmp.name) / "lib.so", build.target)
+    if build.tmp is not None:
+        build.tmp.cleanup()
+    if build.failure is not None:
+        warnings.warn(
+            f"C compilation of {build.label} failed ({build.failure}); "
+            "falling back to CasADi's virtual machine",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    return build.target
+
+
+def _size(fn: ca.Function) -> int:
+    return fn.n_instructions() if fn.is_a("SXFunction") else 0
+
+
+def _groups(dense: list[ca.Function]) -> list[list[ca.Function]]:
+    """The functions in libraries to compile side by side: a composite with the functions
+    it calls in one (so none is compiled twice), the rest spread by size (largest first,
+    each to the lightest library); one library below ``SPLIT_INSTRUCTIONS``."""
+    index = {fn.name(): i for i, fn in enumerate(dense)}
+    unit = list(range(len(dense)))  # union–find over the functions' indices
+
+    def root(i: int) -> int:
+        while unit[i] != i:
+            i = unit[i]
+        return i
+
+    for i, fn in enumerate(dense):
+        if not fn.is_a("SXFunction"):
+            for callee in fn.find_functions():
+                if callee.name() in index:
+                    unit[root(index[callee.name()])] = root(i)
+    members: dict[int, list[int]] = {}
+    for i in range(len(dense)):
+        members.setdefault(root(i), []).append(i)
+    units = sorted(members.values(), key=lambda u: -sum(_size(dense[i]) for i in u))
+    total = sum(_size(fn) for fn in dense)
+    count = 1 if total < SPLIT_INSTRUCTIONS else min(len(units), os.cpu_count() or 1, 4)
+    loads, groups = [0] * count, [[] for _ in range(count)]
+    for u in units:
+        g = loads.index(min(loads))
+        groups[g] += u
+        loads[g] += sum(_size(dense[i]) for i in u)
+    return [[dense[i] for i in sorted(g)] for g in groups if g]
 
 
 def compile_functions(
@@ -166,7 +233,8 @@ def compile_functions(
     optimize: str = "-O1",
     composites: Sequence[Callable[[dict[str, ca.Function]], ca.Function]] = (),
 ) -> dict[str, NativeFunction | VMFunction]:
-    """Compile ``functions`` (unique names) into one cached library; return callables by name.
+    """Compile ``functions`` (unique names) into cached libraries (one, or for large sets
+    several compiled side by side, see :func:`_groups`); return callables by name.
     ``optimize``: the compiler's optimization flag (-O1 by default: the models' large
     expressions compile in seconds; a library called in a tight loop may pay for -O2).
 
@@ -184,13 +252,21 @@ def compile_functions(
     names = [fn.name() for fn in dense]
     if len(set(names)) != len(names):
         raise ValueError(f"compile_functions: function names must be unique, got {names}")
-    gen = ca.CodeGenerator(f"{label}.c", {"with_header": False})
-    for fn in dense:
-        gen.add(fn)
-    path = _compile(gen.dump(), label, optimize)
-    if path is None:
-        return {fn.name(): VMFunction(fn) for fn in dense}
-    lib = _LOADED.get(str(path))
-    if lib is None:
-        lib = _LOADED[str(path)] = ctypes.CDLL(str(path))
-    return {fn.name(): NativeFunction(lib, fn) for fn in dense}
+    groups = _groups(dense)
+    builds = []
+    for k, group in enumerate(groups):
+        gen = ca.CodeGenerator(f"{label}.c", {"with_header": False})
+        for fn in group:
+            gen.add(fn)
+        builds.append(_start(gen.dump(), label if len(groups) == 1 else f"{label}.{k}", optimize))
+    out: dict[str, NativeFunction | VMFunction] = {}
+    for group, build in zip(groups, builds, strict=True):
+        path = _finish(build)
+        if path is None:
+            out |= {fn.name(): VMFunction(fn) for fn in group}
+            continue
+        lib = _LOADED.get(str(path))
+        if lib is None:
+            lib = _LOADED[str(path)] = ctypes.CDLL(str(path))
+        out |= {fn.name(): NativeFunction(lib, fn) for fn in group}
+    return {fn.name(): out[fn.name()] for fn in dense}

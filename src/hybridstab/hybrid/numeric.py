@@ -159,25 +159,24 @@ def _functions(system: HybridSystem) -> list[ca.Function]:
 def pc_linearization(fns: dict[str, ca.Function], plant: bool) -> ca.Function:
     """``hs_pc_fj(x, jet, H, c, k)`` → (F, J, u, ∂u/∂x) of a phase-constrained loop, and
     with ``plant`` ``hs_pc_lin`` → also Jp, the plant's ∂(f + g u)/∂x at the fixed u:
-    w = (q̈, u) from A w = b (``hs_pc``), ∂w/∂x = A⁻¹ ∂(b − A w)/∂x at that w
-    (``hs_pc_x``), F = (q̇, q̈) and J = [0, I; ∂q̈/∂x]; Jp's rows −M⁻¹ ∂(τ − B u)/∂x at the
-    same q̈ (``hs_dyn``, ``hs_dyn_x``; M q̈ = B u − bias is the first block row of A w = b).
-    One MX function with the linear solves as QR nodes in C, where the numeric layer would
+    w = (q̈, u) from A w = b (``hs_pc``), and with R = ∂(τ − B u)/∂x at that w
+    (``hs_pc_x``, which also gives ∂ν/∂x), ∂w/∂x = −A⁻¹ [R; H ∂ν/∂x], F = (q̇, q̈), J =
+    [0, I; ∂q̈/∂x] and Jp's rows −M⁻¹ R (M q̈ = B u − bias is A w = b's first block row, so
+    the plant at the loop's own u has the loop's q̈ and M is A's first block). One MX
+    function with the linear solves as QR nodes in C, where the numeric layer would
     otherwise make five calls and three LAPACK solves from Python."""
     pc, pc_x = fns["hs_pc"], fns["hs_pc_x"]
     x, jet, H, c, k = pc.mx_in()
     nq = x.numel() // 2
     A, b = pc(x, jet, H, c, k)
     w = ca.solve(A, b, "qr")
-    dyn_x, nu_x = pc_x(x, w, jet, H, c, k)
-    w_x = ca.solve(A, -ca.vertcat(dyn_x, ca.mtimes(H, nu_x)), "qr")
-    qdd, u = w[:nq], w[nq:]
+    R, nu_x = pc_x(x, w, jet, H, c, k)
+    w_x = ca.solve(A, -ca.vertcat(R, ca.mtimes(H, nu_x)), "qr")
     top = ca.horzcat(ca.MX.zeros(nq, nq), ca.MX.eye(nq))
-    out = [ca.vertcat(x[nq:], qdd), ca.vertcat(top, w_x[:nq, :]), u, w_x[nq:, :]]
+    out = [ca.vertcat(x[nq:], w[:nq]), ca.vertcat(top, w_x[:nq, :]), w[nq:], w_x[nq:, :]]
     name = "hs_pc_fj"
     if plant:
-        M, _, _ = fns["hs_dyn"](x)
-        out.append(ca.vertcat(top, -ca.solve(M, fns["hs_dyn_x"](x, qdd, u), "qr")))
+        out.append(ca.vertcat(top, -ca.solve(A[:nq, :nq], R, "qr")))
         name = "hs_pc_lin"
     return ca.Function(name, [x, jet, H, c, k], [ca.densify(o) for o in out])
 
