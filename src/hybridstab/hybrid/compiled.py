@@ -173,7 +173,7 @@ def _finish(build: _Build | None) -> Path | None:
     it failed."""
     if build is None:
         return None
-    if build.proc is not None:
+    if build.proc is not None and build.tmp is not None:
         _, err = build.proc.communicate()
         if build.proc.returncode != 0:
             build.failure = err.strip()[:300]
@@ -219,7 +219,8 @@ def _groups(dense: list[ca.Function]) -> list[list[ca.Function]]:
     units = sorted(members.values(), key=lambda u: -sum(_size(dense[i]) for i in u))
     total = sum(_size(fn) for fn in dense)
     count = 1 if total < SPLIT_INSTRUCTIONS else min(len(units), os.cpu_count() or 1, 4)
-    loads, groups = [0] * count, [[] for _ in range(count)]
+    loads = [0] * count
+    groups: list[list[int]] = [[] for _ in range(count)]
     for u in units:
         g = loads.index(min(loads))
         groups[g] += u
