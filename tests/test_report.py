@@ -156,3 +156,42 @@ def test_summary_ratios_without_an_initial_estimation_error():
     sim = _simulation(meta)
     assert sim["estimation_error_ratio"] is None and sim["converged"] is False
     assert sim["section_error_ratio"] == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("pool_works", [True, False])
+def test_the_walk_gif_renders_beside_the_other_figures(tmp_path, monkeypatch, pool_works):
+    """render_beside renders the GIF in a spawned process; where that process breaks, the
+    wait renders it here instead, the same file either way."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from hybridstab.report import html
+    from hybridstab.report.animation import WalkFrames
+
+    times = np.linspace(0.0, 0.4, 9)
+    points = np.zeros((9, 3, 3))
+    points[:, 0, 1] = times  # the hip walks forward, the feet stay
+    points[:, 2, 1] = 1.0
+    points[:, 0, 2] = 0.3
+    frames = WalkFrames([(0, 1), (1, 2)], ["stance_foot", "hip", "swing_foot"], times,
+                        points, np.zeros(9, dtype=int))  # fmt: skip
+    if not pool_works:
+
+        class Broken:
+            def __init__(self, *args, **kwargs):
+                pass
+
+            def submit(self, *args, **kwargs):
+                class Failed:
+                    def result(self):
+                        raise BrokenProcessPool("no process")
+
+                return Failed()
+
+            def shutdown(self):
+                pass
+
+        monkeypatch.setattr(html, "ProcessPoolExecutor", Broken)
+    out = tmp_path / "walk.gif"
+    assert html.render_beside(frames, out, "test")() == 9
+    with Image.open(out) as gif:
+        assert gif.n_frames >= 2

@@ -8,7 +8,9 @@ p_k + M^k r with M = diag(1, −1, 1), and p_{k+1} = p_k + M^k r_swing(impact).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -20,8 +22,10 @@ from matplotlib.artist import Artist  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from ..models.robot import Robot  # noqa: E402
 from ..storage import atomic_write  # noqa: E402
+
+if TYPE_CHECKING:  # the GIF renders in a process of its own, which needs no model
+    from ..models.robot import Robot
 
 
 def world_points(
@@ -50,6 +54,29 @@ def world_points(
     return times, np.array(frames), np.array(steps_at)
 
 
+@dataclass(frozen=True)
+class WalkFrames:
+    """What the GIF draws, as plain arrays (so another process can render it): the
+    skeleton's segments (pairs of point indices) and point names, the frame times, the
+    points (frames, 3, P) and each frame's step."""
+
+    segments: list[tuple[int, int]]
+    names: list[str]
+    times: np.ndarray
+    points: np.ndarray
+    steps: np.ndarray
+
+
+def walk_frames(
+    robot: Robot, path_t: np.ndarray, path_x: np.ndarray, path_step: np.ndarray,
+    fps: float = 20.0,
+) -> WalkFrames:  # fmt: skip
+    """The frames of a walk at ``fps`` frames per second of walk time."""
+    _, segments, names = robot.skeleton
+    times, pts, steps = world_points(robot, path_t, path_x, path_step, fps)
+    return WalkFrames([(int(a), int(b)) for a, b in segments], list(names), times, pts, steps)
+
+
 def walk_gif(
     robot: Robot,
     path_t: np.ndarray,
@@ -60,8 +87,15 @@ def walk_gif(
     title: str = "",
 ) -> int:
     """Write the walk as a GIF to ``out`` (atomically); returns the number of frames."""
-    _, segments, names = robot.skeleton
-    times, pts, steps = world_points(robot, path_t, path_x, path_step, fps)
+    return render_walk(walk_frames(robot, path_t, path_x, path_step, fps), out, fps, title)
+
+
+def render_walk(frames: WalkFrames, out: Path, fps: float = 20.0, title: str = "") -> int:
+    """Write :func:`walk_frames`' frames as a GIF to ``out`` (atomically); returns the
+    number of frames."""
+    segments, names, times, pts, steps = (
+        frames.segments, frames.names, frames.times, frames.points, frames.steps
+    )  # fmt: skip
     # Legs keep their colour across relabelling: "stance" names the other leg every step.
     side = [0 if "stance" in names[b] else 1 if "swing" in names[b] else -1 for _, b in segments]
     fig = plt.figure(figsize=(6, 4.5))
@@ -94,17 +128,17 @@ def walk_gif(
     canvas = fig.canvas
     if not isinstance(canvas, FigureCanvasAgg):  # the frames are read from Agg's buffer
         raise RuntimeError(f"walk_gif: needs an Agg canvas, not {type(canvas).__name__}")
-    frames = []
+    images = []
     for j in range(len(times)):
         draw(j)
         canvas.draw()
         rgba = np.asarray(canvas.buffer_rgba())
-        frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
+        images.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
     plt.close(fig)
     atomic_write(
         out,
-        lambda tmp: frames[0].save(
-            tmp, format="GIF", save_all=True, append_images=frames[1:],
+        lambda tmp: images[0].save(
+            tmp, format="GIF", save_all=True, append_images=images[1:],
             duration=round(1000 / fps), loop=0,
         ),
     )  # fmt: skip

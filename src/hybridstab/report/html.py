@@ -28,9 +28,12 @@ import base64
 import html
 import importlib.metadata
 import json
+import multiprocessing
 import platform
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +42,7 @@ from ..control import NominalOrbit
 from ..gait.orbit import ExactOrbit, orbit_profile
 from ..storage import atomic_write
 from . import figures
-from .animation import walk_gif
+from .animation import WalkFrames, render_walk, walk_frames
 from .results import Results
 
 FORMAT = "hybridstab-summary/2"
@@ -201,10 +204,42 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
     return summary
 
 
+def render_beside(frames: WalkFrames, out: Path, title: str) -> Callable[[], int]:
+    """Start rendering the walk's GIF in a process of its own (spawned, so it copies no
+    state of this one): it takes about as long as every other figure together. Returns
+    the wait for it, which renders here instead where no process could start."""
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        future: Future[int] | None = pool.submit(render_walk, frames, out, title=title)
+    except (OSError, RuntimeError):
+        future = None
+
+    def wait() -> int:
+        try:
+            if future is not None:
+                return future.result()
+        except BrokenProcessPool:
+            pass
+        finally:
+            pool.shutdown()
+        return render_walk(frames, out, title=title)
+
+    return wait
+
+
 def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str]:
     """Every figure the folder's stages allow; returns the file stems written."""
     robot = res.gait.robot
     written = []
+    sim = res.simulation
+    walked = sim is not None and "t" in sim.arrays
+    if sim is not None and walked:
+        a = sim.arrays
+        keep = a["path_step"] < animate_steps
+        frames = walk_frames(robot, a["path_t"][keep], a["path_x"][keep], a["path_step"][keep])
+        gif = render_beside(
+            frames, folder / "walk.gif", f"{robot.desc.name}: first steps of the walk"
+        )
     nominal = NominalOrbit.from_gait(res.gait)
     profile = orbit_profile(robot, ExactOrbit(res.gait.controller, nominal.orbit, None, None, None))
     mu = float(res.gait.meta.get("spec", {}).get("mu", 0.6))
@@ -222,8 +257,7 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
         if parts:
             figures.save(figures.design_history(parts), folder, "design_history")
             written.append("design_history")
-    sim = res.simulation
-    if sim is not None and "t" in sim.arrays:
+    if sim is not None and walked:
         a = sim.arrays
         fig = figures.estimation_errors(a["t"], a["x"], a["x_hat"], robot.coordinates)
         figures.save(fig, folder, "estimation_errors")
@@ -234,10 +268,7 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
         )
         figures.save(fig, folder, "phase_portraits")
         written.append("phase_portraits")
-        keep = a["path_step"] < animate_steps
-        title = f"{robot.desc.name}: first steps of the walk"
-        walk_gif(robot, a["path_t"][keep], a["path_x"][keep], a["path_step"][keep],
-                 folder / "walk.gif", title=title)  # fmt: skip
+        gif()
         written.append("walk")
     fresh = res.robustness is not None and not res.robustness.get("stale")
     if fresh and (folder / "robustness.png").is_file():
