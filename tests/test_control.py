@@ -90,8 +90,18 @@ def test_one_call_linearization_matches_its_pieces(nominal):
             num.plant(x, u_hat),
             F_hat + gain.L @ (num.output(x)[0] - num.output(x_hat)[0]),
         ))  # fmt: skip
-        fused = AugmentedLoop(num, gain).F(np.concatenate((x, x_hat)))
-        np.testing.assert_allclose(fused, composed, rtol=1e-12, atol=1e-10)
+        loop = AugmentedLoop(num, gain)
+        y = np.concatenate((x, x_hat))
+        np.testing.assert_allclose(loop.F(y), composed, rtol=1e-12, atol=1e-10)
+        _, Jh, _, uh_x = num.feedback_jacobian(x_hat)
+        _, Jp_hat, g = num.plant(x, u_hat, jacobian=True)
+        J_composed = np.block([
+            [Jp_hat, g @ uh_x],
+            [gain.L @ num.output(x)[1], Jh - gain.L @ num.output(x_hat)[1]],
+        ])  # fmt: skip
+        F_fused, J_fused = loop.FJ(y)
+        np.testing.assert_allclose(F_fused, composed, rtol=1e-12, atol=1e-10)
+        assert np.abs(J_fused - J_composed).max() <= 1e-11 * np.abs(J_composed).max()
 
 
 def test_the_orbit_is_invariant_under_every_H(nominal):

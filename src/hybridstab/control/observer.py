@@ -165,6 +165,8 @@ class AugmentedLoop:
     def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]
+        if self.plant.same_model(loop):
+            return loop.augmented_jacobian(x, xh, self.L)
         Fh, Jh, u, u_x = loop.feedback_jacobian(xh)
         Fp, Jp, g = self.plant.plant(x, u, jacobian=True)
         yx, Cx = self.plant.output(x)

@@ -181,23 +181,38 @@ def pc_linearization(fns: dict[str, ca.Function], plant: bool) -> ca.Function:
     return ca.Function(name, [x, jet, H, c, k], [ca.densify(o) for o in out])
 
 
-def augmented_flow(fns: dict[str, ca.Function]) -> ca.Function:
+def augmented_flow(fns: dict[str, ca.Function], jacobian: bool = False) -> ca.Function:
     """``hs_aug(x, x̂, jet, H, c, k, L)`` → (ẋ, x̂̇) of the plant-plus-observer loop on this
     model (``control.AugmentedLoop``): u = Γ(x̂) from A w = b at x̂ (``hs_pc``), the plant
     M q̈ = B u − bias at x (``hs_dyn``), and x̂̇ = F(x̂) + L (h(x) − h(x̂)) (``hs_h``); the
-    jet is q_d's at θ(x̂). One call where the loop would otherwise make five."""
+    jet is q_d's at θ(x̂). With ``jacobian``, ``hs_aug_fj`` → also ∂(ẋ, x̂̇)/∂(x, x̂) =
+    [[Jp, g ∂u/∂x̂], [L C(x), Ĵ − L C(x̂)]] (Jp the plant's Jacobian at the fixed u, from
+    ``hs_dyn_x``; Ĵ and ∂u/∂x̂ from ``hs_pc_x`` as in :func:`pc_linearization`). One call
+    where the loop would otherwise make five or more."""
     pc, dyn, h = fns["hs_pc"], fns["hs_dyn"], fns["hs_h"]
     xh, jet, H, c, k = pc.mx_in()
-    x = ca.MX.sym("x", xh.numel())
-    nq = xh.numel() // 2
-    L = ca.MX.sym("L", xh.numel(), h.size_out(0)[0])
+    n = xh.numel()
+    x = ca.MX.sym("x", n)
+    nq = n // 2
+    L = ca.MX.sym("L", n, h.size_out(0)[0])
     A, b = pc(xh, jet, H, c, k)
     w = ca.solve(A, b, "qr")
     M, bias, B = dyn(x)
     qdd = ca.solve(M, ca.mtimes(B, w[nq:]) - bias, "qr")
-    innovation = h(x)[0] - h(xh)[0]
-    out = [ca.vertcat(x[nq:], qdd), ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, innovation)]
-    return ca.Function("hs_aug", [x, xh, jet, H, c, k, L], [ca.densify(o) for o in out])
+    (y, C), (yh, Ch) = h(x), h(xh)
+    out = [ca.vertcat(x[nq:], qdd), ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, y - yh)]
+    if not jacobian:
+        return ca.Function("hs_aug", [x, xh, jet, H, c, k, L], [ca.densify(o) for o in out])
+    R, nu_x = fns["hs_pc_x"](xh, w, jet, H, c, k)
+    w_x = ca.solve(A, -ca.vertcat(R, ca.mtimes(H, nu_x)), "qr")
+    top = ca.horzcat(ca.MX.zeros(nq, nq), ca.MX.eye(nq))
+    Jh = ca.vertcat(top, w_x[:nq, :])
+    Jp = ca.vertcat(top, -ca.solve(M, fns["hs_dyn_x"](x, qdd, w[nq:]), "qr"))
+    g_u = ca.vertcat(ca.MX.zeros(nq, n), ca.solve(M, ca.mtimes(B, w_x[nq:, :]), "qr"))
+    J = ca.vertcat(ca.horzcat(Jp, g_u), ca.horzcat(ca.mtimes(L, C), Jh - ca.mtimes(L, Ch)))
+    return ca.Function(
+        "hs_aug_fj", [x, xh, jet, H, c, k, L], [ca.densify(ca.vertcat(*out)), ca.densify(J)]
+    )
 
 
 def _composites(system: HybridSystem) -> list[Callable[[dict[str, ca.Function]], ca.Function]]:
@@ -211,7 +226,9 @@ def _composites(system: HybridSystem) -> list[Callable[[dict[str, ca.Function]],
         lambda fns: pc_linearization(fns, plant=False),
         lambda fns: pc_linearization(fns, plant=True),
     ]
-    return builders + ([augmented_flow] if system.nu else [])
+    if system.nu:
+        builders += [augmented_flow, lambda fns: augmented_flow(fns, jacobian=True)]
+    return builders
 
 
 class Flow:
@@ -356,6 +373,11 @@ class ConstrainedFlow(Flow):
 
     def augmented(self, x: np.ndarray, xh: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, ...]:
         return self._fn["hs_aug"](x, xh, *self._numbers(xh), L)
+
+    def augmented_jacobian(
+        self, x: np.ndarray, xh: np.ndarray, L: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        return self._fn["hs_aug_fj"](x, xh, *self._numbers(xh), L)
 
     def _numbers(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
         """The constraints' numbers at x: q_d's jet at θ = c·q, H, c and the gains."""
@@ -530,6 +552,14 @@ class NumericSystem:
         """(ẋ, x̂̇) of the plant-plus-observer loop whose plant is this model: ẋ = f(x) +
         g(x) Γ(x̂) with this loop's feedback Γ, x̂̇ = F(x̂) + L (h(x) − h(x̂)), in one call."""
         return self._constrained("augmented").augmented(x, x_hat, L)  # type: ignore[return-value]
+
+    def augmented_jacobian(
+        self, x: np.ndarray, x_hat: np.ndarray, L: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(F, ∂F/∂(x, x̂)) of :meth:`augmented`'s loop, F = (ẋ, x̂̇) stacked, in one call."""
+        return self._constrained("augmented_jacobian").augmented_jacobian(  # type: ignore[return-value]
+            x, x_hat, L
+        )
 
     def same_model(self, other: NumericSystem) -> bool:
         """Whether ``other`` evaluates the same compiled model (e.g. a stretch of this loop,
