@@ -99,7 +99,9 @@ def test_an_imported_urdf_goes_through_every_stage(tmp_path, capsys):
     _ok(["gait", toml, "--no-refine", "--intervals", "12", "--out", folder], capsys)
     _ok(["analyze", folder, "--no-fd", "--no-sensitivities"], capsys)
     _ok(["design", folder, "--max-iter", "2"], capsys)
-    _ok(["simulate", folder, "--steps", "2"], capsys)
+    # From a 10% error: this robot's full design converges from there but slips from the
+    # paper's 90% (docs), and a 2-iteration design is not the full one.
+    _ok(["simulate", folder, "--steps", "2", "--velocity-error", "0.1"], capsys)
     _ok(["report", folder], capsys)
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["model"]["name"] == "biped3d" and summary["simulation"]["steps"] == 2
