@@ -48,6 +48,22 @@ def test_fallback_to_virtual_machine(monkeypatch, tmp_path):
     assert F.shape == (3,) and J.shape == (3, 3)
 
 
+def test_a_failed_evaluation_is_a_floating_point_error_in_either_kind(monkeypatch, tmp_path):
+    """A QR solve of a singular matrix: the virtual machine's RuntimeError becomes the same
+    FloatingPointError a compiled function's error return gives (the simulator reports
+    either as an integration failure)."""
+    import pytest
+
+    monkeypatch.setenv("HYBRIDSTAB_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("HYBRIDSTAB_NO_COMPILE", "1")
+    A = ca.MX.sym("A", 2, 2)
+    solve = ca.Function("t_solve", [A], [ca.densify(ca.solve(A, ca.MX.ones(2), "qr"))])
+    f = compile_functions([], "vm_solve", composites=[lambda fns: solve])["t_solve"]
+    np.testing.assert_allclose(f(np.eye(2))[0], [1.0, 1.0])
+    with pytest.raises(FloatingPointError, match="t_solve: evaluation failed"):
+        f(np.zeros((2, 2)))
+
+
 def test_native_inputs_are_checked(monkeypatch, tmp_path):
     import pytest
 
@@ -62,14 +78,13 @@ def test_native_inputs_are_checked(monkeypatch, tmp_path):
 def test_large_sets_compile_side_by_side_with_composites_beside_their_callees(
     monkeypatch, tmp_path
 ):
-    """Above SPLIT_INSTRUCTIONS the functions go to one library per core; a composite
+    """Above SPLIT_INSTRUCTIONS the functions go to SPLIT_LIBRARIES libraries; a composite
     (an MX function calling two of them through QR solves) shares a library with what it
     calls, and every function evaluates as CasADi does."""
     import hybridstab.hybrid.compiled as compiled
 
     monkeypatch.setenv("HYBRIDSTAB_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(compiled, "SPLIT_INSTRUCTIONS", 1)
-    monkeypatch.setattr(compiled.os, "cpu_count", lambda: 2)
 
     def composite(fns):
         x = ca.MX.sym("x", 3)

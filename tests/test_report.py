@@ -191,6 +191,12 @@ def test_the_walk_gif_renders_beside_the_other_figures(tmp_path, monkeypatch, po
                 pass
 
         monkeypatch.setattr(html, "ProcessPoolExecutor", Broken)
+    else:  # the spawned process renders it: this process's renderer must not be called
+
+        def here(*args, **kwargs):
+            raise AssertionError("rendered in this process")
+
+        monkeypatch.setattr(html, "render_walk", here)
     out = tmp_path / "walk.gif"
     assert html.render_beside(frames, out, "test")() == 9
     with Image.open(out) as gif:

@@ -276,7 +276,7 @@ class BMIStep:
                 break
             metric = model.A_model(dc_new)
             rho_new = spectral_radius(metric)
-            if rho_new >= rho_pred:
+            if not rho_new < rho_pred:  # also a NaN prediction
                 break
             dc, gamma, status, rho_pred = dc_new, gamma_new, status_new, rho_new
             if previous is not None and np.linalg.norm(dc_new - previous) < 1e-6:

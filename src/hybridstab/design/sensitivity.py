@@ -239,7 +239,8 @@ class OrbitLinearization:
         larger of its last two steps, as the last is clipped to the piece's end). Why: a
         restart at each of the kinks would otherwise pay for the step-size selection and
         the rejected steps of a fresh start, a third of a pass's evaluations."""
-        first = None if step is None else min(step, abs(span[1] - span[0]))
+        length = abs(span[1] - span[0])
+        first = min(step, length) if step and length > 0 else None
         sol = solve_ivp(
             rhs, span, y, method="DOP853", rtol=self.tol, atol=self.tol, dense_output=True,
             args=(k,), first_step=first,

@@ -108,7 +108,10 @@ class VMFunction:
         self._fn = fn
 
     def __call__(self, *inputs: np.ndarray) -> tuple[np.ndarray, ...]:
-        out = self._fn.call([np.asarray(v, dtype=float) for v in inputs])
+        try:
+            out = self._fn.call([np.asarray(v, dtype=float) for v in inputs])
+        except RuntimeError as exc:  # e.g. a QR node's singular matrix, as C's error return
+            raise FloatingPointError(f"{self.name}: evaluation failed ({exc})"[:300]) from None
         dense = [np.array(ca.DM(o).full()) for o in out]
         return tuple(d[:, 0] if d.shape[1] == 1 else d for d in dense)
 
@@ -128,8 +131,10 @@ def _densified(fn: ca.Function) -> ca.Function:
 
 
 #: Below this many SX instructions in all, a set of functions compiles as one library;
-#: above it, as up to one library per core (at most 4), compiled side by side.
+#: above it, as ``SPLIT_LIBRARIES`` libraries compiled side by side (a fixed number, so
+#: that the sources, and the cache's keys, do not depend on the machine's cores).
 SPLIT_INSTRUCTIONS = 20_000
+SPLIT_LIBRARIES = 2
 
 
 @dataclass
@@ -157,8 +162,8 @@ def _start(source: str, label: str, optimize: str) -> _Build | None:
     build.target.parent.mkdir(parents=True, exist_ok=True)
     build.tmp = tempfile.TemporaryDirectory(dir=build.target.parent)
     c_file = Path(build.tmp.name) / f"{label}.c"
-    c_file.write_text(source)
     try:
+        c_file.write_text(source)
         build.proc = subprocess.Popen(
             [cc, *flags, str(c_file), "-o", str(Path(build.tmp.name) / "lib.so"), "-lm"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -218,7 +223,7 @@ def _groups(dense: list[ca.Function]) -> list[list[ca.Function]]:
         members.setdefault(root(i), []).append(i)
     units = sorted(members.values(), key=lambda u: -sum(_size(dense[i]) for i in u))
     total = sum(_size(fn) for fn in dense)
-    count = 1 if total < SPLIT_INSTRUCTIONS else min(len(units), os.cpu_count() or 1, 4)
+    count = 1 if total < SPLIT_INSTRUCTIONS else min(len(units), SPLIT_LIBRARIES)
     loads = [0] * count
     groups: list[list[int]] = [[] for _ in range(count)]
     for u in units:
@@ -235,7 +240,7 @@ def compile_functions(
     composites: Sequence[Callable[[dict[str, ca.Function]], ca.Function]] = (),
 ) -> dict[str, NativeFunction | VMFunction]:
     """Compile ``functions`` (unique names) into cached libraries (one, or for large sets
-    several compiled side by side, see :func:`_groups`); return callables by name.
+    two compiled side by side, see :func:`_groups`); return callables by name.
     ``optimize``: the compiler's optimization flag (-O1 by default: the models' large
     expressions compile in seconds; a library called in a tight loop may pay for -O2).
 

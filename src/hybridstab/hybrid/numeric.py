@@ -372,12 +372,17 @@ class ConstrainedFlow(Flow):
         return self._fn["hs_pc_lin"](x, *self._numbers(x))
 
     def augmented(self, x: np.ndarray, xh: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, ...]:
-        return self._fn["hs_aug"](x, xh, *self._numbers(xh), L)
+        return self._sensed("hs_aug")(x, xh, *self._numbers(xh), L)
 
     def augmented_jacobian(
         self, x: np.ndarray, xh: np.ndarray, L: np.ndarray
     ) -> tuple[np.ndarray, ...]:
-        return self._fn["hs_aug_fj"](x, xh, *self._numbers(xh), L)
+        return self._sensed("hs_aug_fj")(x, xh, *self._numbers(xh), L)
+
+    def _sensed(self, name: str):
+        if name not in self._fn:
+            raise ValueError(f"{name}: the observer loop needs a model with sensors")
+        return self._fn[name]
 
     def _numbers(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
         """The constraints' numbers at x: q_d's jet at θ = c·q, H, c and the gains."""

@@ -162,7 +162,7 @@ class _PhaseIntegrator:
         # SciPy's step-size control loops forever on NaN, so stop at the first one.
         try:
             dy = self.rhs(t, y, self.system)
-        except np.linalg.LinAlgError as exc:
+        except (np.linalg.LinAlgError, FloatingPointError) as exc:
             raise IntegrationError(
                 f"vector field: {exc}", step=self.step_number, t=t, x=y[:n]
             ) from None

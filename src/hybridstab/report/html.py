@@ -41,7 +41,7 @@ import numpy as np
 from ..control import NominalOrbit
 from ..gait.orbit import ExactOrbit, orbit_profile
 from ..storage import atomic_write
-from . import figures
+from . import animation, figures
 from .animation import WalkFrames, render_walk, walk_frames
 from .results import Results
 
@@ -208,10 +208,12 @@ def render_beside(frames: WalkFrames, out: Path, title: str) -> Callable[[], int
     """Start rendering the walk's GIF in a process of its own (spawned, so it copies no
     state of this one): it takes about as long as every other figure together. Returns
     the wait for it, which renders here instead where no process could start."""
-    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    pool: ProcessPoolExecutor | None = None
+    future: Future[int] | None = None
     try:
-        future: Future[int] | None = pool.submit(render_walk, frames, out, title=title)
-    except (OSError, RuntimeError):
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        future = pool.submit(animation.render_walk, frames, out, title=title)
+    except Exception:  # no semaphores or shared memory, a daemonic caller, …
         future = None
 
     def wait() -> int:
@@ -221,7 +223,8 @@ def render_beside(frames: WalkFrames, out: Path, title: str) -> Callable[[], int
         except BrokenProcessPool:
             pass
         finally:
-            pool.shutdown()
+            if pool is not None:
+                pool.shutdown()
         return render_walk(frames, out, title=title)
 
     return wait
@@ -230,16 +233,25 @@ def render_beside(frames: WalkFrames, out: Path, title: str) -> Callable[[], int
 def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str]:
     """Every figure the folder's stages allow; returns the file stems written."""
     robot = res.gait.robot
+    sim = res.simulation
+    if sim is None or "t" not in sim.arrays:
+        return _figures(res, folder, None)
+    a = sim.arrays
+    keep = a["path_step"] < animate_steps
+    frames = walk_frames(robot, a["path_t"][keep], a["path_x"][keep], a["path_step"][keep])
+    gif = render_beside(frames, folder / "walk.gif", f"{robot.desc.name}: first steps of the walk")
+    try:
+        written = _figures(res, folder, gif)
+    finally:  # the GIF's process ends with this call, whatever the other figures did
+        gif()
+    return written
+
+
+def _figures(res: Results, folder: Path, gif: Callable[[], int] | None) -> list[str]:
+    """make_figures' other figures (the GIF renders beside them where ``gif`` is given)."""
+    robot = res.gait.robot
     written = []
     sim = res.simulation
-    walked = sim is not None and "t" in sim.arrays
-    if sim is not None and walked:
-        a = sim.arrays
-        keep = a["path_step"] < animate_steps
-        frames = walk_frames(robot, a["path_t"][keep], a["path_x"][keep], a["path_step"][keep])
-        gif = render_beside(
-            frames, folder / "walk.gif", f"{robot.desc.name}: first steps of the walk"
-        )
     nominal = NominalOrbit.from_gait(res.gait)
     profile = orbit_profile(robot, ExactOrbit(res.gait.controller, nominal.orbit, None, None, None))
     mu = float(res.gait.meta.get("spec", {}).get("mu", 0.6))
@@ -257,7 +269,7 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
         if parts:
             figures.save(figures.design_history(parts), folder, "design_history")
             written.append("design_history")
-    if sim is not None and walked:
+    if sim is not None and gif is not None:
         a = sim.arrays
         fig = figures.estimation_errors(a["t"], a["x"], a["x_hat"], robot.coordinates)
         figures.save(fig, folder, "estimation_errors")
@@ -268,7 +280,6 @@ def make_figures(res: Results, folder: Path, animate_steps: int = 6) -> list[str
         )
         figures.save(fig, folder, "phase_portraits")
         written.append("phase_portraits")
-        gif()
         written.append("walk")
     fresh = res.robustness is not None and not res.robustness.get("stale")
     if fresh and (folder / "robustness.png").is_file():
