@@ -156,22 +156,31 @@ def _functions(system: HybridSystem) -> list[ca.Function]:
     return fns
 
 
+def _constrained_solution(fns: dict[str, ca.Function], x: ca.MX, numbers: tuple,
+                          jacobian: bool) -> tuple:  # fmt: skip
+    """(A, w, R, ∂w/∂x) of the phase-constrained flow at x as MX: w = (q̈, u) from A w = b
+    (``hs_pc``); with ``jacobian`` R = ∂(τ − B u)/∂x at that w and ∂w/∂x = −A⁻¹ [R; H ∂ν/∂x]
+    (``hs_pc_x``), else None for both."""
+    A, b = fns["hs_pc"](x, *numbers)
+    w = ca.solve(A, b, "qr")
+    if not jacobian:
+        return A, w, None, None
+    R, nu_x = fns["hs_pc_x"](x, w, *numbers)
+    H = numbers[1]
+    return A, w, R, ca.solve(A, -ca.vertcat(R, ca.mtimes(H, nu_x)), "qr")
+
+
 def pc_linearization(fns: dict[str, ca.Function], plant: bool) -> ca.Function:
     """``hs_pc_fj(x, jet, H, c, k)`` → (F, J, u, ∂u/∂x) of a phase-constrained loop, and
-    with ``plant`` ``hs_pc_lin`` → also Jp, the plant's ∂(f + g u)/∂x at the fixed u:
-    w = (q̈, u) from A w = b (``hs_pc``), and with R = ∂(τ − B u)/∂x at that w
-    (``hs_pc_x``, which also gives ∂ν/∂x), ∂w/∂x = −A⁻¹ [R; H ∂ν/∂x], F = (q̇, q̈), J =
-    [0, I; ∂q̈/∂x] and Jp's rows −M⁻¹ R (M q̈ = B u − bias is A w = b's first block row, so
-    the plant at the loop's own u has the loop's q̈ and M is A's first block). One MX
+    with ``plant`` ``hs_pc_lin`` → also Jp, the plant's ∂(f + g u)/∂x at the fixed u: from
+    :func:`_constrained_solution`'s w and ∂w/∂x, F = (q̇, q̈), J = [0, I; ∂q̈/∂x] and Jp's
+    rows −M⁻¹ R (M q̈ = B u − bias is A w = b's first block row, so the plant at the loop's
+    own u has the loop's q̈ and M is A's first block). One MX
     function with the linear solves as QR nodes in C, where the numeric layer would
     otherwise make five calls and three LAPACK solves from Python."""
-    pc, pc_x = fns["hs_pc"], fns["hs_pc_x"]
-    x, jet, H, c, k = pc.mx_in()
+    x, jet, H, c, k = fns["hs_pc"].mx_in()
     nq = x.numel() // 2
-    A, b = pc(x, jet, H, c, k)
-    w = ca.solve(A, b, "qr")
-    R, nu_x = pc_x(x, w, jet, H, c, k)
-    w_x = ca.solve(A, -ca.vertcat(R, ca.mtimes(H, nu_x)), "qr")
+    A, w, R, w_x = _constrained_solution(fns, x, (jet, H, c, k), jacobian=True)
     top = ca.horzcat(ca.MX.zeros(nq, nq), ca.MX.eye(nq))
     out = [ca.vertcat(x[nq:], w[:nq]), ca.vertcat(top, w_x[:nq, :]), w[nq:], w_x[nq:, :]]
     name = "hs_pc_fj"
@@ -189,22 +198,19 @@ def augmented_flow(fns: dict[str, ca.Function], jacobian: bool = False) -> ca.Fu
     [[Jp, g ∂u/∂x̂], [L C(x), Ĵ − L C(x̂)]] (Jp the plant's Jacobian at the fixed u, from
     ``hs_dyn_x``; Ĵ and ∂u/∂x̂ from ``hs_pc_x`` as in :func:`pc_linearization`). One call
     where the loop would otherwise make five or more."""
-    pc, dyn, h = fns["hs_pc"], fns["hs_dyn"], fns["hs_h"]
-    xh, jet, H, c, k = pc.mx_in()
+    dyn, h = fns["hs_dyn"], fns["hs_h"]
+    xh, jet, H, c, k = fns["hs_pc"].mx_in()
     n = xh.numel()
     x = ca.MX.sym("x", n)
     nq = n // 2
     L = ca.MX.sym("L", n, h.size_out(0)[0])
-    A, b = pc(xh, jet, H, c, k)
-    w = ca.solve(A, b, "qr")
+    _, w, _, w_x = _constrained_solution(fns, xh, (jet, H, c, k), jacobian)
     M, bias, B = dyn(x)
     qdd = ca.solve(M, ca.mtimes(B, w[nq:]) - bias, "qr")
     (y, C), (yh, Ch) = h(x), h(xh)
     out = [ca.vertcat(x[nq:], qdd), ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, y - yh)]
     if not jacobian:
         return ca.Function("hs_aug", [x, xh, jet, H, c, k, L], [ca.densify(o) for o in out])
-    R, nu_x = fns["hs_pc_x"](xh, w, jet, H, c, k)
-    w_x = ca.solve(A, -ca.vertcat(R, ca.mtimes(H, nu_x)), "qr")
     top = ca.horzcat(ca.MX.zeros(nq, nq), ca.MX.eye(nq))
     Jh = ca.vertcat(top, w_x[:nq, :])
     Jp = ca.vertcat(top, -ca.solve(M, fns["hs_dyn_x"](x, qdd, w[nq:]), "qr"))
@@ -331,22 +337,19 @@ class ConstrainedFlow(Flow):
 
     def w(self, x: np.ndarray) -> np.ndarray:
         """w = (q̈, u) at x."""
-        vc = self.vc
-        jet = vc.reference.jet(float(vc.c @ x[: self.nq]))
-        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
+        A, b = self._fn["hs_pc"](x, *self._numbers(x))
         return _solve(A, b)
 
     def w_jacobian(self, x: np.ndarray):
         """(w, ∂w/∂x, the LU of A, the jet, ∂ν/∂x) at x."""
-        vc = self.vc
-        jet = vc.reference.jet(float(vc.c @ x[: self.nq]))
-        A, b = self._fn["hs_pc"](x, jet, vc.H, vc.c, vc.gains)
+        numbers = self._numbers(x)
+        A, b = self._fn["hs_pc"](x, *numbers)
         lu = _lu(A)
         w = _lu_solve(lu, b)
-        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, jet, vc.H, vc.c, vc.gains)
+        dyn_x, nu_x = self._fn["hs_pc_x"](x, w, *numbers)
         # ∂(b − A w)/∂x at fixed w: −∂(τ − B u)/∂x on top, −H ∂ν/∂x below.
-        R_x = -np.concatenate((dyn_x, vc.H @ nu_x))
-        return w, _lu_solve(lu, R_x), lu, jet, nu_x
+        R_x = -np.concatenate((dyn_x, self.vc.H @ nu_x))
+        return w, _lu_solve(lu, R_x), lu, numbers[0], nu_x
 
     def F(self, x: np.ndarray) -> np.ndarray:
         return np.concatenate((x[self.nq :], self.w(x)[: self.nq]))
