@@ -200,6 +200,83 @@ def test_pinned_stretches_match_predicted_breaks_with_fewer_steps(nominal, augme
     assert len(kinks) and all(np.abs(theta - k).min() < 1e-12 for k in kinks)
 
 
+def test_compiled_solver_step_is_scipys_dop853_step(nominal, augmented):
+    """One compiled DOP853 step of a stretch (``solver_step``) gives SciPy's twelve stages
+    of the loop's own flow, and the walk's simulator steps by it: the same solver steps,
+    impact and pre-impact state as SciPy's DOP853 stepping from Python."""
+    from scipy.integrate._ivp import dop853_coefficients as dop
+    from scipy.integrate._ivp.rk import rk_step
+
+    from hybridstab.hybrid import simulate
+
+    x0 = augmented.loop.Delta(nominal.x_star)
+    nq = x0.size // 2
+    y0 = np.concatenate((x0, x0 + 0.05 * np.r_[np.zeros(nq), x0[nq:]]))
+    theta = nominal.c @ y0[x0.size :][:nq]
+    lo, hi = augmented.breaks.stretch(theta, ahead=True)
+    stretch = augmented.stretch(lo, hi)
+    step = stretch.solver_step()
+    assert step is not None
+    f, h = stretch.F(y0), 2e-3
+    K = np.empty((dop.N_STAGES + 1, y0.size))
+    y_ref, _ = rk_step(lambda t, y: stretch.F(y), 0.0, y0, f, h, dop.A[: dop.N_STAGES, : dop.N_STAGES],
+                       dop.B, dop.C[: dop.N_STAGES], K)  # fmt: skip
+    y_new, stages = step(y0, f, h)
+    np.testing.assert_allclose(y_new, y_ref, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(stages, K, rtol=1e-11, atol=1e-11 * np.abs(K).max())
+
+    class FromPython(AugmentedLoop):
+        def solver_step(self):
+            return None
+
+    # The step sizes follow the error estimate, a difference of stages that rounding
+    # moves in its third digit: the steps' ends move by ~1e-9 s, not the solution.
+    compiled = simulate(augmented, y0, 1)[0]
+    python = simulate(FromPython(augmented.loop, augmented.gain), y0, 1)[0]
+    assert abs(len(compiled.t) - len(python.t)) <= 2
+    assert compiled.duration == pytest.approx(python.duration, abs=1e-11)
+    np.testing.assert_allclose(compiled.x_minus, python.x_minus, rtol=0, atol=1e-10)
+
+
+def test_compiled_solver_step_failures_are_integration_errors(nominal, augmented):
+    """A compiled step that fails or returns non-finite stages ends the phase with an
+    :class:`IntegrationError`, as a failing right-hand side does."""
+    from hybridstab.hybrid import IntegrationError, simulate
+
+    x0 = augmented.loop.Delta(nominal.x_star)
+    y0 = np.concatenate((x0, x0))
+
+    class Failing(AugmentedLoop):
+        calls = 0
+
+        def stretch(self, lo, hi):
+            other = super().stretch(lo, hi)
+            other.__class__ = type(self)
+            return other
+
+        def solver_step(self):
+            step = super().solver_step()
+
+            def broken(y, f, h):
+                type(self).calls += 1
+                if type(self).calls > 3:
+                    raise FloatingPointError("compiled function hs_aug_rk reported an error")
+                return step(y, f, h)
+
+            return broken
+
+    with pytest.raises(IntegrationError, match="hs_aug_rk reported an error"):
+        simulate(Failing(augmented.loop, augmented.gain), y0, 1)
+
+    class NonFinite(Failing):
+        def solver_step(self):
+            step = AugmentedLoop.solver_step(self)
+            return lambda y, f, h: (lambda out: (out[0], out[1] * np.nan))(step(y, f, h))
+
+    with pytest.raises(IntegrationError, match="non-finite"):
+        simulate(NonFinite(augmented.loop, augmented.gain), y0, 1)
+
+
 def test_error_coordinates_are_an_involution():
     T = to_error(3)
     np.testing.assert_array_equal(T @ T, np.eye(6))

@@ -15,6 +15,7 @@ e = x − x̂, and :func:`to_error` maps between the two.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -177,6 +178,14 @@ class AugmentedLoop:
         J[n:, :n] = self.L @ Cx
         J[n:, n:] = Jh - self.L @ Ch
         return np.concatenate((Fp, Fh + self.L @ (yx - yh))), J
+
+    def solver_step(self) -> Callable | None:
+        """One compiled DOP853 step of this loop's flow, (y, f, h) → (y_new, K), for the
+        simulator (see ``NumericSystem.augmented_step``); None for a plant of another
+        model or a q_d the compiled step does not cover."""
+        if not self.plant.same_model(self.loop):
+            return None
+        return self.loop.augmented_step(self.L)
 
     def Delta(self, y: np.ndarray) -> np.ndarray:
         n = self.nx

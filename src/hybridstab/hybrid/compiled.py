@@ -80,6 +80,10 @@ class NativeFunction:
             0,
         )
 
+    def size_in(self, i: int) -> tuple[int, int]:
+        """(rows, cols) of input i."""
+        return self._in_shapes[i]
+
     def __call__(self, *inputs: np.ndarray) -> tuple[np.ndarray, ...]:
         """Evaluate; column-vector outputs come back 1-D, matrices as (rows, cols)."""
         if len(inputs) != len(self._in):
@@ -106,6 +110,10 @@ class VMFunction:
     def __init__(self, fn: ca.Function) -> None:
         self.name = fn.name()
         self._fn = fn
+
+    def size_in(self, i: int) -> tuple[int, int]:
+        """(rows, cols) of input i."""
+        return tuple(self._fn.size_in(i))  # type: ignore[return-value]
 
     def __call__(self, *inputs: np.ndarray) -> tuple[np.ndarray, ...]:
         try:

@@ -21,10 +21,11 @@ from typing import Protocol, Self, TypeVar, overload
 
 import casadi as ca
 import numpy as np
+from scipy.integrate._ivp import dop853_coefficients as dop
 from scipy.linalg.lapack import dgesv, dgetrf, dgetrs
 
 from .compiled import compile_functions
-from .mechanics import Mechanics, PhaseConstraints, PiecewiseReference
+from .mechanics import Mechanics, PhaseConstraints, PiecewiseReference, window_jet
 from .system import Breaks, HybridSystem
 
 
@@ -221,6 +222,49 @@ def augmented_flow(fns: dict[str, ca.Function], jacobian: bool = False) -> ca.Fu
     )
 
 
+#: Pieces of q_d one compiled solver step sees, and their highest degree: a stretch
+#: between two kinks spans two of a nominal orbit's degree-7 pieces (the knot between is a
+#: smooth join); lower degrees are padded with zeros, and a stretch of another count or a
+#: higher degree is stepped from Python.
+STEP_PIECES = 2
+STEP_DEGREE = 7
+
+
+def augmented_steps(fns: dict[str, ca.Function], degree: int = STEP_DEGREE) -> ca.Function:
+    """``hs_aug_rk(y, f, h, knots, coef, H, c, k, L)`` → (y_new, K): one step of the
+    Dormand–Prince 8(5,3) pair (SciPy's DOP853 tableau) of :func:`augmented_flow`'s loop
+    from y = (x, x̂) with f = F(y) over h, in one call instead of twelve: K holds the
+    stages as rows, the last F(y_new), as SciPy's ``DOP853.K``. q_d comes from
+    :data:`STEP_PIECES` pieces of degree ≤ ``degree`` (``knots``; ``coef`` column k the piece
+    from knots[k] in powers of θ − knots[k], entry i·nq + j the power i of coordinate j,
+    as :func:`~.mechanics.window_jet` reads them), the end pieces extrapolating."""
+    aug = augmented_flow(fns)
+    xh0, jet0, H, c, k = fns["hs_pc"].mx_in()
+    n, nq, order = xh0.numel(), xh0.numel() // 2, jet0.size1() - 1
+    L = ca.MX.sym("L", n, fns["hs_h"].size_out(0)[0])
+    theta = ca.SX.sym("theta")
+    kn = ca.SX.sym("knots", STEP_PIECES + 1)
+    co = ca.SX.sym("coef", (degree + 1) * nq, STEP_PIECES)
+    jet = ca.Function("hs_step_jet", [theta, kn, co], [window_jet(theta, kn, co, nq, order)])
+    y, f, h = ca.MX.sym("y", 2 * n), ca.MX.sym("f", 2 * n), ca.MX.sym("h")
+    knots, coef = ca.MX.sym("knots", STEP_PIECES + 1), ca.MX.sym("coef", co.shape)
+
+    def F(Y: ca.MX) -> ca.MX:
+        xh = Y[n:]
+        return ca.vertcat(*aug(Y[:n], xh, jet(ca.dot(c, xh[:nq]), knots, coef), H, c, k, L))
+
+    K = [f]
+    for s in range(1, dop.N_STAGES):
+        K.append(F(y + h * sum(float(a) * K[j] for j, a in enumerate(dop.A[s, :s]) if a)))
+    y_new = y + h * sum(float(b) * K[j] for j, b in enumerate(dop.B) if b)
+    K.append(F(y_new))
+    return ca.Function(
+        "hs_aug_rk",
+        [y, f, h, knots, coef, H, c, k, L],
+        [ca.densify(y_new), ca.densify(ca.horzcat(*K).T)],
+    )
+
+
 def _composites(system: HybridSystem) -> list[Callable[[dict[str, ca.Function]], ca.Function]]:
     """Builders of the functions composed of :func:`_functions`' ones (for
     ``compile_functions``' ``composites``): a phase-constrained loop's one-call
@@ -234,6 +278,7 @@ def _composites(system: HybridSystem) -> list[Callable[[dict[str, ca.Function]],
     ]
     if system.nu:
         builders += [augmented_flow, lambda fns: augmented_flow(fns, jacobian=True)]
+        builders.append(augmented_steps)
     return builders
 
 
@@ -381,6 +426,21 @@ class ConstrainedFlow(Flow):
         self, x: np.ndarray, xh: np.ndarray, L: np.ndarray
     ) -> tuple[np.ndarray, ...]:
         return self._sensed("hs_aug_fj")(x, xh, *self._numbers(xh), L)
+
+    def augmented_step(self, L: np.ndarray) -> Callable | None:
+        """(y, f, h) → (y_new, K) of :func:`augmented_steps` on this loop's q_d, or None
+        where that is not :data:`STEP_PIECES` pieces of degree ≤ :data:`STEP_DEGREE`."""
+        fn, ref = self._fn.get("hs_aug_rk"), self.vc.reference
+        if fn is None or not isinstance(ref, PiecewiseReference):
+            return None
+        pieces, powers, nq = ref.coefficients.shape
+        if pieces != STEP_PIECES or powers > STEP_DEGREE + 1:
+            return None
+        padded = np.zeros((pieces, STEP_DEGREE + 1, nq))
+        padded[:, :powers] = ref.coefficients
+        coef = padded.reshape(pieces, -1).T
+        numbers = (ref.knots, coef, self.vc.H, self.vc.c, self.vc.gains, L)
+        return lambda y, f, h: fn(y, f, h, *numbers)
 
     def _sensed(self, name: str):
         if name not in self._fn:
@@ -568,6 +628,12 @@ class NumericSystem:
         return self._constrained("augmented_jacobian").augmented_jacobian(  # type: ignore[return-value]
             x, x_hat, L
         )
+
+    def augmented_step(self, L: np.ndarray) -> Callable | None:
+        """One compiled solver step of :meth:`augmented`'s loop, (y, f, h) → (y_new, K)
+        (see :func:`augmented_steps`), or None where this loop's q_d has none (not a
+        stretch of :data:`STEP_PIECES` pieces)."""
+        return self._constrained("augmented_step").augmented_step(L)
 
     def same_model(self, other: NumericSystem) -> bool:
         """Whether ``other`` evaluates the same compiled model (e.g. a stretch of this loop,

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import DOP853, LSODA, RK45, DenseOutput, OdeSolver, Radau
+from scipy.integrate._ivp import dop853_coefficients as dop
+from scipy.integrate._ivp import rk as _rk
 from scipy.optimize import brentq
 from threadpoolctl import threadpool_limits
 
@@ -76,6 +78,46 @@ class GuardHit:
     y: np.ndarray
 
 
+class CompiledDOP853(DOP853):
+    """SciPy's DOP853 whose twelve stages per step are one compiled call, ``stages(t, y, f,
+    h)`` → (y_new, K) with K as ``DOP853.K`` (e.g. ``NumericSystem.augmented_step``): the
+    step-size control is the usual one for an embedded pair (Hairer, Nørsett & Wanner I,
+    §II.4) with SciPy's constants, so the steps are SciPy's to rounding; the error norm and
+    the dense output are SciPy's own (the latter's three extra stages call ``fun``). Where
+    a right-hand side costs tens of µs in C, SciPy's stage loop in Python costs as much
+    again per stage."""
+
+    def __init__(self, fun, t0, y0, t_bound, *, stages: Callable, **options) -> None:
+        super().__init__(fun, t0, y0, t_bound, **options)
+        self._stages = stages
+
+    def _step_impl(self) -> tuple[bool, str | None]:
+        t, y = self.t, self.y
+        min_step = 10 * abs(np.nextafter(t, self.direction * np.inf) - t)
+        h_abs = min(max(self.h_abs, min_step), self.max_step)
+        rejected = False
+        while True:
+            if h_abs < min_step:
+                return False, self.TOO_SMALL_STEP
+            t_new = t + self.direction * h_abs
+            if self.direction * (t_new - self.t_bound) > 0:
+                t_new = self.t_bound
+            h = t_new - t
+            h_abs = abs(h)
+            y_new, self.K[:] = self._stages(t, y, self.f, h)
+            scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
+            error = self._estimate_error_norm(self.K, h, scale)
+            if error < 1:
+                break
+            h_abs *= max(_rk.MIN_FACTOR, _rk.SAFETY * error**self.error_exponent)
+            rejected = True
+        grow = _rk.MAX_FACTOR if error == 0 else _rk.SAFETY * error**self.error_exponent
+        grow = min(grow, 1.0 if rejected else _rk.MAX_FACTOR)
+        self.h_previous, self.y_old = h, y
+        self.t, self.y, self.f, self.h_abs = t_new, y_new, self.K[-1].copy(), h_abs * grow
+        return True, None
+
+
 def flow_to_guard(
     num: HybridFlow,
     y0: np.ndarray,
@@ -87,6 +129,7 @@ def flow_to_guard(
     rtol: float | np.ndarray = RTOL,
     atol: float | np.ndarray = ATOL,
     max_evaluations: int | None = None,
+    compiled: bool = False,
 ) -> GuardHit:
     """Integrate ``rhs`` from ``y0`` until the state part ``y[:n]`` reaches the guard S.
 
@@ -96,13 +139,14 @@ def flow_to_guard(
     the variational matrix); only ``y[:n]`` is used for the guard and the fall check.
     Raises the named ``SimulationError``s; :class:`IntegrationError` too once the phase has
     taken more than ``max_evaluations`` (default :data:`MAX_EVALUATIONS`) evaluations of
-    ``rhs``.
+    ``rhs``. ``compiled``: ``rhs`` is the segment system's own flow, so a system that offers
+    compiled DOP853 steps (``solver_step``) is stepped by them (:class:`CompiledDOP853`).
     """
     cap = MAX_EVALUATIONS if max_evaluations is None else max_evaluations
     # Every right-hand side solves tiny (≤ 40×40) systems: BLAS threads only add overhead,
     # and on a busy 2-core machine they made a 9-DOF Jacobian 2.8× slower.
     with threadpool_limits(limits=1, user_api="blas"):
-        phase = _PhaseIntegrator(num, rhs, step, t0, method, rtol, atol, cap)
+        phase = _PhaseIntegrator(num, rhs, step, t0, method, rtol, atol, cap, compiled)
         return phase.run(np.asarray(y0, dtype=float))
 
 
@@ -127,8 +171,10 @@ class _PhaseIntegrator:
         rtol: float | np.ndarray,
         atol: float | np.ndarray,
         cap: int,
+        compiled: bool = False,
     ) -> None:
         self.num, self.rhs, self.step_number, self.t0 = num, rhs, step, t0
+        self.compiled = compiled
         self.n = num.n
         self.t_max = num.max_step_time
         try:
@@ -149,8 +195,14 @@ class _PhaseIntegrator:
     def vector_field(self, t: float, y: np.ndarray) -> np.ndarray:
         """``rhs`` on the current segment's system, counted against the cap; raises
         :class:`IntegrationError` past the cap and on a failed or non-finite evaluation."""
+        return self._checked(t, y, 1, lambda: self.rhs(t, y, self.system))
+
+    def _checked(self, t: float, y: np.ndarray, count: int, evaluate: Callable[[], object]):
+        """``evaluate()``'s result, its ``count`` evaluations counted against the cap, and
+        checked: :class:`IntegrationError` past the cap, on a failed evaluation and on a
+        non-finite result (SciPy's step-size control loops forever on NaN)."""
         n = self.n
-        self.evaluations += 1
+        self.evaluations += count
         if self.evaluations > self.cap:
             raise IntegrationError(
                 f"integrator {self.method} gave up: {self.cap} vector-field evaluations in one "
@@ -159,16 +211,29 @@ class _PhaseIntegrator:
                 t=t,
                 x=y[:n],
             )
-        # SciPy's step-size control loops forever on NaN, so stop at the first one.
         try:
-            dy = self.rhs(t, y, self.system)
+            out = evaluate()
         except (np.linalg.LinAlgError, FloatingPointError) as exc:
             raise IntegrationError(
                 f"vector field: {exc}", step=self.step_number, t=t, x=y[:n]
             ) from None
-        if not np.all(np.isfinite(dy)):
+        if not all(np.all(np.isfinite(v)) for v in (out if isinstance(out, tuple) else (out,))):
             raise IntegrationError("non-finite vector field", step=self.step_number, t=t, x=y[:n])
-        return dy
+        return out
+
+    def _compiled_step(self) -> Callable | None:
+        """The current segment's compiled DOP853 step (t, y, f, h) → (y_new, K), counted and
+        checked as :meth:`vector_field` is, where the system has one and ``rhs`` is its
+        flow; else None."""
+        offer = getattr(self.system, "solver_step", None) if self.compiled else None
+        step = None if offer is None or self.method != "DOP853" else offer()
+        if step is None:
+            return None
+
+        def checked(t: float, y: np.ndarray, f: np.ndarray, h: float):
+            return self._checked(t, y, dop.N_STAGES, lambda: step(y, f, h))
+
+        return checked
 
     def restart(
         self, t: float, y: np.ndarray, first_step: float | None = None, ahead: bool | None = None
@@ -182,16 +247,16 @@ class _PhaseIntegrator:
             self._pin_stretch(self.stretch_breaks, y, ahead)
         elif self.aimed_breaks is not None:
             bound = min(bound, self._aim(self.aimed_breaks, t, y))
-        return self.solver_cls(
-            self.vector_field,
-            t,
-            y,
-            bound,
-            rtol=self.rtol,
-            atol=self.atol,
-            max_step=self.t_max / 10,
-            first_step=None if first_step is None else min(first_step, bound - t),
-        )
+        options = {
+            "rtol": self.rtol,
+            "atol": self.atol,
+            "max_step": self.t_max / 10,
+            "first_step": None if first_step is None else min(first_step, bound - t),
+        }
+        stages = self._compiled_step()
+        if stages is not None:
+            return CompiledDOP853(self.vector_field, t, y, bound, stages=stages, **options)
+        return self.solver_cls(self.vector_field, t, y, bound, **options)
 
     def _pin_stretch(self, breaks: Breaks, y: np.ndarray, ahead: bool | None) -> None:
         """Make the stretch y's phase moves into the current segment's system."""
@@ -375,7 +440,9 @@ def simulate(
     records: list[Step] = []
     t0 = 0.0
     for k in range(steps):
-        hit = flow_to_guard(num, x, rhs, step=k, t0=t0, method=method, rtol=rtol, atol=atol)
+        hit = flow_to_guard(
+            num, x, rhs, step=k, t0=t0, method=method, rtol=rtol, atol=atol, compiled=True
+        )
         x_plus = num.Delta(hit.y_minus)
         records.append(Step(k, hit.t, hit.y, hit.y_minus.copy(), x_plus))
         t0 = float(hit.t[-1])
