@@ -219,8 +219,8 @@ def test_compiled_solver_step_is_scipys_dop853_step(nominal, augmented):
     assert step is not None
     f, h = stretch.F(y0), 2e-3
     K = np.empty((dop.N_STAGES + 1, y0.size))
-    y_ref, _ = rk_step(lambda t, y: stretch.F(y), 0.0, y0, f, h, dop.A[: dop.N_STAGES, : dop.N_STAGES],
-                       dop.B, dop.C[: dop.N_STAGES], K)  # fmt: skip
+    S = dop.N_STAGES
+    y_ref, _ = rk_step(lambda t, y: stretch.F(y), 0.0, y0, f, h, dop.A[:S, :S], dop.B, dop.C[:S], K)
     y_new, stages = step(y0, f, h)
     np.testing.assert_allclose(y_new, y_ref, rtol=1e-13, atol=1e-13)
     np.testing.assert_allclose(stages, K, rtol=1e-11, atol=1e-11 * np.abs(K).max())

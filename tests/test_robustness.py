@@ -166,6 +166,35 @@ def test_walk_options_keep_the_walk_and_a_plant_equal_to_the_model_changes_nothi
         walk(nominal, H, gain, steps=1, tol=0.0)
 
 
+def test_falls_at_the_initial_state_are_counted_at_t_0(context):
+    """A contact check that fails at the walk's first point has ``fall_time`` 0.0 (the
+    initial torque broke it), one later in the step its time; the summary counts the
+    first kind as ``falls_at_start`` and the printed line says so."""
+    from hybridstab.study.robustness import result_line, summarize
+
+    nominal, H, gain = context.nominal, context.H, context.gain
+    at_start = walk(nominal, H, gain, steps=1, keep=0, tol=TOL, velocity_error=0.0, mu=1e-9)
+    assert at_start.fell and at_start.cause == "friction" and at_start.fall_time == 0.0
+    friction = walk(nominal, H, gain, steps=1, keep=0, tol=TOL, velocity_error=0.0)
+    peak = friction.max_friction_ratio[0]
+    later = walk(nominal, H, gain, steps=1, keep=0, tol=TOL, velocity_error=0.0, mu=0.99 * peak)
+    assert (
+        later.fell and later.cause == "friction" and 0.0 < later.fall_time <= later.impact_times[0]
+    )
+
+    def outcome(i, cause, fall_time):
+        return Outcome(f"e{i}", "estimation", 1.0, i, 0, {}, "fell", 1, True, 1, cause, "",
+                       fall_time)  # fmt: skip
+
+    rows = summarize(
+        [outcome(0, "friction", 0.0), outcome(1, "foot-lifts", 0.0),
+         outcome(2, "friction", 0.05), outcome(3, "integration", 0.0)],
+        {"families": ["estimation"], "magnitudes": {"estimation": [1.0]}, "scenarios": 4},
+    )  # fmt: skip
+    assert rows[0]["falls_at_start"] == 2
+    assert result_line(rows[0]).endswith("(foot-lifts 1, friction 2, integration 1), 2 at t = 0⁺")
+
+
 def test_a_scenario_that_raises_is_an_error_outcome(context):
     bad = {"key": "x", "family": "estimation", "magnitude": 1.0, "index": 0, "seed": 0,
            "parameters": {"error": [1.0, 2.0]}}  # fmt: skip

@@ -24,7 +24,10 @@ atol (default :data:`~hybridstab.hybrid.simulate.RTOL`, 1e-12); ``plant`` gives 
 another robot than the controller's and observer's (model mismatch: the same kinematics,
 coordinates, actuators and sensors, other link masses and inertias; see
 :class:`~.observer.AugmentedLoop`'s ``plant``). ``Walk.cause`` names the kind of fall in
-one word (see :data:`CAUSES`).
+one word (see :data:`CAUSES`) and ``Walk.fall_time`` when (s from the walk's start): the
+first failed contact check, or where the simulator stopped. A contact fall at 0.0 came
+from the initial state itself, the plant on its orbit and the torque Γ(x̂0) computed from
+the initial estimate: no observer gain acts before it.
 """
 
 from __future__ import annotations
@@ -88,6 +91,7 @@ class Walk:
     path_x: np.ndarray | None = None
     path_step: np.ndarray | None = None
     cause: str = ""
+    fall_time: float = float("nan")
 
     def summary(self) -> dict:
         return {
@@ -103,6 +107,7 @@ class Walk:
             "peak_torque": self.peak_torque,
             "rms_torque": self.rms_torque,
             "rms_estimation_error": self.rms_estimation_error,
+            "fall_time": self.fall_time,
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -291,6 +296,7 @@ def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Wa
         except SimulationError as exc:
             speed = float(np.abs(exc.x[nq:n]).max())
             result.cause = _cause(exc)
+            result.fall_time = float(t0 + exc.t)
             result.fell, result.fall = (
                 True,
                 (
@@ -321,6 +327,9 @@ def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Wa
             dense_xh.append(X[:, n:])
             dense_u.append(np.array(torque))
         result.steps = k + 1
+        broken = (normal <= 0) | (friction > mu)
+        if broken.any():
+            result.fall_time = float(t0 + t[int(np.argmax(broken))])
         if min(normal) <= 0:
             result.fell, result.fall = True, f"step {k + 1}: normal force ≤ 0 (foot lifts)"
             result.cause = "foot-lifts"

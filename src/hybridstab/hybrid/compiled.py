@@ -80,7 +80,7 @@ class NativeFunction:
             0,
         )
 
-    def size_in(self, i: int) -> tuple[int, int]:
+    def size_in(self, i: int) -> tuple[int, ...]:
         """(rows, cols) of input i."""
         return self._in_shapes[i]
 
@@ -111,9 +111,9 @@ class VMFunction:
         self.name = fn.name()
         self._fn = fn
 
-    def size_in(self, i: int) -> tuple[int, int]:
+    def size_in(self, i: int) -> tuple[int, ...]:
         """(rows, cols) of input i."""
-        return tuple(self._fn.size_in(i))  # type: ignore[return-value]
+        return tuple(self._fn.size_in(i))
 
     def __call__(self, *inputs: np.ndarray) -> tuple[np.ndarray, ...]:
         try:

@@ -251,7 +251,8 @@ def augmented_steps(fns: dict[str, ca.Function], degree: int = STEP_DEGREE) -> c
 
     def F(Y: ca.MX) -> ca.MX:
         xh = Y[n:]
-        return ca.vertcat(*aug(Y[:n], xh, jet(ca.dot(c, xh[:nq]), knots, coef), H, c, k, L))
+        flows = aug(Y[:n], xh, jet(ca.dot(c, xh[:nq]), knots, coef), H, c, k, L)
+        return ca.vertcat(flows[0], flows[1])
 
     K = [f]
     for s in range(1, dop.N_STAGES):

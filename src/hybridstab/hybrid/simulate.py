@@ -87,12 +87,17 @@ class CompiledDOP853(DOP853):
     a right-hand side costs tens of µs in C, SciPy's stage loop in Python costs as much
     again per stage."""
 
+    t: float
+    y: np.ndarray
+    f: np.ndarray
+    h_abs: float
+
     def __init__(self, fun, t0, y0, t_bound, *, stages: Callable, **options) -> None:
         super().__init__(fun, t0, y0, t_bound, **options)
         self._stages = stages
 
     def _step_impl(self) -> tuple[bool, str | None]:
-        t, y = self.t, self.y
+        t, y, f = self.t, self.y, self.f
         min_step = 10 * abs(np.nextafter(t, self.direction * np.inf) - t)
         h_abs = min(max(self.h_abs, min_step), self.max_step)
         rejected = False
@@ -104,7 +109,7 @@ class CompiledDOP853(DOP853):
                 t_new = self.t_bound
             h = t_new - t
             h_abs = abs(h)
-            y_new, self.K[:] = self._stages(t, y, self.f, h)
+            y_new, self.K[:] = self._stages(t, y, f, h)
             scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
             error = self._estimate_error_norm(self.K, h, scale)
             if error < 1:

@@ -171,10 +171,12 @@ class Outcome:
     """What one scenario did. ``status``: ``"walked"`` (all steps), ``"fell"`` or ``"error"``
     (the scenario raised: ``error`` holds the message). ``steps``: steps completed;
     ``failure_step``: the step the fall happened in (None without one); ``cause`` one of
-    :data:`hybridstab.control.walk.CAUSES`, ``fall`` the walk's message. Errors at the
-    k-th pre-impact section: ``final_*`` at the last one completed. ``seconds``: the walk's
-    wall time, ``cpu_seconds`` its process's CPU time (what a loaded machine does not
-    inflate), ``load_seconds`` the folder's load where this task loaded it."""
+    :data:`hybridstab.control.walk.CAUSES`, ``fall`` the walk's message, ``fall_time``
+    the walk's ``fall_time`` (0.0: the initial torque Γ(x̂0) already broke the contact).
+    Errors at the k-th pre-impact section: ``final_*`` at the last one completed.
+    ``seconds``: the walk's wall time, ``cpu_seconds`` its process's CPU time (what a loaded
+    machine does not inflate), ``load_seconds`` the folder's load where this task loaded
+    it."""
 
     key: str
     family: str
@@ -188,6 +190,7 @@ class Outcome:
     failure_step: int | None = None
     cause: str = ""
     fall: str = ""
+    fall_time: float | None = None
     initial_estimation_error: float | None = None
     final_section_error: float | None = None
     final_estimation_error: float | None = None
@@ -541,6 +544,7 @@ def run_scenario(
         # step that is.
         counted = result.cause in ("foot-lifts", "friction")
         record.failure_step = result.steps if counted else result.steps + 1
+        record.fall_time = _number(result.fall_time)
     record.initial_estimation_error = _number(result.initial_estimation_error)
     if result.section_error:
         record.final_section_error = _number(result.section_error[-1])
@@ -611,6 +615,11 @@ def summarize(outcomes: Iterable[Outcome], settings: Mapping) -> list[dict]:
                 # Censored at the study's steps: a lower bound of the mean first passage.
                 "mean_steps": statistics.mean(o.steps for o in walked) if walked else None,
                 "causes": causes,
+                # Contact falls at the initial state: the first torque, from the initial
+                # estimate alone, breaks the contact before any observer gain acts.
+                "falls_at_start": sum(
+                    o.fall_time == 0.0 and o.cause in ("foot-lifts", "friction") for o in fell
+                ),
             }
             for name in ("rms_estimation_error", "rms_torque", "peak_torque"):
                 values = [getattr(o, name) for o in walked if getattr(o, name) is not None]
@@ -639,6 +648,8 @@ def result_line(row: Mapping) -> str:
         if row["failures"]:
             causes = ", ".join(f"{k} {v}" for k, v in sorted(row["causes"].items()))
             text += f"; median failure step {row['median_failure_step']:g} ({causes})"
+            if row.get("falls_at_start"):
+                text += f", {row['falls_at_start']} at t = 0⁺"
         if row["family"] == "terrain" and row.get("mean_steps") is not None:
             text += f"; mean steps walked {row['mean_steps']:.3g}"
         if row["family"] == "noise" and row.get("median_rms_torque") is not None:
