@@ -377,6 +377,10 @@ KICK = Number(0, 100, min_open=True)
 @click.option("--transient/--no-transient", default=_PLAN.transient, show_default=True,
               help="Then refine the observer's first-step kick κ, ρ(A22) kept ≤ 0.0053 "
                    "(beyond the paper).")  # fmt: skip
+@click.option("--start/--no-start", default=_PLAN.start, show_default=True,
+              help="Refine the designed controller's first torque so that fewer initial "
+                   "estimation errors break the stance foot's contact at t = 0⁺, ρ(A11) kept "
+                   "≤ 0.76 (beyond the paper; before the transient refinement).")  # fmt: skip
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖ of the transient refinement.")  # fmt: skip
 @click.option("--kick-directions", type=click.Choice(["paper", "velocity"]),
@@ -395,7 +399,8 @@ KICK = Number(0, 100, min_open=True)
 @click.option("--max-iter", type=click.IntRange(1, 10_000), default=None,
               help=f"Iteration cap of every part [default: controller "
                    f"{_PLAN.max_iter_controller}, observer {_PLAN.max_iter_observer}, "
-                   f"transient {_PLAN.max_iter_transient}].")  # fmt: skip
+                   f"transient {_PLAN.max_iter_transient}, start "
+                   f"{_PLAN.max_iter_start}].")  # fmt: skip
 @click.option("--max-growth", type=Number(1, 1e12), default=None,
               help="Reject stable steps whose max‖Aᵏ‖ exceeds this (robustness).")  # fmt: skip
 @click.option("--omega", type=OMEGA, default=None,
@@ -406,7 +411,7 @@ KICK = Number(0, 100, min_open=True)
                    "(sensor_sets.toml) [default: the saved design's, else the model's "
                    "first].")  # fmt: skip
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
-           observer_method: str | None, transient: bool, kick_target: float,
+           observer_method: str | None, transient: bool, start: bool, kick_target: float,
            kick_directions: KickDirections, kick_norm: KickNormName, kick_horizon: int,
            resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float | None,
@@ -421,10 +426,11 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
     from .gait.files import GaitFileError
 
     parts = tuple(p for p, on in (("controller", controller), ("observer", observer)) if on)
-    if not parts and not transient:
+    if not parts and not transient and not start:
         raise InputError("design: nothing to do (--no-controller, --no-observer, --no-transient)")
     caps = {} if max_iter is None else dict.fromkeys(
-        ("max_iter_controller", "max_iter_observer", "max_iter_transient"), max_iter
+        ("max_iter_controller", "max_iter_observer", "max_iter_transient", "max_iter_start"),
+        max_iter,
     )  # fmt: skip
     with _run_folder(folder, "design"):
         try:
@@ -448,7 +454,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
             observer_method=observer_method or saved_method("observer"),
             omega=run.record["omega"], transient=transient, kick_target=kick_target,
             kick_directions=kick_directions, kick_norm=kick_norm, kick_horizon=kick_horizon,
-            max_growth=max_growth, **caps,
+            max_growth=max_growth, start=start, **caps,
         )  # fmt: skip
         run_plan(
             run, plan, parts,
@@ -564,6 +570,10 @@ def report(folder: Path) -> None:
     show_default=True,
     help="Then refine the designed observer's first-step kick κ (beyond the paper).",
 )
+@click.option("--start/--no-start", default=_PLAN.start, show_default=True,
+              help="Refine the designed controller's first torque so that fewer initial "
+                   "estimation errors break the stance foot's contact at t = 0⁺, ρ(A11) kept "
+                   "≤ 0.76 (beyond the paper; before the transient refinement).")  # fmt: skip
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
@@ -577,7 +587,8 @@ def report(folder: Path) -> None:
                    "sensor_sets.toml (as `hybridstab sensors` writes) [default: the "
                    "model's first].")  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
-              observer_method: str, omega: float, transient: bool, kick_target: float,
+              observer_method: str, omega: float, transient: bool, start: bool,
+              kick_target: float,
               steps: int, velocity_error: float, robustness: bool,
               sensors: str | None) -> None:  # fmt: skip
     """The paper's experiment in one command: gait → analyze → design → simulate → report.
@@ -591,14 +602,15 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
 
     folder = out if out is not None else Path("results") / Path(model_name).stem
     plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
-                      omega=omega, transient=transient, kick_target=kick_target)  # fmt: skip
+                      omega=omega, transient=transient, kick_target=kick_target,
+                      start=start)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
                       velocity_error=velocity_error, robustness=robustness,
                       sensors=sensors)  # fmt: skip
-    start = time.perf_counter()
+    began = time.perf_counter()
 
     def progress(message: str) -> None:
-        click.echo(f"[{time.perf_counter() - start:7.1f} s] {message}", err=True)
+        click.echo(f"[{time.perf_counter() - began:7.1f} s] {message}", err=True)
 
     try:
         summary = Reproduction(folder, options, progress).run()
@@ -616,6 +628,13 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                 f"{'met' if p['met'] else 'not met'}; paper {paper['rho_initial']} → "
                 f"{paper['rho_final']} in {paper['iterations']})"
             )
+    st = summary.get("start")
+    if st:
+        click.echo(
+            f"start      κ {st['kick_initial']:.4g} → {st['kick_final']:.4g} in "
+            f"{st['iterations']} iterations, ρ(A11) {st['rho_final']:.4g} (the first "
+            f"torque's contact excess over random velocity errors)"
+        )
     tr = summary.get("transient")
     if tr:
         click.echo(
@@ -637,7 +656,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
             f"{row['walked']} walked {summary['robustness']['settings']['steps']} steps"
         )
     click.echo(f"report     {(folder / 'report.html').resolve()}")
-    click.echo(f"total      {time.perf_counter() - start:.1f} s")
+    click.echo(f"total      {time.perf_counter() - began:.1f} s")
     if sim and sim["fell"]:
         raise click.ClickException(f"the report is written, but the robot fell at {sim['fall']}")
 

@@ -182,14 +182,14 @@ def bmi_step(
     return np.asarray(dc.value).ravel(), float(gamma.value), status, seconds
 
 
-def spectral_step(A: np.ndarray, dA: np.ndarray, radius: float) -> tuple[np.ndarray, str, float]:
-    """The comparison method: minimize a smooth maximum of the eigenvalue moduli of the
-    Taylor model A + Σ Δc_j ∂A_j over ‖Δc‖ ≤ radius (SLSQP), with the eigenvalue gradient
-    d|λ| = Re(λ̄/|λ| · yᴴ dA x / yᴴx) from left and right eigenvectors. The smooth maximum
-    (1/s) log Σ exp(s |λ_i|), s = 30/ρ, is smooth where eigenvalues coalesce, which the
-    maximum itself is not."""
-    rho0 = spectral_radius(A)
-    sharp = 30.0 / max(rho0, 1e-12)
+def smooth_radius(
+    A: np.ndarray, dA: np.ndarray
+) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
+    """Δc ↦ (a smooth maximum of the eigenvalue moduli of the Taylor model A + Σ Δc_j ∂A_j,
+    its gradient): (1/s) log Σ exp(s |λ_i|), s = 30/ρ(A), which is smooth where
+    eigenvalues coalesce (the maximum itself is not), with d|λ| = Re(λ̄/|λ| · yᴴ dA x / yᴴx)
+    from left and right eigenvectors. It lies between ρ and ρ + log(k)/s."""
+    sharp = 30.0 / max(spectral_radius(A), 1e-12)
     flat = dA.reshape(len(dA), -1)
 
     def value_and_gradient(dc: np.ndarray) -> tuple[float, np.ndarray]:
@@ -206,9 +206,15 @@ def spectral_step(A: np.ndarray, dA: np.ndarray, radius: float) -> tuple[np.ndar
         grad = np.real(num / den * phase) @ w
         return float(value), grad
 
+    return value_and_gradient
+
+
+def spectral_step(A: np.ndarray, dA: np.ndarray, radius: float) -> tuple[np.ndarray, str, float]:
+    """The comparison method: minimize :func:`smooth_radius` of the Taylor model over
+    ‖Δc‖ ≤ radius (SLSQP)."""
     start = time.perf_counter()
     result = scipy.optimize.minimize(
-        value_and_gradient,
+        smooth_radius(A, dA),
         np.zeros(len(dA)),
         jac=True,
         method="SLSQP",

@@ -23,8 +23,9 @@ from typing import Literal
 
 import cvxpy as cp
 import numpy as np
+import scipy.optimize
 
-from .bmi import lyapunov_factor, reduced_basis, solve
+from .bmi import lyapunov_factor, reduced_basis, smooth_radius, solve
 from .sensitivity import spectral_radius
 from .trust_region import (
     Attempt,
@@ -212,6 +213,48 @@ class KickStep:
 
 
 @dataclass(frozen=True)
+class RadiusStep:
+    """A kick subproblem for a well-modelled A (a controller's A11, whose Taylor model
+    holds over the trust region where a near-nilpotent A22's does not): min κ(k + dkᵀ Δc)
+    over ‖Δc‖ ≤ radius with the Taylor model's smooth spectral radius
+    (:func:`~.bmi.smooth_radius`) ≤ ``margin`` · ``rho_max``, by SLSQP. Where A sits just
+    below ``rho_max``, :class:`KickStep`'s fixed-rate LMI leaves almost no room to move;
+    here the true ρ of every trial is still checked by the loop."""
+
+    rho_max: float
+    norm: KickNorm = KickNorm()
+    margin: float = 0.97
+
+    def __call__(self, model: KickModel, radius: float, seen: list[Trial]) -> Proposal:
+        start = time.perf_counter()
+        radius_of = smooth_radius(model.A, model.dA)
+        bound = self.margin * self.rho_max
+
+        def objective(dc: np.ndarray) -> tuple[float, np.ndarray]:
+            k = model.k_model(dc)
+            return float(k @ k), 2 * model.dk @ k
+
+        def room(dc: np.ndarray) -> float:
+            return bound - radius_of(dc)[0]
+
+        result = scipy.optimize.minimize(
+            objective, np.zeros(len(model.dA)), jac=True, method="SLSQP",
+            constraints=[
+                {"type": "ineq", "fun": room, "jac": lambda dc: -radius_of(dc)[1]},
+                {"type": "ineq", "fun": lambda dc: radius**2 - dc @ dc, "jac": lambda dc: -2 * dc},
+            ],
+            options={"maxiter": 200, "ftol": 1e-12},
+        )  # fmt: skip
+        dc = result.x
+        if dc @ dc > radius**2:
+            dc *= radius / np.linalg.norm(dc)
+        status = "optimal" if result.success else f"slsqp: {result.message}"
+        rho_model = spectral_radius(model.A_model(dc))
+        return Proposal(dc, self.norm(model.k_model(dc)), status, time.perf_counter() - start,
+                        rho_model=rho_model)  # fmt: skip
+
+
+@dataclass(frozen=True)
 class Kick:
     """The objective κ(p) = ``norm``(k(p)) with ρ(A(p)) ≤ ``rho_max``: ``evaluate(p)`` →
     (A(p), k(p)), where k may be None when ρ(A(p)) > ``rho_max`` already rejects p (it is
@@ -223,6 +266,7 @@ class Kick:
     scale: Callable[[np.ndarray], np.ndarray]
     rho_max: float
     norm: KickNorm = KickNorm()
+    admissible: Callable[[np.ndarray], str] | None = None
     name = "κ"
     seconds_key = "true"
 
@@ -238,19 +282,21 @@ class Kick:
         return KickModel(p, kick, rho, A, dA_red, S, B, k, BS.T @ dk)
 
     def attempt(self, model: KickModel, proposal: Proposal, radius: float) -> Attempt:
-        """Accepted when the true κ falls and the true ρ(A) stays ≤ ``rho_max``."""
+        """Accepted when the true κ falls, the true ρ(A) stays ≤ ``rho_max`` and
+        ``admissible(p)`` (when given) says nothing against p."""
         start = time.perf_counter()
         p = model.point(proposal.dc)
         kick = rho = np.inf
         A = None
-        if proposal.size > 0:
+        why = self.admissible(p) if self.admissible is not None and proposal.size > 0 else ""
+        if proposal.size > 0 and not why:
             A, k = self.evaluate(p)
             rho = spectral_radius(A)
             kick = np.inf if k is None else self.norm(k)
         seconds = time.perf_counter() - start
         accepted = kick < model.value and rho <= self.rho_max
-        note = "" if accepted or proposal.size == 0 else (
-            f"ρ(A22) {rho:.3g} > {self.rho_max:g}" if rho > self.rho_max
+        note = "" if accepted or proposal.size == 0 else why or (
+            f"ρ(A) {rho:.3g} > {self.rho_max:g}" if rho > self.rho_max
             else f"κ did not fall ({kick:.4g})"
         )  # fmt: skip
         trial = Trial(radius, proposal.predicted, kick, rho, proposal.rho_model)
@@ -299,12 +345,15 @@ def kick_design(
     progress: Callable[[KickIteration], None] = lambda it: None,
     min_radius: float = 1e-3,
     norm: KickNorm = KickNorm(),
+    step: KickStep | RadiusStep | None = None,
+    admissible: Callable[[np.ndarray], str] | None = None,
 ) -> DesignState[KickIteration]:
     """Shrink a stable observer's first-step kick κ = ``norm``(k(p)) from p0 (or from
     ``resume``) while ρ(A(p)) ≤ ``rho_max``, until κ ≤ ``target``, ``max_iter`` iterations
     or a trust region below ``min_radius`` (first trust radius ``radius``); the arguments as
-    for :class:`Kick` and :func:`~hybridstab.design.trust_region.trust_region_design`. The
-    state's ``value`` is κ. Raises ValueError when ρ(A(p0)) > ``rho_max``."""
+    for :class:`Kick` and :func:`~hybridstab.design.trust_region.trust_region_design`;
+    ``step`` the subproblem (default :class:`KickStep`). The state's ``value`` is κ.
+    Raises ValueError when ρ(A(p0)) > ``rho_max``."""
     if resume is None:
         p0 = np.asarray(p0, dtype=float)
         A, k = evaluate(p0)
@@ -317,7 +366,8 @@ def kick_design(
             raise ValueError("kick design: evaluate(p0) gave no kick where ρ(A) ≤ rho_max")
         resume = DesignState(p0, norm(k), radius)
     return trust_region_design(
-        Kick(evaluate, sensitivity, scale, rho_max, norm), KickStep(rho_max, norm), resume,
+        Kick(evaluate, sensitivity, scale, rho_max, norm, admissible),
+        KickStep(rho_max, norm) if step is None else step, resume,
         target=target, max_iter=max_iter, min_radius=min_radius, checkpoint=checkpoint,
         progress=progress,
     )  # fmt: skip

@@ -66,11 +66,16 @@ from .bmi import Iteration, certificate
 from .kick import KICK_NORMS, KickIteration, KickNormName
 from .sensitivity import OrbitLinearization, spectral_radius
 from .stabilize import (
+    CONTROLLER_TARGET,
     KICK_DIRECTIONS,
     KICK_HORIZON,
     OBSERVER_TARGET,
+    START_ERRORS,
+    START_MU,
+    START_SEED,
     KickDirections,
     design_controller,
+    design_controller_start,
     design_observer,
     design_observer_transient,
     kick_measures,
@@ -96,6 +101,10 @@ class DesignPlan:
     first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
     for the controller and BMI steps for the observer are the main job's combination, the
     one the acceptance figures of ``docs`` and the README are for. ``kick_directions`` and
+    ``start`` adds the controller's start refinement after the controller design (beyond
+    the paper, see ``stabilize.design_controller_start``: the first torque's contact
+    excess over random velocity errors, ρ(A11) kept ≤ 0.76), before the transient
+    refinement that follows its A11. ``kick_directions`` and
     ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the paper's directions and the
     Frobenius norm, or the study's velocity errors (``"velocity"``) and the worst case
     (``"spectral"``); ``kick_horizon`` N follows the kick through N steps of the designed
@@ -114,6 +123,8 @@ class DesignPlan:
     kick_directions: KickDirections = "paper"
     kick_norm: KickNormName = "frobenius"
     kick_horizon: int = KICK_HORIZON
+    start: bool = False
+    max_iter_start: int = 12
 
     def __post_init__(self) -> None:
         if self.kick_directions not in KICK_DIRECTIONS:
@@ -133,7 +144,8 @@ class DesignPlan:
             raise ValueError(
                 f"kick_horizon: expected a count in [0, {MAX_HORIZON}], got {self.kick_horizon}"
             )
-        for name in ("max_iter_controller", "max_iter_observer", "max_iter_transient"):
+        for name in ("max_iter_controller", "max_iter_observer", "max_iter_transient",
+                     "max_iter_start"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a count ≥ 0, got {getattr(self, name)}")
         if self.max_growth is not None and not (np.isfinite(self.max_growth)
@@ -145,14 +157,17 @@ class DesignPlan:
 
     def max_iter(self, part: str) -> int:
         return {"controller": self.max_iter_controller, "observer": self.max_iter_observer,
-                "transient": self.max_iter_transient}[part]  # fmt: skip
+                "transient": self.max_iter_transient,
+                "start": self.max_iter_start}[part]  # fmt: skip
 
     def key(self) -> dict:
         """The plan as a dict for fingerprints (``reproduce``'s stage keys): its fields,
         less the kick's ``kick_directions``, ``kick_norm`` and ``kick_horizon`` where they
-        are what the plan did before those options existed, so that such a plan keeps the
-        key it had."""
+        are what the plan did before those options existed, and the start refinement's
+        fields where it is off, so that such a plan keeps the key it had."""
         data = asdict(self)
+        if not data["start"]:
+            del data["start"], data["max_iter_start"]
         for name, default in (("kick_directions", "paper"), ("kick_norm", "frobenius"),
                               ("kick_horizon", 0)):  # fmt: skip
             if data[name] == default:
@@ -166,6 +181,7 @@ class DesignPlan:
             max_iter_controller=min(self.max_iter_controller, cap),
             max_iter_observer=min(self.max_iter_observer, cap),
             max_iter_transient=min(self.max_iter_transient, cap),
+            max_iter_start=min(self.max_iter_start, cap),
         )
 
 
@@ -246,6 +262,25 @@ _TRANSIENT = obj(
     "if": {"properties": {"finished": {"minLength": 1}}},
     "then": {"properties": {"rho_final": NUMBER}},
 }
+_START = obj(
+    {
+        "method": {"const": "start"},
+        "kick_initial": NUMBER,
+        "kick_final": NUMBER,
+        "kick_target": POSITIVE,
+        "rho_max": POSITIVE,
+        "finished": STRING,
+        "iterations": {"type": "array", "items": _KICK_ITERATION},
+        "state": _state(_KICK_ITERATION),
+    },
+    {
+        "rho_final": nullable(NUMBER),
+        "errors": INTEGER,
+        "seed": INTEGER,
+        "mu": POSITIVE,
+        "certificate_min_eig_final": nullable(NUMBER),
+    },
+)
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
     {"format": {"const": FORMAT}, "model": STRING, "omega": POSITIVE},
@@ -253,6 +288,7 @@ SCHEMA = obj(
         "gait_sha256": STRING,
         "sensors": nullable(STRING),
         "controller": _PART,
+        "start": _START,
         "observer": _PART,
         "transient": _TRANSIENT,
         "separation": obj(
@@ -350,7 +386,7 @@ class DesignRun:
                     f"({saved['model']}); design afresh without --resume"
                 )
             if other:
-                done = [p for p in (*PARTS, "transient") if _finished(saved, p)]
+                done = [p for p in (*PARTS, "start", "transient") if _finished(saved, p)]
                 if done:
                     notify(f"design.json was made for another gait: dropping {', '.join(done)}")
                 saved = None
@@ -397,7 +433,7 @@ class DesignRun:
 
     # -- parameters -------------------------------------------------------------------------
     def H(self) -> np.ndarray:
-        part = self.record.get("controller")
+        part = self.record.get("start") or self.record.get("controller")
         if part is None:
             return selector(self.nominal.robot)
         return unvec(np.array(part["state"]["p"]), self.nominal.m)
@@ -471,10 +507,64 @@ class DesignRun:
             self.notify(
                 f"replacing the finished {part} design (ρ {old['rho_final']:.6g}, {old['method']})"
             )
+        if part == "controller":
+            if _finished(self.record, "start"):
+                self.notify("dropping the finished start refinement (it refined this controller)")
+            self.record.pop("start", None)
         if _finished(self.record, "transient"):
             self.notify(f"dropping the finished transient refinement (it refined this {part})")
         if self.record.pop("transient", None) is not None:  # it refined this (ξ, η)
             self._observer_arrays()  # η is the observer's again
+
+    def design_start(
+        self,
+        max_iter: int = 12,
+        progress: Callable[[KickIteration], None] = lambda it: None,
+    ) -> dict:
+        """Run (or continue) the controller's start refinement from the designed ξ
+        (``stabilize.design_controller_start``); returns its record. Resuming keeps a
+        finished refinement; a fresh one replaces a finished one (named through
+        ``notify``) and drops the transient refinement, which followed the old A11."""
+        saved = self.record.get("start") if self.resume else None
+        if saved is not None and saved["finished"]:
+            return saved
+        if saved is None:
+            if _finished(self.record, "start"):
+                old = self.record["start"]
+                self.notify(f"replacing the finished start refinement (κ {old['kick_final']:.4g})")
+            self.record.pop("start", None)
+            if _finished(self.record, "transient"):
+                self.notify("dropping the finished transient refinement (it followed the old A11)")
+            if self.record.pop("transient", None) is not None:
+                self._observer_arrays()
+        H0 = unvec(np.array(self.record["controller"]["state"]["p"]), self.nominal.m)
+        target = 0.05
+
+        def run(
+            resume: DesignState[KickIteration] | None,
+            checkpoint: Callable[[DesignState[KickIteration]], None],
+        ) -> DesignState[KickIteration]:
+            return design_controller_start(
+                self.lin, H0, target=target, max_iter=max_iter, resume=resume,
+                checkpoint=checkpoint, progress=progress,
+            )  # fmt: skip
+
+        def header(state: DesignState[KickIteration]) -> dict:
+            return {
+                "method": "start",
+                "kick_initial": state.value_initial,
+                "kick_final": state.value,
+                "kick_target": target,
+                "rho_max": CONTROLLER_TARGET,
+                "rho_final": state.iterations[-1].rho if state.iterations else None,
+                "errors": START_ERRORS,
+                "seed": START_SEED,
+                "mu": START_MU,
+            }
+
+        self._arrays.pop("A11", None)
+        self._arrays.pop("W_controller", None)
+        return self._run_part("start", saved, KickIteration.from_json, header, run)
 
     def design_transient(
         self,
@@ -568,8 +658,9 @@ class DesignRun:
         (and, for the transient refinement, its final ρ(A22)), both saved."""
         A = self._final_jacobian(part)
         record = self.record[part]
-        if part == "transient":
+        if part in ("transient", "start"):
             record["rho_final"] = spectral_radius(A)
+        if part == "transient":
             record["kicks"] = kick_measures(
                 self.lin, self.H(), self.gain(), max(_kick_kind(record)[2], KICK_HORIZON)
             )
@@ -581,7 +672,9 @@ class DesignRun:
         """Keep ``part``'s final Jacobian A (A11, or A22 for the observer and its
         refinement) and, if stable, its Lyapunov matrix for design.npz; returns the
         certificate's smallest eigenvalue (None if unstable)."""
-        name, lyapunov = ("A11", "W_controller") if part == "controller" else ("A22", "W_observer")
+        name, lyapunov = (
+            ("A11", "W_controller") if part in ("controller", "start") else ("A22", "W_observer")
+        )
         W, margin = certificate(A)
         self._arrays[name] = A
         self._arrays.pop(lyapunov, None)
@@ -597,7 +690,7 @@ class DesignRun:
             self._keep_jacobian("observer", self._final_jacobian("observer"))
 
     def _final_jacobian(self, part: str) -> np.ndarray:
-        if part == "controller":
+        if part in ("controller", "start"):
             return self.lin.controller(self.H(), sensitivities=False).A11
         return self.lin.observer(self.gain(), sensitivities=False).A22
 
@@ -629,16 +722,17 @@ def _check_sizes(path: Path, record: dict, robot) -> None:
     """Parameter vectors of design.json that fit the gait's robot and sensor set."""
     sensors = record.get("sensors") or next(iter(robot.sensor_sets), None)
     nu = len(robot.desc.sensors.get(sensors, ()))
-    for part in PARTS + ("transient",):
+    for part in PARTS + ("start", "transient"):
         if part not in record:
             continue
         p = record[part]["state"]["p"]
-        if part == "controller" and len(p) != robot.m * robot.nq:
+        controller = part in ("controller", "start")
+        if controller and len(p) != robot.m * robot.nq:
             raise DesignFileError(
-                f"{path}: controller.state.p: expected {robot.m * robot.nq} entries (vec H for "
+                f"{path}: {part}.state.p: expected {robot.m * robot.nq} entries (vec H for "
                 f"{robot.desc.name}), got {len(p)}"
             )
-        if part != "controller" and len(p) != robot.n * nu + 1:
+        if not controller and len(p) != robot.n * nu + 1:
             raise DesignFileError(
                 f"{path}: {part}.state.p: expected n·ν + 1 = {robot.n * nu + 1} entries (n = "
                 f"{robot.n}, ν = {nu} outputs of {sensors}), got {len(p)}"
@@ -653,10 +747,12 @@ def run_plan(
     done: Callable[[str, dict], None] = lambda part, record: None,
 ) -> dict:
     """The design of ``plan`` on ``run``: the ``parts`` (controller, observer) in order,
-    then the transient refinement when ``plan.transient`` and the observer meets
-    ``OBSERVER_TARGET``, then the separation check at the final (ξ, η). ``progress(part,
-    iteration)`` follows every iteration and ``done(part, record)`` every finished part
-    (``done("transient", None)`` when the refinement is skipped). Returns design.json's
+    then the start refinement when ``plan.start`` and the controller meets
+    ``CONTROLLER_TARGET``, then the transient refinement when ``plan.transient`` and the
+    observer meets ``OBSERVER_TARGET``, then the separation check at the final (ξ, η).
+    ``progress(part, iteration)`` follows every iteration and ``done(part, record)`` every
+    finished part (``done("start" or "transient", None)`` when a refinement is skipped).
+    Returns design.json's
     record. When every part was already finished and the separation check is on record,
     nothing is recomputed or rewritten.
 
@@ -675,6 +771,18 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
             method=plan.method(part), progress=lambda it, p=part: progress(p, it),
         )  # fmt: skip
         done(part, record)
+    if plan.start:
+        controller = run.record.get("controller") or {}
+        if not controller.get("finished") or controller["rho_final"] > CONTROLLER_TARGET:
+            why = (f"ρ(A11) = {controller['rho_final']:.3g} is above {CONTROLLER_TARGET}"
+                   if controller.get("finished") else "no finished controller design")  # fmt: skip
+            run.notify(f"start refinement skipped: {why}")
+            done("start", None)
+        else:
+            start = run.design_start(
+                max_iter=plan.max_iter_start, progress=lambda it: progress("start", it)
+            )
+            done("start", start)
     if plan.transient:
         rho = spectral_radius(run.lin.observer(run.gain(), sensitivities=False).A22)
         if rho > OBSERVER_TARGET:
@@ -698,6 +806,12 @@ def iteration_line(part: str, it) -> str:
     """One progress line per design iteration (``design`` and ``reproduce``)."""
     flag = "accepted" if it.accepted else "rejected"
     seconds = f"{sum(it.seconds.values()):.1f} s"
+    if part == "start":
+        return (
+            f"start      {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
+            f"predicted {it.kick_predicted:<11.6g} ρ(A11) {it.rho:.4g} r {it.radius:.3f} "
+            f"{flag}  {seconds} {it.note[:60]}"
+        )
     if part == "transient":
         return (
             f"transient  {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
@@ -714,6 +828,13 @@ def iteration_line(part: str, it) -> str:
 
 def part_line(part: str, record: dict) -> str:
     """One result line per finished design part."""
+    if part == "start":
+        return (
+            f"start      κ (first-instant contact excess, {record.get('errors', START_ERRORS)} "
+            f"velocity errors) {record['kick_initial']:.4g} → {record['kick_final']:.4g} in "
+            f"{len(record['iterations'])} iterations, ρ(A11) {record['rho_final']:.4g} "
+            f"({record['finished']})"
+        )
     if part == "transient":
         directions, norm, horizon = _kick_kind(record)
         which = "" if (directions, norm) == ("paper", "frobenius") else (

@@ -41,20 +41,24 @@ import numpy as np
 
 from ..control.constraints import ControlError, NominalOrbit, unvec, vec
 from ..control.observer import ObserverGain
+from ..control.start import contact_excess
+from ..hybrid import numeric
 from .bmi import Iteration, bmi_design
-from .kick import KickIteration, KickNorm, KickNormName, kick_design
+from .kick import KickIteration, KickNorm, KickNormName, RadiusStep, kick_design
 from .sensitivity import OrbitLinearization, computed, spectral_radius
 from .trust_region import DesignState
 
 #: The observer designs' bound on ρ(A22): the paper's designed value (§VI-C).
 OBSERVER_TARGET = 0.0053
+#: The controller designs' bound on ρ(A11): the paper's designed value (§VI-B).
+CONTROLLER_TARGET = 0.76
 
 
 def design_controller(
     lin: OrbitLinearization,
     H0: np.ndarray,
     *,
-    target: float = 0.76,
+    target: float = CONTROLLER_TARGET,
     max_iter: int = 10,
     decoupling_limit: float = 2e3,
     weight0: float = 500.0,
@@ -265,3 +269,94 @@ def design_observer_transient(
         norm=KickNorm(norm, E.shape[1]),
         **options,
     )
+
+
+#: The controller's start refinement: how many velocity errors it weighs, their seed (not
+#: a robustness study's default, so that a study tests errors the design never saw), the
+#: friction coefficient of the walks' contact check, and the smooth excess's margin and
+#: width (in units of the robot's weight).
+START_ERRORS = 300
+START_SEED = 20261222
+START_MU = 0.6
+START_MARGIN = 0.03
+START_WIDTH = 0.02
+#: The paper's velocity estimation error (a fraction), whose norm E90 scales the errors.
+PAPER_VELOCITY_ERROR = 0.9
+
+
+def start_errors(x0: np.ndarray, count: int = START_ERRORS, seed: int = START_SEED) -> np.ndarray:
+    """Velocity estimation errors e (count × n) for the start refinement from x0 = Δ(x*):
+    uniform random directions of the velocity subspace, norms uniform in [0.3, 1] × E90
+    (E90 = ‖e0‖ of the paper's 90% error at x0), so that the refinement weighs the errors
+    of the robustness study's half and whole paper norm and those between."""
+    rng = np.random.default_rng(seed)
+    n = len(x0)
+    nq = n // 2
+    e90 = PAPER_VELOCITY_ERROR * float(np.linalg.norm(x0[nq:]))
+    errors = np.zeros((count, n))
+    errors[:, nq:] = rng.standard_normal((count, nq))
+    errors /= np.linalg.norm(errors, axis=1)[:, None]
+    return errors * e90 * rng.uniform(0.3, 1.0, (count, 1))
+
+
+def start_excess(g: np.ndarray, dg: np.ndarray | None = None):
+    """k = w softplus((g + margin)/w) per error (and ∂k = σ((g + margin)/w) ∂g): ≈ 0 where
+    the first instant's contact excess g (``control.start.contact_excess``) is well below
+    −margin, ≈ g + margin where the contact breaks; ‖k‖ is the start refinement's κ."""
+    z = (g + START_MARGIN) / START_WIDTH
+    k = START_WIDTH * np.logaddexp(0.0, z)
+    if dg is None:
+        return k, None
+    return k, dg * (0.5 * (1.0 + np.tanh(0.5 * z)))[:, None]
+
+
+def design_controller_start(
+    lin: OrbitLinearization,
+    H0: np.ndarray,
+    *,
+    rho_max: float = CONTROLLER_TARGET,
+    target: float = 0.05,
+    max_iter: int = 12,
+    radius: float = 0.15,
+    decoupling_limit: float = 2e3,
+    errors: np.ndarray | None = None,
+    **options,
+) -> DesignState[KickIteration]:
+    """The controller's start refinement (beyond the paper): from a stable H0, shrink κ =
+    ‖k(ξ)‖ of :func:`start_excess` over the velocity errors ``errors`` (default
+    :func:`start_errors`) while ρ(A11) stays ≤ ``rho_max`` and the decoupling matrix
+    admissible; the state's ``p`` is ξ = vec H and its ``value`` κ. Why: whatever the
+    observer, the first torque Γ(x̂0) comes from the controller alone (see
+    ``control.start``), and on the main job's design it breaks the stance foot's contact
+    for most of the robustness study's falls. Subproblem: :class:`~.kick.RadiusStep` (A11's
+    Taylor model holds over the trust region)."""
+    nominal: NominalOrbit = lin.nominal
+    m, robot, x0 = nominal.m, nominal.robot, lin.x0
+    E = start_errors(x0) if errors is None else np.asarray(errors, dtype=float)
+    base = numeric(nominal.closed_loop(H0))  # its numbers change with H per evaluation
+
+    def admissible(p: np.ndarray) -> str:
+        try:
+            nominal.check_decoupling(unvec(p, m), count=51, limit=decoupling_limit)
+        except ControlError as exc:
+            return str(exc)
+        return ""
+
+    def excess(p: np.ndarray, derivative: bool):
+        loop = base.with_constraints(H=unvec(p, m))
+        return start_excess(*contact_excess(loop, robot, x0, E, START_MU, derivative))
+
+    def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        A11 = lin.controller(unvec(p, m), sensitivities=False).A11
+        return A11, excess(p, False)[0]
+
+    def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        result = lin.controller(unvec(p, m))
+        k, dk = excess(p, True)
+        return result.A11, computed(result.dA11, "dA11"), k, dk.T
+
+    return kick_design(
+        evaluate, sensitivity, vec(H0), lambda p: np.ones_like(p), rho_max=rho_max,
+        target=target, max_iter=max_iter, radius=radius, step=RadiusStep(rho_max),
+        admissible=admissible, **options,
+    )  # fmt: skip

@@ -453,6 +453,21 @@ class ConstrainedFlow(Flow):
         vc = self.vc
         return vc.reference.jet(float(vc.c @ x[: self.nq])), vc.H, vc.c, vc.gains
 
+    def input_sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, ∂u/∂ξ) at x, ξ = vec H: H enters A w = b only in the output rows H ν = 0,
+        so ∂w/∂H_ab = −A⁻¹ e_(nq+a) ν_b, ν the full-coordinate residual at the solution."""
+        numbers = self._numbers(x)
+        A, b = self._fn["hs_pc"](x, *numbers)
+        lu = _lu(A)
+        w = _lu_solve(lu, b)
+        nq, vc, jet = self.nq, self.vc, numbers[0]
+        q, dq, ddq = x[:nq], x[nq:], w[:nq]
+        rate = vc.c @ dq
+        nu = (ddq - jet[1] * (vc.c @ ddq) - jet[2] * rate**2 + vc.k1 * (dq - jet[1] * rate)
+              + vc.k0 * (q - jet[0]))  # fmt: skip
+        columns = _lu_solve(lu, np.eye(len(w))[:, nq:])  # A⁻¹ e_(nq+a), a < m
+        return w[nq:], -np.kron(nu[None, :], columns[nq:])  # column a + m b: ν_b A⁻¹ e_(nq+a)
+
     def sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, ρ) of :meth:`NumericSystem.constraint_sensitivity`."""
         nq, m = self.nq, self.vc.H.shape[0]
@@ -635,6 +650,11 @@ class NumericSystem:
         (see :func:`augmented_steps`), or None where this loop's q_d has none (not a
         stretch of :data:`STEP_PIECES` pieces)."""
         return self._constrained("augmented_step").augmented_step(L)
+
+    def input_sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, ∂u/∂ξ (m × m·nq)) at x of a phase-constrained loop: the input Γ(x) and its
+        derivative with respect to ξ = vec H at fixed x (one solve with A's LU)."""
+        return self._constrained("input_sensitivity").input_sensitivity(x)
 
     def same_model(self, other: NumericSystem) -> bool:
         """Whether ``other`` evaluates the same compiled model (e.g. a stretch of this loop,

@@ -158,6 +158,8 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
         summary["controller"] = _design_part(d.get("controller"), "controller")
         summary["observer"] = _design_part(d.get("observer"), "observer")
         summary["transient"] = _transient(d.get("transient"))
+        if d.get("start") is not None:
+            summary["start"] = _transient(d["start"])
         summary["separation"] = d.get("separation")
     summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
     if res.robustness is not None and res.robustness.get("stale"):
@@ -390,6 +392,23 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                 ),
             ),  # fmt: skip
         ]
+        st = summary.get("start")
+        if st:
+            parts += [
+                "<p>Controller start refinement (beyond the paper): κ = the first torque's "
+                "contact excess over random velocity estimation errors (t = 0⁺, before any "
+                "observer gain acts), shrunk with ρ(A11) kept ≤ its target.</p>",
+                _table(
+                    [
+                        ("κ initial", st["kick_initial"]),
+                        ("κ final", st["kick_final"]),
+                        ("iterations", st["iterations"]),
+                        ("ρ(A11) final", st["rho_final"]),
+                        ("ρ(A11) bound", st["rho_max"]),
+                        ("seconds", st["seconds"]),
+                    ]
+                ),
+            ]
         tr = summary.get("transient")
         if tr:
             parts += [
