@@ -97,6 +97,15 @@ def test_design_cli_refines_the_start_and_keeps_it_in_the_design(tmp_path, capsy
     with np.load(folder / "design.npz") as d:
         np.testing.assert_array_equal(d["xi"], start["state"]["p"])
         assert np.abs(np.linalg.eigvals(d["A11"])).max() == pytest.approx(start["rho_final"])
-    assert main(["design", str(folder), "--no-observer", "--no-transient", "--max-iter", "1"]) == 0
+    again = [
+        "design",
+        str(folder),
+        "--no-observer",
+        "--no-transient",
+        "--no-start",
+        "--max-iter",
+        "1",
+    ]
+    assert main(again) == 0
     assert "dropping the finished start refinement" in capsys.readouterr().err
     assert "start" not in json.loads((folder / "design.json").read_text())

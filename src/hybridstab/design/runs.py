@@ -104,7 +104,8 @@ class DesignPlan:
     ``start`` adds the controller's start refinement after the controller design (beyond
     the paper, see ``stabilize.design_controller_start``: the first torque's contact
     excess over random velocity errors, ρ(A11) kept ≤ 0.76), before the transient
-    refinement that follows its A11. ``kick_directions`` and
+    refinement that follows its A11; it is on by default because the robustness study's
+    estimation and offset families walk more often with it (docs/method.md). ``kick_directions`` and
     ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the paper's directions and the
     Frobenius norm, or the study's velocity errors (``"velocity"``) and the worst case
     (``"spectral"``); ``kick_horizon`` N follows the kick through N steps of the designed
@@ -123,8 +124,8 @@ class DesignPlan:
     kick_directions: KickDirections = "paper"
     kick_norm: KickNormName = "frobenius"
     kick_horizon: int = KICK_HORIZON
-    start: bool = False
-    max_iter_start: int = 12
+    start: bool = True
+    max_iter_start: int = 6
 
     def __post_init__(self) -> None:
         if self.kick_directions not in KICK_DIRECTIONS:
@@ -746,10 +747,11 @@ def run_plan(
     progress: Callable[[str, object], None] = lambda part, it: None,
     done: Callable[[str, dict], None] = lambda part, record: None,
 ) -> dict:
-    """The design of ``plan`` on ``run``: the ``parts`` (controller, observer) in order,
-    then the start refinement when ``plan.start`` and the controller meets
-    ``CONTROLLER_TARGET``, then the transient refinement when ``plan.transient`` and the
-    observer meets ``OBSERVER_TARGET``, then the separation check at the final (ξ, η).
+    """The design of ``plan`` on ``run``: the ``parts`` (controller, observer) in order;
+    where ``parts`` has the controller, the start refinement when ``plan.start`` and the
+    controller meets ``CONTROLLER_TARGET``; the transient refinement when
+    ``plan.transient`` and the observer meets ``OBSERVER_TARGET``; then the separation
+    check at the final (ξ, η).
     ``progress(part, iteration)`` follows every iteration and ``done(part, record)`` every
     finished part (``done("start" or "transient", None)`` when a refinement is skipped).
     Returns design.json's
@@ -771,7 +773,7 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
             method=plan.method(part), progress=lambda it, p=part: progress(p, it),
         )  # fmt: skip
         done(part, record)
-    if plan.start:
+    if plan.start and "controller" in parts:
         controller = run.record.get("controller") or {}
         if not controller.get("finished") or controller["rho_final"] > CONTROLLER_TARGET:
             why = (f"ρ(A11) = {controller['rho_final']:.3g} is above {CONTROLLER_TARGET}"
