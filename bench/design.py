@@ -4,7 +4,8 @@ Run: ``python bench/design.py [--model humanoid3d] [--compare]``.
 
 On the model's shipped reference gait, after one controller and one observer pass with
 sensitivities (which compile or load every function the design calls), it runs the design
-of ``hybridstab reproduce`` (``DesignPlan()``: controller, observer, transient refinement)
+of ``hybridstab reproduce`` (``DesignPlan()``: controller, observer, the start and the
+transient refinements)
 on a fresh run folder in this process, as ``hybridstab design`` does. Per part it prints the
 iterations, the objective initial → final and the wall time, split into the exact
 sensitivities, the convex subproblems (SDP) and the true-value checks on the nonlinear
@@ -54,12 +55,12 @@ def main_job_design(model: str) -> dict:
             part, time.perf_counter() - start))  # fmt: skip
         total = time.perf_counter() - start
         rows, previous = [], 0.0
-        for part in ("controller", "observer", "transient"):
+        for part in ("controller", "observer", "start", "transient"):
             record = run.record.get(part)
             if record is None:
                 continue
             iterations = record["iterations"]
-            key = "kick" if part == "transient" else "rho"
+            key = "kick" if part in ("start", "transient") else "rho"
             rows.append({
                 "part": part,
                 "iterations": len(iterations),
@@ -117,7 +118,7 @@ def main() -> None:
     lin.observer(default_gain(nominal))
     print(f"warm-up (compile or load, one pass of each block) {time.perf_counter() - start:.1f} s")
     result = main_job_design(args.model)
-    print("the main job's design (DesignPlan(): controller, observer, transient)")
+    print("the main job's design (DesignPlan(): controller, observer, start, transient)")
     for row in result["parts"]:
         print(line(row), flush=True)
     total = result["total_seconds"]

@@ -35,6 +35,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -52,6 +53,20 @@ from .trust_region import DesignState
 OBSERVER_TARGET = 0.0053
 #: The controller designs' bound on ρ(A11): the paper's designed value (§VI-B).
 CONTROLLER_TARGET = 0.76
+
+
+def decoupling_check(nominal: NominalOrbit, limit: float) -> Callable[[np.ndarray], str]:
+    """ξ ↦ why H(ξ) is not admissible ("" if it is): the decoupling matrix must stay
+    invertible along the orbit with condition number ≤ ``limit``."""
+
+    def admissible(p: np.ndarray) -> str:
+        try:
+            nominal.check_decoupling(unvec(p, nominal.m), count=51, limit=limit)
+        except ControlError as exc:
+            return str(exc)
+        return ""
+
+    return admissible
 
 
 def design_controller(
@@ -73,12 +88,7 @@ def design_controller(
     nominal: NominalOrbit = lin.nominal
     m = nominal.m
 
-    def admissible(p: np.ndarray) -> str:
-        try:
-            nominal.check_decoupling(unvec(p, m), count=51, limit=decoupling_limit)
-        except ControlError as exc:
-            return str(exc)
-        return ""
+    admissible = decoupling_check(nominal, decoupling_limit)
 
     def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         result = lin.controller(unvec(p, m))
@@ -335,12 +345,7 @@ def design_controller_start(
     E = start_errors(x0) if errors is None else np.asarray(errors, dtype=float)
     base = numeric(nominal.closed_loop(H0))  # its numbers change with H per evaluation
 
-    def admissible(p: np.ndarray) -> str:
-        try:
-            nominal.check_decoupling(unvec(p, m), count=51, limit=decoupling_limit)
-        except ControlError as exc:
-            return str(exc)
-        return ""
+    admissible = decoupling_check(nominal, decoupling_limit)
 
     def excess(p: np.ndarray, derivative: bool):
         loop = base.with_constraints(H=unvec(p, m))
