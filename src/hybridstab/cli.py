@@ -632,8 +632,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     if st:
         click.echo(
             f"start      κ {st['kick_initial']:.4g} → {st['kick_final']:.4g} in "
-            f"{st['iterations']} iterations, ρ(A11) {st['rho_final']:.4g} (the first "
-            f"torque's contact excess over random velocity errors)"
+            f"{st['iterations']} iterations, ρ(A11) {st['rho_final']:.4g} (contact excess "
+            f"at t = 0⁺ over {st['errors']} velocity errors; {st['finished']})"
         )
     tr = summary.get("transient")
     if tr:

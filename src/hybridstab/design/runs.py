@@ -270,17 +270,14 @@ _START = obj(
         "kick_final": NUMBER,
         "kick_target": POSITIVE,
         "rho_max": POSITIVE,
+        "errors": INTEGER,
+        "seed": INTEGER,
+        "mu": POSITIVE,
         "finished": STRING,
         "iterations": {"type": "array", "items": _KICK_ITERATION},
         "state": _state(_KICK_ITERATION),
     },
-    {
-        "rho_final": nullable(NUMBER),
-        "errors": INTEGER,
-        "seed": INTEGER,
-        "mu": POSITIVE,
-        "certificate_min_eig_final": nullable(NUMBER),
-    },
+    {"rho_final": nullable(NUMBER), "certificate_min_eig_final": nullable(NUMBER)},
 )
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(

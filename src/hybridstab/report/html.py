@@ -158,8 +158,9 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
         summary["controller"] = _design_part(d.get("controller"), "controller")
         summary["observer"] = _design_part(d.get("observer"), "observer")
         summary["transient"] = _transient(d.get("transient"))
-        if d.get("start") is not None:
-            summary["start"] = _transient(d["start"])
+        start = _transient(d.get("start"))
+        if start is not None:
+            summary["start"] = start | {"errors": d["start"]["errors"]}
         summary["separation"] = d.get("separation")
     summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
     if res.robustness is not None and res.robustness.get("stale"):
@@ -412,10 +413,11 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         tr = summary.get("transient")
         if tr:
             parts += [
-                "<p>Observer transient (beyond the paper): the first step's kick κ = ‖K E‖_F "
-                "(the plant's first-order deviation at the next section per post-impact "
-                "velocity error, E in proportion to the orbit's velocities), shrunk with "
-                "ρ(A22) kept ≤ its target.</p>",
+                "<p>Observer transient (beyond the paper): the kick κ = ‖G K E‖_F (the "
+                "plant's first-order deviations at the next sections, over the refinement's "
+                "horizon of steps of the designed controller, per post-impact velocity error, "
+                "E in proportion to the orbit's velocities), shrunk with ρ(A22) kept ≤ its "
+                "target.</p>",
                 _table(
                     [("κ initial", tr["kick_initial"]), ("κ final", tr["kick_final"]),
                      ("target κ", tr["kick_target"]), ("met", tr["met"]),
