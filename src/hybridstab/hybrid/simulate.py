@@ -5,7 +5,9 @@ tolerances) stepping one accepted step at a time. After every step the switching
 is checked for a crossing from s > 0 to s ≤ 0; the crossing time is located on the solver's
 dense output by Brent's method (~1e-13 in time at the default tolerances) and accepted as an
 impact if σ < 0 there (a crossing with σ ≥ 0, e.g. foot scuffing at mid-stance, is
-ignored). Then Δ is applied.
+ignored). Then Δ is applied. A system that offers compiled solver steps (``solver_step``,
+the observer loop on its own model) is stepped by :class:`CompiledDOP853`: the same method,
+its twelve stages per step in one compiled call.
 
 Where f has kinks (``Breaks``: w·x crossing given values), a system that can stretch (a
 phase-constrained loop) is integrated one stretch between two breaks at a time, its
