@@ -417,6 +417,7 @@ def test_reproduce_robustness_reports_a_small_study_and_marks_a_stale_one(tmp_pa
     summary = json.loads((folder / "summary.json").read_text())
     (row,) = summary["robustness"]["results"]
     assert row["family"] == "estimation" and row["walked"] == 2
+    assert row["falls_at_start"] >= 0
     page = (folder / "report.html").read_text()
     assert "<h2>Robustness</h2>" in page and 'id="robustness"' in page
     assert "robustness" in summary["timings"]

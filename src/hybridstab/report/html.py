@@ -5,7 +5,8 @@ orbit); ``analysis`` (ρ(A11), ρ(A22) at (ξ0, η0), the separation check); ``c
 ``observer`` (``rho_initial``, ``rho_final``, ``iterations``, ``method``, ``finished``,
 ``target``, ``met``, ``paper``: the paper's numbers); ``transient`` (the observer's
 kick refinement: ``kick_initial``, ``kick_final``, ``kick_target``, ``met``,
-``rho_final``, ``rho_max``, ``iterations``, ``finished``; null when not run);
+``rho_final``, ``rho_max``, ``iterations``, ``finished``; null when not run); ``start``
+(the controller's start refinement, the same fields and ``errors``; absent when not run);
 ``separation`` at the final (ξ, η);
 ``simulation`` (``steps``, ``fell``, ``fall``, ``section_error`` and ``estimation_error``
 per step, ``initial_estimation_error`` ‖x(0) − x̂(0)‖, ``section_error_ratio`` (last over
@@ -13,7 +14,8 @@ step 1), ``estimation_error_ratio`` (last over the initial) and ``converged``: t
 acceptance of a 100-step walk, section error ≤ 1e-6× step 1's and estimation error
 ≤ 1e-8× the initial); ``robustness`` (when the folder holds a study of its present gait
 and design: ``settings`` and per family and magnitude ``walked``, ``successes``,
-``success_rate``, ``wilson_95``, ``median_failure_step``, ``causes``; ``{"stale": true}``
+``success_rate``, ``wilson_95``, ``median_failure_step``, ``causes``, ``falls_at_start``;
+``{"stale": true}``
 for a study of another design); ``timings`` per stage; ``figures`` (file names);
 ``versions`` of the packages.
 
@@ -188,6 +190,7 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
                         "causes",
                     )
                 }
+                | {"falls_at_start": row.get("falls_at_start", 0)}
                 for row in study["results"]
             ],
         }
@@ -479,6 +482,11 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                         + (
                             f"; falls: {', '.join(f'{k} {v}' for k, v in row['causes'].items())}"
                             if row["causes"]
+                            else ""
+                        )
+                        + (
+                            f" ({row['falls_at_start']} at t = 0⁺, from the first torque)"
+                            if row.get("falls_at_start")
                             else ""
                         ),
                     )
