@@ -73,6 +73,7 @@ from .stabilize import (
     START_ERRORS,
     START_MU,
     START_SEED,
+    START_TARGET,
     KickDirections,
     design_controller,
     design_controller_start,
@@ -536,7 +537,7 @@ class DesignRun:
             if self.record.pop("transient", None) is not None:
                 self._observer_arrays()
         H0 = unvec(np.array(self.record["controller"]["state"]["p"]), self.nominal.m)
-        target = 0.05
+        target = START_TARGET
 
         def run(
             resume: DesignState[KickIteration] | None,

@@ -290,8 +290,8 @@ START_SEED = 20261222
 START_MU = 0.6
 START_MARGIN = 0.03
 START_WIDTH = 0.02
-#: The paper's velocity estimation error (a fraction), whose norm E90 scales the errors.
-PAPER_VELOCITY_ERROR = 0.9
+#: κ at which the start refinement stops early (in practice its iteration cap ends it).
+START_TARGET = 0.05
 
 
 def start_errors(x0: np.ndarray, count: int = START_ERRORS, seed: int = START_SEED) -> np.ndarray:
@@ -325,7 +325,7 @@ def design_controller_start(
     H0: np.ndarray,
     *,
     rho_max: float = CONTROLLER_TARGET,
-    target: float = 0.05,
+    target: float = START_TARGET,
     max_iter: int = 12,
     radius: float = 0.15,
     decoupling_limit: float = 2e3,
