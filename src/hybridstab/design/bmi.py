@@ -12,8 +12,9 @@ the congruence diag(R⁻¹, R⁻¹) turns (27) into
 [[I + X, (Ã + D̃)(I + X)], [⋆, (1 − γ)(I + X)]] ≻ 0 with Ã = R⁻¹AR, D̃ = R⁻¹ΔA R, which is
 well scaled whatever cond(W) (the direct form is not: W of a near-nilpotent A22 is
 ill conditioned enough for the conic solvers to fail on it). Dropping the products D̃X
-and ΔγX leaves an LMI in (Δp, X, γ), solved with Clarabel (SCS as fallback); A_r starts
-at A and is replaced by the Taylor model's prediction for a few rounds per iteration,
+and ΔγX leaves an LMI in (Δp, X, γ), solved by :func:`~hybridstab.design.conic.solve`
+(QICS; Clarabel and SCS as fallbacks); A_r starts at A and is replaced by the Taylor
+model's prediction for a few rounds per iteration,
 keeping the best predicted ρ (:class:`BMIStep`). ``joint`` moves X inside each LMI, its
 moves of W and γ bounded to keep the linearization honest; by default X = 0 and W is only
 alternated between rounds, which takes longer steps where the Taylor model holds.
@@ -38,7 +39,6 @@ itself. Then (:mod:`~hybridstab.design.trust_region`, the loop):
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -47,6 +47,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from .conic import SOLVERS, solve
 from .sensitivity import dominant_eigenvalues, spectral_radius
 from .trust_region import (
     Attempt,
@@ -113,30 +114,13 @@ def reduced_basis(dA: np.ndarray, scale: np.ndarray, rtol: float = 1e-6) -> np.n
     return Vt[keep].T
 
 
-def solve(problem: cp.Problem, solver: str) -> tuple[str, float]:
-    """Solve with ``solver``, SCS as the fallback when the interior point fails: (status,
-    seconds)."""
-    start = time.perf_counter()
-    status = ""
-    for name in (solver, "SCS"):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # the status says it
-                problem.solve(solver=name)
-            status = str(problem.status)
-            break
-        except cp.SolverError as exc:
-            status = f"solver error ({name}): {str(exc)[:60]}"
-    return status, time.perf_counter() - start
-
-
 def bmi_step(
     A: np.ndarray,
     dA: np.ndarray,
     radius: float,
     weight: float,
     metric: np.ndarray | None = None,
-    solver: str = "CLARABEL",
+    solvers: tuple[str, ...] = SOLVERS,
     joint: bool = False,
 ) -> tuple[np.ndarray, float, str, float]:
     """One convex subproblem with W fixed to the Lyapunov matrix of ``metric`` (default A)
@@ -176,7 +160,7 @@ def bmi_step(
         cp.norm(dc) <= radius,
     ]
     problem = cp.Problem(cp.Minimize(-weight * gamma + delta), constraints)
-    status, seconds = solve(problem, solver)
+    status, seconds = solve(problem, solvers)
     if status.startswith("solver error") or dc.value is None or gamma.value is None:
         return np.zeros(r), 0.0, status, seconds
     return np.asarray(dc.value).ravel(), float(gamma.value), status, seconds

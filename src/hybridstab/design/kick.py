@@ -25,7 +25,8 @@ import cvxpy as cp
 import numpy as np
 import scipy.optimize
 
-from .bmi import lyapunov_factor, reduced_basis, smooth_radius, solve
+from .bmi import lyapunov_factor, reduced_basis, smooth_radius
+from .conic import SOLVERS, solve
 from .sensitivity import spectral_radius
 from .trust_region import (
     Attempt,
@@ -143,7 +144,7 @@ def kick_step(
     dk: np.ndarray,
     radius: float,
     bound: float,
-    solver: str = "CLARABEL",
+    solvers: tuple[str, ...] = SOLVERS,
     norm: KickNorm = KickNorm(),
 ) -> tuple[np.ndarray, str, float]:
     """min κ(k + Σ Δc_j dk_j) (κ = ``norm``) over ‖Δc‖ ≤ ``radius`` while the Taylor model
@@ -168,7 +169,7 @@ def kick_step(
             cp.Minimize(norm.model_expression(k, dk, dc)),
             [(lmi + lmi.T) / 2 >> 0, cp.norm(dc) <= radius],
         )
-        status, sec = solve(problem, solver)
+        status, sec = solve(problem, solvers)
         seconds += sec
         if dc.value is not None and status in ("optimal", "optimal_inaccurate"):
             return np.asarray(dc.value).ravel(), status, seconds
