@@ -6,7 +6,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from hybridstab.design.conic import QICS, solve
+from hybridstab.design.conic import QICS, _svec_to_full, solve
 
 
 def lmi_problem(seed: int, k: int = 5, r: int = 7):
@@ -60,3 +60,26 @@ def test_solve_falls_back_when_a_solver_fails():
     assert status == "optimal" and x.value is not None
     status, _ = solve(problem, solvers=("NO_SUCH_SOLVER",))
     assert status.startswith("solver error (NO_SUCH_SOLVER)")
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_the_svec_map_is_cvxpys_own(n):
+    """T maps SCS's svec (as CVXPY writes it) to the full matrix, and Tᵀ back."""
+    from cvxpy.utilities.psd_utils import TriangleKind, psd_format_mat
+
+    S = np.random.default_rng(n).normal(size=(n, n))
+    S = S + S.T
+    constraint = cp.Variable((n, n), symmetric=True) >> 0
+    svec = psd_format_mat(constraint, TriangleKind.LOWER, sqrt2_scaling=True) @ S.reshape(
+        -1, order="F"
+    )
+    T = _svec_to_full(n)
+    np.testing.assert_allclose(T @ svec, S.reshape(-1), atol=1e-12)
+    np.testing.assert_allclose(T.T @ (T @ svec), svec, atol=1e-12)
+
+
+def test_qics_solves_an_equality_only_problem():
+    x = cp.Variable(3)
+    problem = cp.Problem(cp.Minimize(cp.sum(x)), [x == np.array([1.0, 2.0, 3.0])])
+    status, _ = solve(problem, solvers=("QICS",))
+    assert status == "optimal" and problem.value == pytest.approx(6.0)

@@ -60,7 +60,7 @@ class QICS(SCS):
     ]  # zero, nonnegative, second-order, PSD
 
     def name(self) -> str:
-        return "QICS"
+        return "HYBRIDSTAB_QICS"  # not a name CVXPY's own solvers may take
 
     def import_solver(self) -> None:
         import qics  # noqa: F401
@@ -76,7 +76,7 @@ class QICS(SCS):
         A = sps.csr_matrix(data[cp.settings.A])
         b, c = np.asarray(data[cp.settings.B], float), np.asarray(data[cp.settings.C], float)
         zero = dims.zero
-        if dims.exp or dims.p3d:
+        if dims.exp or dims.p3d or getattr(dims, "pnd", None) or cp.settings.P in data:
             raise cp.SolverError("QICS: only zero, nonnegative, second-order and PSD cones")
         # The cone rows of SCS's form, in its order: nonnegative, second-order, PSD (svec).
         blocks, cones = [], []
@@ -89,7 +89,7 @@ class QICS(SCS):
         for n in dims.psd:
             blocks.append(_svec_to_full(n))
             cones.append(qics.cones.PosSemidefinite(n))
-        T = sps.block_diag(blocks, format="csr")
+        T = sps.block_diag(blocks, format="csr") if blocks else sps.csr_matrix((0, 0))
         G, h = T @ A[zero:], T @ b[zero:]
         model = qics.Model(
             c=c.reshape(-1, 1),
@@ -100,9 +100,12 @@ class QICS(SCS):
             cones=cones,
         )
         options = {"verbose": 2 if verbose else 0, **solver_opts}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # near-singular steps
-            info = qics.Solver(model, **options).solve()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # near-singular steps
+                info = qics.Solver(model, **options).solve()
+        except Exception as exc:  # whatever QICS raises is a failed solve: the next solver
+            raise cp.SolverError(f"QICS: {type(exc).__name__}: {exc}") from exc
         seconds = time.perf_counter() - start
         status = _STATUS.get(info["sol_status"], -4)  # -4: CVXPY raises a SolverError
         y = np.concatenate(
@@ -118,9 +121,16 @@ class QICS(SCS):
         }  # fmt: skip
 
 
+#: Statuses after which :func:`solve` tries the next solver: an inaccurate certificate.
+_RETRY = ("infeasible_inaccurate", "unbounded_inaccurate")
+
+
 def solve(problem: cp.Problem, solvers: tuple[str, ...] = SOLVERS) -> tuple[str, float]:
-    """Solve with the first of ``solvers`` that does not raise a solver error: (CVXPY's
-    status, or the last solver's error; seconds)."""
+    """Solve with the first of ``solvers`` ("QICS" is :class:`QICS`) that neither raises a
+    solver error nor returns an inaccurate infeasibility certificate: (CVXPY's status, or
+    the last solver's error; seconds)."""
+    if not solvers:
+        raise ValueError("solve: no solvers given")
     start = time.perf_counter()
     status = ""
     for name in solvers:
@@ -129,7 +139,9 @@ def solve(problem: cp.Problem, solvers: tuple[str, ...] = SOLVERS) -> tuple[str,
                 warnings.simplefilter("ignore", UserWarning)  # the status says it
                 problem.solve(solver=QICS() if name == "QICS" else name)
             status = str(problem.status)
-            break
         except cp.SolverError as exc:
             status = f"solver error ({name}): {str(exc)[:60]}"
+            continue
+        if status not in _RETRY:
+            break
     return status, time.perf_counter() - start
