@@ -322,6 +322,21 @@ def _finished(record: dict, part: str) -> bool:
     return bool(record.get(part, {}).get("finished"))
 
 
+def _kick_header(
+    method: str, state: DesignState[KickIteration], target: float, rho_max: float, **extra
+) -> dict:
+    """The record fields of a κ refinement (start or transient), then ``extra``."""
+    return {
+        "method": method,
+        "kick_initial": state.value_initial,
+        "kick_final": state.value,
+        "kick_target": target,
+        "rho_max": rho_max,
+        "rho_final": state.iterations[-1].rho if state.iterations else None,
+        **extra,
+    }
+
+
 class DesignRun:
     """The design of one gait folder (see the module docstring)."""
 
@@ -549,17 +564,10 @@ class DesignRun:
             )  # fmt: skip
 
         def header(state: DesignState[KickIteration]) -> dict:
-            return {
-                "method": "start",
-                "kick_initial": state.value_initial,
-                "kick_final": state.value,
-                "kick_target": target,
-                "rho_max": CONTROLLER_TARGET,
-                "rho_final": state.iterations[-1].rho if state.iterations else None,
-                "errors": START_ERRORS,
-                "seed": START_SEED,
-                "mu": START_MU,
-            }
+            return _kick_header(
+                "start", state, target, CONTROLLER_TARGET,
+                errors=START_ERRORS, seed=START_SEED, mu=START_MU,
+            )  # fmt: skip
 
         self._arrays.pop("A11", None)
         self._arrays.pop("W_controller", None)
@@ -614,17 +622,9 @@ class DesignRun:
             )  # fmt: skip
 
         def header(state: DesignState[KickIteration]) -> dict:
-            return {
-                "method": "kick",
-                "kick_initial": state.value_initial,
-                "kick_final": state.value,
-                "kick_target": target,
-                "rho_max": bound,
-                "rho_final": state.iterations[-1].rho if state.iterations else None,
-                "directions": directions,
-                "norm": norm,
-                "horizon": horizon,
-            }
+            return _kick_header(
+                "kick", state, target, bound, directions=directions, norm=norm, horizon=horizon
+            )
 
         return self._run_part("transient", saved, KickIteration.from_json, header, run)
 
