@@ -361,6 +361,23 @@ def test_sigint_exits_130_with_one_line(run, tmp_path):
     assert _snapshot(folder) == before  # no temporary left, nothing half-written
 
 
+def test_no_file_is_committed_after_an_interrupt_was_swallowed(tmp_path):
+    """A SIGINT whose exception library code swallowed (the walk once finished and wrote
+    its files after one) still commits nothing: the write raises instead."""
+    from hybridstab.storage import INTERRUPT, Interrupted, write_json
+
+    path = tmp_path / "result.json"
+    write_json(path, {"a": 1})
+    INTERRUPT.set()
+    try:
+        with pytest.raises(Interrupted):
+            write_json(path, {"a": 2})
+    finally:
+        INTERRUPT.clear()
+    assert json.loads(path.read_text()) == {"a": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["result.json"]  # no temporary left
+
+
 # -- resuming and keeping finished work ------------------------------------------------------
 def test_design_resume_on_a_reproduce_folder_keeps_everything(run, tmp_path, capsys):
     folder = tmp_path / "resume"

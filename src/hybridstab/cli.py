@@ -52,7 +52,7 @@ from .gait.collocation import (
 )
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 from .models.base import ModelError
-from .storage import FileFormatError, FolderError, FolderLock, write_text
+from .storage import INTERRUPT, FileFormatError, FolderError, FolderLock, Interrupted, write_text
 from .study.cli import robustness, sensors
 
 if TYPE_CHECKING:
@@ -66,10 +66,6 @@ MAX_STEPS = 100_000
 
 class InputError(click.UsageError):
     """Bad input named by the user; reported as one line with exit status 2."""
-
-
-class Interrupted(BaseException):
-    """SIGINT: not a KeyboardInterrupt, which click would turn into a plain abort."""
 
 
 class Number(click.FloatRange):
@@ -819,9 +815,6 @@ def model_import(urdf: Path, stance_foot: str | None, swing_foot: str | None,
 cli.add_command(robustness)
 cli.add_command(sensors)
 
-_INTERRUPTED: list[bool] = []  # set by SIGINT: code that swallows the exception (IPOPT's
-# callbacks turn it into a failed solve) still ends with status 130
-
 
 def _relabel_table(path: Path) -> dict[str, str]:
     """The ``[relabel]`` table of a TOML file, for ``model import --mirror``."""
@@ -839,7 +832,7 @@ def _relabel_table(path: Path) -> dict[str, str]:
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:
-    _INTERRUPTED.append(True)
+    INTERRUPT.set()  # code that swallows the exception still ends with status 130
     raise Interrupted
 
 
@@ -847,7 +840,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hybridstab`` console script: every error is one line on stderr,
     exit status 2 for bad input, 1 for a failed computation, 130 for SIGINT."""
     # An inherited SIG_IGN (a background job of a script) stays ignored.
-    _INTERRUPTED.clear()
+    INTERRUPT.clear()
     ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
     previous = (
         signal.getsignal(signal.SIGINT) if ignored else signal.signal(signal.SIGINT, _interrupt)
@@ -856,7 +849,7 @@ def main(argv: list[str] | None = None) -> int:
         status = _run(argv)
     finally:
         signal.signal(signal.SIGINT, previous)
-    if _INTERRUPTED:
+    if INTERRUPT.is_set():
         click.echo("hybridstab: interrupted", err=True)
         return 130
     return status
@@ -866,7 +859,7 @@ def _run(argv: list[str] | None) -> int:
     try:
         cli.main(args=argv, prog_name="hybridstab", standalone_mode=False)
     except BaseException as exc:
-        if _INTERRUPTED or isinstance(exc, Interrupted):
+        if INTERRUPT.is_set() or isinstance(exc, Interrupted):
             return 130  # whatever the interrupted code made of it; main says so
         return _report(exc)
     return 0

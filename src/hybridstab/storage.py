@@ -17,6 +17,7 @@ import fcntl
 import hashlib
 import json
 import os
+import threading
 import uuid
 import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -38,9 +39,21 @@ class FolderError(OSError):
     """A run folder cannot be written or is in use by another command (one line)."""
 
 
+class Interrupted(BaseException):
+    """SIGINT: not a KeyboardInterrupt, which click would turn into a plain abort."""
+
+
+#: Set by the command line's SIGINT handler. The exception the handler raises can be
+#: swallowed on its way up (IPOPT's callbacks turn it into a failed solve; CasADi and
+#: SciPy calls may drop it), so no file is committed once it is set: an interrupted command
+#: leaves the folder as it was, whatever the code it interrupted made of the exception.
+INTERRUPT = threading.Event()
+
+
 # -- writing ----------------------------------------------------------------------------------
 def atomic_write(path: Path, write: Callable[[str], object]) -> None:
-    """Call ``write(tmp_name)`` and move the file into ``path`` in one step (no torn files)."""
+    """Call ``write(tmp_name)`` and move the file into ``path`` in one step (no torn files);
+    raises :class:`Interrupted` instead of moving it once :data:`INTERRUPT` is set."""
     path = Path(path)
     # The temporary keeps the suffix: writers such as Pillow pick the format from it.
     name = str(path.parent / f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex}.tmp{path.suffix}")
@@ -48,6 +61,8 @@ def atomic_write(path: Path, write: Callable[[str], object]) -> None:
     os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     try:
         write(name)
+        if INTERRUPT.is_set():
+            raise Interrupted
         os.replace(name, path)
     finally:
         if os.path.exists(name):
