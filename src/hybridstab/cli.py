@@ -39,6 +39,7 @@ import numpy as np
 
 from . import __version__, models
 from .control.constraints import ControlError
+from .control.saturation import DEFAULT_MARGIN
 from .design.kick import KickNormName
 from .design.runs import MAX_HORIZON, DesignPlan
 from .design.stabilize import KickDirections
@@ -358,6 +359,13 @@ _PLAN = DesignPlan()
 _METHOD = click.Choice(["bmi", "spectral"])
 OMEGA = Number(0, 1000, min_open=True)
 KICK = Number(0, 100, min_open=True)
+#: The walk's input saturation (``control.saturation``), shared by simulate and reproduce.
+SATURATION = click.option(
+    "--saturation", type=Number(0, 1000), default=DEFAULT_MARGIN, show_default=True,
+    help="Clip the input to each joint's torque range along the orbit ± this × the orbit's "
+         "peak torque, smoothly (protects the walk from the observer's peaking; 0: no clip, "
+         "the paper's loop).",
+)  # fmt: skip
 
 
 @cli.command()
@@ -476,9 +484,10 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
 @click.option(
     "--sensors", default=None, help="Sensor set [default: the design's]; another one is refused."
 )
+@SATURATION
 @click.option("--json", "as_json", is_flag=True, help="Print simulation.json to stdout.")
 def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
-             sensors: str | None, as_json: bool) -> None:  # fmt: skip
+             sensors: str | None, saturation: float, as_json: bool) -> None:  # fmt: skip
     """Walk STEPS steps with the observer-based controller from the start of a stance phase,
     the velocity estimates off by VELOCITY-ERROR; write FOLDER/simulation.json and
     FOLDER/simulation.npz."""
@@ -489,7 +498,8 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
         with _run_folder(folder, "simulate"):
             summary, result = run_simulate(
                 folder, steps=steps, velocity_error=velocity_error, initial=initial,
-                sensors=sensors, notify=lambda m: click.echo(f"simulate: {m}", err=True),
+                sensors=sensors, saturation=saturation,
+                notify=lambda m: click.echo(f"simulate: {m}", err=True),
                 progress=lambda w: _walk_progress(w, steps),
             )  # fmt: skip
     except StageError as exc:
@@ -575,6 +585,7 @@ def report(folder: Path) -> None:
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
 @click.option("--velocity-error", type=Number(0, 10, max_open=True), default=0.9,
               show_default=True)  # fmt: skip
+@SATURATION
 @click.option("--robustness", is_flag=True,
               help="Also run a small robustness study (random estimation-error directions; "
                    "`hybridstab robustness` runs bigger ones) and report it.")  # fmt: skip
@@ -585,7 +596,7 @@ def report(folder: Path) -> None:
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, start: bool,
               kick_target: float,
-              steps: int, velocity_error: float, robustness: bool,
+              steps: int, velocity_error: float, saturation: float, robustness: bool,
               sensors: str | None) -> None:  # fmt: skip
     """The paper's experiment in one command: gait → analyze → design → simulate → report.
 
@@ -601,8 +612,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                       omega=omega, transient=transient, kick_target=kick_target,
                       start=start)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
-                      velocity_error=velocity_error, robustness=robustness,
-                      sensors=sensors)  # fmt: skip
+                      velocity_error=velocity_error, saturation=saturation,
+                      robustness=robustness, sensors=sensors)  # fmt: skip
     began = time.perf_counter()
 
     def progress(message: str) -> None:

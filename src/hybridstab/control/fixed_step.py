@@ -43,7 +43,7 @@ from scipy.optimize import brentq
 from ..hybrid import FallError, IntegrationError, NoImpactError
 from ..hybrid.compiled import compile_functions
 from ..hybrid.mechanics import PiecewiseReference, window_jet
-from ..hybrid.numeric import NumericSystem, cached_functions
+from ..hybrid.numeric import NO_LIMIT, NumericSystem, cached_functions, smooth_clip
 from ..models.robot import Robot
 from .constraints import ControlError
 from .observer import AugmentedLoop
@@ -112,17 +112,22 @@ def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function
     HM, cM, kM = ca.MX.sym("H", m, nq), ca.MX.sym("c", nq), ca.MX.sym("k", 2)
     kn, co = ca.MX.sym("knots", window + 1), ca.MX.sym("coef", (degree + 1) * nq, window)
     held, use_held, dt = ca.MX.sym("held", nu), ca.MX.sym("use_held"), ca.MX.sym("dt")
-    params = [L, HM, cM, kM, kn, co, held, use_held]
+    bounds = [ca.MX.sym(name, m) for name in ("lo", "hi", "width")]
+    params = [L, HM, cM, kM, kn, co, *bounds, held, use_held]
+    us, box = ca.SX.sym("u", m), [ca.SX.sym(name, m) for name in ("lo", "hi", "width")]
+    clip = ca.Function("clip", [us, *box], [smooth_clip(us, *box)])
 
     def flow(Y):
         x, xh = Y[:n], Y[n:]
         A, b = pc(xh, HM, cM, kM, kn, co)
         w = ca.solve(A, b, "qr")
         M, bias, B = dyn(x)
-        u = w[nq:]
+        u = clip(w[nq:], *bounds)
         qdd_plant = ca.solve(M, ca.mtimes(B, u) - bias, "qr")
         seen = (1 - use_held) * h_plant(x) + use_held * held
-        observer = ca.vertcat(xh[nq:], w[:nq]) + ca.mtimes(L, seen - h_loop(xh))
+        # The observer is told of the applied u (see hybrid.numeric.saturated_flow).
+        told = w[:nq] - ca.solve(A[:nq, :nq], ca.mtimes(A[:nq, nq:], u - w[nq:]), "qr")
+        observer = ca.vertcat(xh[nq:], told) + ca.mtimes(L, seen - h_loop(xh))
         return ca.vertcat(x[nq:], qdd_plant, observer), u, qdd_plant
 
     flow_fn = ca.Function("flow", [y, *params], list(flow(y)))
@@ -188,7 +193,14 @@ class FixedStepLoop:
             sources, lambda: compile_functions(_functions(aug, body, self.window), label, optimize)
         )
         vc = loop.constraints
+        m = vc.H.shape[0]
+        box = (
+            (np.full(m, -NO_LIMIT), np.full(m, NO_LIMIT), np.ones(m))
+            if aug.saturation is None
+            else aug.saturation.bounds
+        )
         self._fixed = [aug.L, vc.H, vc.c, vc.gains]
+        self._box = list(box)
         self._lo, self._hi = np.inf, -np.inf  # the window's inner θ range (none yet)
         self._span = 0.0  # how far θ(x̂) moved over the last whole call
         self._params: list[np.ndarray] = []
@@ -205,7 +217,12 @@ class FixedStepLoop:
         last = first + w
         self._lo = -np.inf if first == 0 else float(knots[first + 1])
         self._hi = np.inf if last == len(knots) - 1 else float(knots[last - 1])
-        self._params = [*self._fixed, knots[first : last + 1], self._coef[:, first:last]]
+        self._params = [
+            *self._fixed,
+            knots[first : last + 1],
+            self._coef[:, first:last],
+            *self._box,
+        ]
 
     def _follow(self, y: np.ndarray, ahead: float = 0.0) -> None:
         """Move the window to θ(x̂) of y if θ has left its inner pieces, or if θ + ``ahead``

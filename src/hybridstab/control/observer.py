@@ -23,6 +23,7 @@ import numpy as np
 from ..hybrid import Breaks, NumericSystem, numeric
 from ..hybrid.numeric import saltation
 from .constraints import ControlError, NominalOrbit, selector
+from .saturation import Saturation
 
 
 @dataclass(frozen=True)
@@ -103,11 +104,18 @@ class AugmentedLoop:
     used, while the feedback Γ(x̂) and the observer keep ``loop``'s model. ``ground``
     (default 0) moves the guard to s(x) = ground: the next foothold that much above the
     stance foot (uneven terrain; the configuration after the impact then puts the new swing
-    foot that much below the new stance foot by itself).
+    foot that much below the new stance foot by itself). ``saturation`` (default none):
+    the input applied to the plant, and told to the observer, is Γ(x̂) clipped by it
+    (:mod:`.saturation`); on the orbit, inside the clip's identity range, the loop and its
+    Jacobian are the unsaturated loop's.
     """
 
     def __init__(
-        self, loop: NumericSystem, gain: ObserverGain, plant: NumericSystem | None = None
+        self,
+        loop: NumericSystem,
+        gain: ObserverGain,
+        plant: NumericSystem | None = None,
+        saturation: Saturation | None = None,
     ) -> None:
         if loop.mech is None or loop.mech.constraints is None:
             raise ControlError("observer: the closed loop must use phase constraints")
@@ -123,8 +131,12 @@ class AugmentedLoop:
                 f"plant: expected a mechanical system with {n} states and "
                 f"{loop.system.nu} measurements, got {plant.n} and {plant.system.nu}"
             )
+        m = loop.constraints.H.shape[0]
+        if saturation is not None and saturation.lo.size != m:
+            raise ControlError(f"saturation: expected {m} inputs, got {saturation.lo.size}")
         self.loop = loop
         self.plant = plant
+        self.saturation = saturation
         self.ground = 0.0  # height of the next foothold above the stance foot (terrain)
         self.gain = gain
         self.L = gain.L
@@ -154,21 +166,35 @@ class AugmentedLoop:
         other.loop = self.loop.stretch(lo, hi)
         return other
 
+    @property
+    def _bounds(self) -> tuple | None:
+        return None if self.saturation is None else self.saturation.bounds
+
     def F(self, y: np.ndarray) -> np.ndarray:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]
         if self.plant.same_model(loop):
-            return np.concatenate(loop.augmented(x, xh, self.L))
+            return np.concatenate(loop.augmented(x, xh, self.L, self._bounds))
         Fh, u = loop.feedback(xh)
         innovation = self.plant.output(x)[0] - loop.output(xh)[0]
+        if self.saturation is not None:
+            u = self.saturation(u)[0]
+            Fh = loop.plant(xh, u)
         return np.concatenate((self.plant.plant(x, u), Fh + self.L @ innovation))
 
     def FJ(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, loop = self.nx, self.loop
         x, xh = y[:n], y[n:]
-        if self.plant.same_model(loop):
+        if self.plant.same_model(loop) and self.saturation is None:
             return loop.augmented_jacobian(x, xh, self.L)
         Fh, Jh, u, u_x = loop.feedback_jacobian(xh)
+        if self.saturation is not None:
+            # x̂ follows the open-loop flow at the applied u_s(Γ(x̂)): its Jacobian at
+            # fixed u_s plus the input's path through the clip's slope.
+            u, slope = self.saturation(u)
+            u_x = slope[:, None] * u_x
+            Fh, Jo, gh = loop.plant(xh, u, jacobian=True)
+            Jh = Jo + gh @ u_x
         Fp, Jp, g = self.plant.plant(x, u, jacobian=True)
         yx, Cx = self.plant.output(x)
         yh, Ch = loop.output(xh)
@@ -185,7 +211,7 @@ class AugmentedLoop:
         model or a q_d the compiled step does not cover."""
         if not self.plant.same_model(self.loop):
             return None
-        return self.loop.augmented_step(self.L)
+        return self.loop.augmented_step(self.L, self._bounds)
 
     def Delta(self, y: np.ndarray) -> np.ndarray:
         n = self.nx
@@ -212,7 +238,9 @@ class AugmentedLoop:
         return self.plant.fallen(y[: self.nx])
 
     def control(self, y: np.ndarray) -> np.ndarray:
-        return self.loop.control(y[self.nx :])
+        """The input applied at y: Γ(x̂), clipped where the loop saturates."""
+        u = self.loop.control(y[self.nx :])
+        return u if self.saturation is None else self.saturation(u)[0]
 
     def saltation(self, y_minus: np.ndarray) -> np.ndarray:
         """Saltation matrix Π of paper eq. (17) at the plant's impact."""

@@ -51,6 +51,7 @@ from ..hybrid.simulate import ATOL, RTOL
 from ..models.robot import Robot
 from .constraints import ControlError, NominalOrbit
 from .observer import AugmentedLoop, ObserverGain
+from .saturation import Saturation
 
 #: One stance phase from y (plant and estimate) at a step index: its times, states (k × 2n),
 #: inputs (k × m), stance-foot reactions (k × 3), pre-impact state and its reset.
@@ -169,6 +170,7 @@ def walk(
     plant: Robot | None = None,
     x_hat0: np.ndarray | None = None,
     ground: np.ndarray | None = None,
+    saturation: Saturation | None = None,
 ) -> Walk:
     """Walk ``steps`` steps (see the module docstring); dense records of the first
     ``keep`` steps (t, x, x̂, u) are kept for figures; ``progress`` sees the walk after
@@ -181,7 +183,9 @@ def walk(
     mismatch, same coordinates, inputs and sensors); the contact forces are then the
     plant's. ``x_hat0``: the initial estimate itself, in place of the one
     ``velocity_error`` gives. ``ground``: per step, the height (m) of the foothold it
-    lands on above its stance foot (uneven terrain; at least ``steps`` entries)."""
+    lands on above its stance foot (uneven terrain; at least ``steps`` entries).
+    ``saturation``: the applied input is Γ(x̂) clipped by it (:mod:`.saturation`; default
+    none, the paper's loop)."""
     if steps < 1:
         raise ValueError(f"steps: expected a positive number, got {steps}")
     if ground is not None and (len(ground) < steps or not np.all(np.isfinite(ground))):
@@ -196,14 +200,14 @@ def walk(
     loop = numeric(nominal.closed_loop(H))
     robot = nominal.robot
     if plant is None or plant is robot:
-        aug = AugmentedLoop(loop, gain)
+        aug = AugmentedLoop(loop, gain, saturation=saturation)
         body = robot
     else:
         _check_plant(nominal, plant)
         # The plant's numeric system: the same phase-constrained loop on the plant robot (an
         # autonomous system, as numeric() needs); only its open-loop pieces are used.
         plant_loop = dataclasses.replace(nominal, robot=plant).closed_loop(H)
-        aug = AugmentedLoop(loop, gain, plant=numeric(plant_loop))
+        aug = AugmentedLoop(loop, gain, plant=numeric(plant_loop), saturation=saturation)
         body = plant
     n = robot.n
     x0 = loop.Delta(nominal.x_star) + (0 if offset is None else np.asarray(offset, float))
@@ -244,13 +248,13 @@ def _adaptive_phases(aug: AugmentedLoop, body: Robot, rtol: float, atol: float) 
     stance foot's reaction at the solver's points (one call of the mapped inverse
     dynamics)."""
     n, nq = aug.nx, body.nq
-    loop, plant = aug.loop, aug.plant
+    plant = aug.plant
     inverse = body.trajectory_functions["inverse_dynamics"]
 
     def phase(y: np.ndarray, step: int):
         record = simulate(aug, y, 1, rtol=rtol, atol=atol)[0]
         X = record.x
-        u = np.array([loop.feedback(yk[n:])[1] for yk in X])
+        u = np.array([aug.control(yk) for yk in X])
         qdd = np.array([plant.plant(yk[:n], uk)[nq:] for yk, uk in zip(X, u, strict=True)])
         grf = np.array(inverse.map(len(X))(X[:, :nq].T, X[:, nq:n].T, qdd.T)[1]).T
         return record.t, X, u, grf, record.x_minus, record.x_plus

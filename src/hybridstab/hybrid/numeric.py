@@ -191,6 +191,51 @@ def pc_linearization(fns: dict[str, ca.Function], plant: bool) -> ca.Function:
     return ca.Function(name, [x, jet, H, c, k], [ca.densify(o) for o in out])
 
 
+#: The saturation numbers (:func:`smooth_clip`'s lo, hi) of an input without limits: far
+#: beyond any torque, so the clip's identity branch is taken and adds exactly zero.
+NO_LIMIT = 1e30
+
+
+def smooth_clip(u, lo, hi, width):
+    """C¹ saturation of u into [lo, hi], element by element (CasADi SX or MX): u itself on
+    [lo + width, hi − width], lo or hi beyond ``width`` past those ends, and a quadratic
+    blend u ∓ z²/(4 width) between (z the distance past the end). With |lo|, |hi| at
+    :data:`NO_LIMIT` it returns u exactly."""
+    up, down = u - (hi - width), (lo + width) - u
+    out = ca.if_else(up > 0, ca.if_else(up < 2 * width, u - up**2 / (4 * width), hi), u)
+    return ca.if_else(down > 0, ca.if_else(down < 2 * width, u + down**2 / (4 * width), lo), out)
+
+
+def saturated_flow(fns: dict[str, ca.Function]) -> ca.Function:
+    """``hs_aug_sat(x, x̂, jet, H, c, k, L, lo, hi, width)`` → (ẋ, x̂̇): :func:`augmented_flow`'s
+    loop with the applied input u_s = :func:`smooth_clip` (Γ(x̂), lo, hi, width) — the
+    plant's M q̈ = B u_s − bias at x, and the observer told of u_s: x̂'s q̈ that of Γ(x̂)
+    plus M(x̂)⁻¹ B(x̂) (u_s − Γ(x̂)), which is exactly zero where the clip is the identity."""
+    dyn, h = fns["hs_dyn"], fns["hs_h"]
+    xh, jet, H, c, k = fns["hs_pc"].mx_in()
+    n = xh.numel()
+    nq = n // 2
+    m = H.size1()
+    x = ca.MX.sym("x", n)
+    L = ca.MX.sym("L", n, h.size_out(0)[0])
+    lo, hi, width = (ca.MX.sym(name, m) for name in ("lo", "hi", "width"))
+    A, w, _, _ = _constrained_solution(fns, xh, (jet, H, c, k), jacobian=False)
+    u = w[nq:]
+    us = ca.SX.sym("u", m)
+    bounds = [ca.SX.sym(name, m) for name in ("lo", "hi", "width")]
+    clip = ca.Function("hs_clip", [us, *bounds], [smooth_clip(us, *bounds)])
+    applied = clip(u, lo, hi, width)
+    M, bias, B = dyn(x)
+    qdd = ca.solve(M, ca.mtimes(B, applied) - bias, "qr")
+    # A = [M, −B; …] at x̂, so M(x̂)⁻¹ B(x̂) (u_s − u) = −A₁₁⁻¹ A₁₂ (u_s − u).
+    told = w[:nq] - ca.solve(A[:nq, :nq], ca.mtimes(A[:nq, nq:], applied - u), "qr")
+    (y, _), (yh, _) = h(x), h(xh)
+    out = [ca.vertcat(x[nq:], qdd), ca.vertcat(xh[nq:], told) + ca.mtimes(L, y - yh)]
+    return ca.Function(
+        "hs_aug_sat", [x, xh, jet, H, c, k, L, lo, hi, width], [ca.densify(o) for o in out]
+    )
+
+
 def augmented_flow(fns: dict[str, ca.Function], jacobian: bool = False) -> ca.Function:
     """``hs_aug(x, x̂, jet, H, c, k, L)`` → (ẋ, x̂̇) of the plant-plus-observer loop on this
     model (``control.AugmentedLoop``): u = Γ(x̂) from A w = b at x̂ (``hs_pc``), the plant
@@ -231,17 +276,19 @@ STEP_DEGREE = 7
 
 
 def augmented_steps(fns: dict[str, ca.Function], degree: int = STEP_DEGREE) -> ca.Function:
-    """``hs_aug_rk(y, f, h, knots, coef, H, c, k, L)`` → (y_new, K): one step of the
-    Dormand–Prince 8(5,3) pair (SciPy's DOP853 tableau) of :func:`augmented_flow`'s loop
-    from y = (x, x̂) with f = F(y) over h, in one call instead of twelve: K holds the
+    """``hs_aug_rk(y, f, h, knots, coef, H, c, k, L, lo, hi, width)`` → (y_new, K): one
+    step of the Dormand–Prince 8(5,3) pair (SciPy's DOP853 tableau) of
+    :func:`saturated_flow`'s loop (:data:`NO_LIMIT` bounds: :func:`augmented_flow`'s, to
+    the bit) from y = (x, x̂) with f = F(y) over h, in one call instead of twelve: K holds the
     stages as rows, the last F(y_new), as SciPy's ``DOP853.K``. q_d comes from
     :data:`STEP_PIECES` pieces of degree ≤ ``degree`` (``knots``; ``coef`` column k the piece
     from knots[k] in powers of θ − knots[k], entry i·nq + j the power i of coordinate j,
     as :func:`~.mechanics.window_jet` reads them), the end pieces extrapolating."""
-    aug = augmented_flow(fns)
+    aug = saturated_flow(fns)
     xh0, jet0, H, c, k = fns["hs_pc"].mx_in()
     n, nq, order = xh0.numel(), xh0.numel() // 2, jet0.size1() - 1
     L = ca.MX.sym("L", n, fns["hs_h"].size_out(0)[0])
+    bounds = [ca.MX.sym(name, H.size1()) for name in ("lo", "hi", "width")]
     theta = ca.SX.sym("theta")
     kn = ca.SX.sym("knots", STEP_PIECES + 1)
     co = ca.SX.sym("coef", (degree + 1) * nq, STEP_PIECES)
@@ -251,7 +298,7 @@ def augmented_steps(fns: dict[str, ca.Function], degree: int = STEP_DEGREE) -> c
 
     def F(Y: ca.MX) -> ca.MX:
         xh = Y[n:]
-        flows = aug(Y[:n], xh, jet(ca.dot(c, xh[:nq]), knots, coef), H, c, k, L)
+        flows = aug(Y[:n], xh, jet(ca.dot(c, xh[:nq]), knots, coef), H, c, k, L, *bounds)
         return ca.vertcat(flows[0], flows[1])
 
     K = [f]
@@ -261,7 +308,7 @@ def augmented_steps(fns: dict[str, ca.Function], degree: int = STEP_DEGREE) -> c
     K.append(F(y_new))
     return ca.Function(
         "hs_aug_rk",
-        [y, f, h, knots, coef, H, c, k, L],
+        [y, f, h, knots, coef, H, c, k, L, *bounds],
         [ca.densify(y_new), ca.densify(ca.horzcat(*K).T)],
     )
 
@@ -278,7 +325,8 @@ def _composites(system: HybridSystem) -> list[Callable[[dict[str, ca.Function]],
         lambda fns: pc_linearization(fns, plant=True),
     ]
     if system.nu:
-        builders += [augmented_flow, lambda fns: augmented_flow(fns, jacobian=True)]
+        builders += [augmented_flow, lambda fns: augmented_flow(fns, jacobian=True),
+                     saturated_flow]  # fmt: skip
         builders.append(augmented_steps)
     return builders
 
@@ -420,17 +468,22 @@ class ConstrainedFlow(Flow):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self._fn["hs_pc_lin"](x, *self._numbers(x))
 
-    def augmented(self, x: np.ndarray, xh: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, ...]:
-        return self._sensed("hs_aug")(x, xh, *self._numbers(xh), L)
+    def augmented(
+        self, x: np.ndarray, xh: np.ndarray, L: np.ndarray, bounds: tuple | None = None
+    ) -> tuple[np.ndarray, ...]:
+        if bounds is None:
+            return self._sensed("hs_aug")(x, xh, *self._numbers(xh), L)
+        return self._sensed("hs_aug_sat")(x, xh, *self._numbers(xh), L, *bounds)
 
     def augmented_jacobian(
         self, x: np.ndarray, xh: np.ndarray, L: np.ndarray
     ) -> tuple[np.ndarray, ...]:
         return self._sensed("hs_aug_fj")(x, xh, *self._numbers(xh), L)
 
-    def augmented_step(self, L: np.ndarray) -> Callable | None:
-        """(y, f, h) → (y_new, K) of :func:`augmented_steps` on this loop's q_d, or None
-        where that is not :data:`STEP_PIECES` pieces of degree ≤ :data:`STEP_DEGREE`."""
+    def augmented_step(self, L: np.ndarray, bounds: tuple | None = None) -> Callable | None:
+        """(y, f, h) → (y_new, K) of :func:`augmented_steps` on this loop's q_d (its input
+        clipped by ``bounds`` = (lo, hi, width), or not at all), or None where that is not
+        :data:`STEP_PIECES` pieces of degree ≤ :data:`STEP_DEGREE`."""
         fn, ref = self._fn.get("hs_aug_rk"), self.vc.reference
         if fn is None or not isinstance(ref, PiecewiseReference):
             return None
@@ -440,7 +493,10 @@ class ConstrainedFlow(Flow):
         padded = np.zeros((pieces, STEP_DEGREE + 1, nq))
         padded[:, :powers] = ref.coefficients
         coef = padded.reshape(pieces, -1).T
-        numbers = (ref.knots, coef, self.vc.H, self.vc.c, self.vc.gains, L)
+        if bounds is None:
+            m = self.vc.H.shape[0]
+            bounds = (np.full(m, -NO_LIMIT), np.full(m, NO_LIMIT), np.ones(m))
+        numbers = (ref.knots, coef, self.vc.H, self.vc.c, self.vc.gains, L, *bounds)
         return lambda y, f, h: fn(y, f, h, *numbers)
 
     def _sensed(self, name: str):
@@ -631,11 +687,13 @@ class NumericSystem:
         return self._constrained("linearization").linearization(x)
 
     def augmented(
-        self, x: np.ndarray, x_hat: np.ndarray, L: np.ndarray
+        self, x: np.ndarray, x_hat: np.ndarray, L: np.ndarray, bounds: tuple | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """(ẋ, x̂̇) of the plant-plus-observer loop whose plant is this model: ẋ = f(x) +
-        g(x) Γ(x̂) with this loop's feedback Γ, x̂̇ = F(x̂) + L (h(x) − h(x̂)), in one call."""
-        return self._constrained("augmented").augmented(x, x_hat, L)  # type: ignore[return-value]
+        g(x) Γ(x̂) with this loop's feedback Γ, x̂̇ = F(x̂) + L (h(x) − h(x̂)), in one call;
+        with ``bounds`` = (lo, hi, width) the input applied, and told to the observer, is
+        Γ(x̂) clipped by :func:`smooth_clip` (see :func:`saturated_flow`)."""
+        return self._constrained("augmented").augmented(x, x_hat, L, bounds)  # type: ignore[return-value]
 
     def augmented_jacobian(
         self, x: np.ndarray, x_hat: np.ndarray, L: np.ndarray
@@ -645,11 +703,11 @@ class NumericSystem:
             x, x_hat, L
         )
 
-    def augmented_step(self, L: np.ndarray) -> Callable | None:
-        """One compiled solver step of :meth:`augmented`'s loop, (y, f, h) → (y_new, K)
-        (see :func:`augmented_steps`), or None where this loop's q_d has none (not a
-        stretch of :data:`STEP_PIECES` pieces)."""
-        return self._constrained("augmented_step").augmented_step(L)
+    def augmented_step(self, L: np.ndarray, bounds: tuple | None = None) -> Callable | None:
+        """One compiled solver step of :meth:`augmented`'s loop (with ``bounds`` as there),
+        (y, f, h) → (y_new, K) (see :func:`augmented_steps`), or None where this loop's
+        q_d has none (not a stretch of :data:`STEP_PIECES` pieces)."""
+        return self._constrained("augmented_step").augmented_step(L, bounds)
 
     def input_sensitivity(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(u, ∂u/∂ξ (m × m·nq)) at x of a phase-constrained loop: the input Γ(x) and its

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, TypedDict
 
+from ..control.saturation import DEFAULT_MARGIN
 from ..design.runs import DesignPlan
 from ..gait.files import SENSOR_SETS
 from ..storage import (
@@ -101,6 +102,8 @@ class Options:
     design: DesignPlan = field(default_factory=DesignPlan)
     steps: int = 100
     velocity_error: float = 0.9
+    #: The walk's input saturation margin (``stages.simulate``'s; 0: none).
+    saturation: float = DEFAULT_MARGIN
     animate_steps: int = 6
     robustness: bool = False
     #: The sensor set of the observer (None: the robot's first): the robot's own, or one
@@ -163,7 +166,7 @@ class Reproduction:
             "gait": ("model",),
             "analysis": ("quick",),
             "design": (),
-            "simulation": ("steps", "velocity_error"),
+            "simulation": ("steps", "velocity_error", "saturation"),
             "robustness": ("quick",),
             "report": ("animate_steps",),
         }[stage]
@@ -296,6 +299,7 @@ class Reproduction:
             self.folder,
             steps=o.steps,
             velocity_error=o.velocity_error,
+            saturation=o.saturation,
             sensors=o.sensors,
             progress=show,
         )

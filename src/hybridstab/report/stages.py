@@ -19,6 +19,7 @@ import numpy as np
 
 from ..control import NominalOrbit, ObserverGain, default_gain, selector, unvec
 from ..control.constraints import ControlError
+from ..control.saturation import DEFAULT_MARGIN, Saturation
 from ..control.walk import Walk, walk
 from ..design.runs import OPTIONAL_ARRAYS, design_arrays, gait_sha256
 from ..design.runs import SCHEMA as DESIGN_SCHEMA
@@ -287,15 +288,20 @@ def simulate(
     velocity_error: float = 0.9,
     initial: bool = False,
     sensors: str | None = None,
+    saturation: float = DEFAULT_MARGIN,
     progress: Callable[[Walk], None] = lambda walk: None,
     notify: Callable[[str], None] = lambda message: None,
 ) -> tuple[dict, Walk]:
-    """The observer-based walk with the designed (ξ, η) (or ξ0, η0 with ``initial``);
-    writes simulation.json/.npz."""
+    """The observer-based walk with the designed (ξ, η) (or ξ0, η0 with ``initial``), its
+    input clipped to the orbit's torques ± ``saturation`` × their peak
+    (:meth:`~hybridstab.control.saturation.Saturation.from_orbit`; 0: not clipped, the
+    paper's loop); writes simulation.json/.npz."""
     if steps < 1:
         raise StageError(f"--steps: expected a positive number, got {steps}")
     if not 0 <= velocity_error < 10:
         raise StageError(f"--velocity-error: expected a fraction ≥ 0, got {velocity_error}")
+    if not (np.isfinite(saturation) and saturation >= 0):
+        raise StageError(f"--saturation: expected a margin ≥ 0, got {saturation}")
     gait = _open_gait(folder, sensors)
     robot = gait.robot
     start = time.perf_counter()
@@ -312,11 +318,14 @@ def simulate(
     nominal = NominalOrbit.from_gait(gait, sensors)
     if initial:
         H, gain = selector(robot), default_gain(nominal)
-    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error, progress=progress)
+    clip = Saturation.from_orbit(nominal, H, saturation) if saturation > 0 else None
+    result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error,
+                  progress=progress, saturation=clip)  # fmt: skip
     summary = {
         "format": "hybridstab-simulation/1",
         "model": robot.desc.name,
         "velocity_error": velocity_error,
+        "saturation": None if clip is None else {"margin": saturation, **clip.to_json()},
         "requested_steps": steps,
         "parameters": "initial (ξ0, η0)" if initial else "designed (design.npz)",
         "gait_sha256": gait_sha256(folder),

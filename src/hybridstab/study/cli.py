@@ -17,6 +17,7 @@ from ..gait.files import SENSOR_SETS
 from ..storage import FolderError, FolderLock
 from .engine import StudyError
 from .robustness import (
+    DEFAULT_MARGIN,
     DEFAULT_NOISE_RATE,
     DEFAULT_SCENARIOS,
     DEFAULT_STEPS,
@@ -127,6 +128,11 @@ def _results_options(stem: str):
     help="estimation: directions in the velocity subspace or the whole state.",
 )  # fmt: skip
 @click.option(
+    "--saturation", type=float, default=DEFAULT_MARGIN, show_default=True,
+    help="The walks' input saturation margin, as `hybridstab simulate --saturation` "
+    "(0: no clip, the paper's loop).",
+)  # fmt: skip
+@click.option(
     "--out", type=click.Path(path_type=Path, file_okay=False), default=None,
     help="Results folder (default DIR; the report of DIR shows the study in DIR).",
 )  # fmt: skip
@@ -134,8 +140,8 @@ def _results_options(stem: str):
 def robustness(
     folder: Path, families: tuple[str, ...], scenarios: int, magnitudes: tuple[str, ...],
     steps: int, seed: int, workers: int | None, scheduler: str | None, dt: float, tol: float,
-    noise_rate: float, subspace: str, out: Path | None, resume: bool, restart: bool,
-    quiet: bool, as_json: bool,
+    noise_rate: float, subspace: str, saturation: float, out: Path | None, resume: bool,
+    restart: bool, quiet: bool, as_json: bool,
 ) -> None:  # fmt: skip
     """Monte-Carlo robustness study of the designed run folder DIR: walk SCENARIOS perturbed
     starts per family and magnitude on Dask, appending each outcome to
@@ -152,7 +158,8 @@ def robustness(
             result = run_study(
                 folder, families=chosen, scenarios=scenarios, magnitudes=parsed,
                 steps=steps, seed=seed, workers=workers, scheduler=scheduler, dt=dt, tol=tol,
-                noise_rate=noise_rate, subspace=subspace, resume=resume, restart=restart, out=out,
+                noise_rate=noise_rate, subspace=subspace, saturation=saturation,
+                resume=resume, restart=restart, out=out,
                 show_progress=not quiet,
             )  # fmt: skip
     except StudyError as exc:

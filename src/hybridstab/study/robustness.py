@@ -60,6 +60,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..control.saturation import DEFAULT_MARGIN, Saturation
 from ..gait.files import SENSOR_SETS
 from ..storage import sha256_file, write_json
 from .engine import (
@@ -260,6 +261,15 @@ class Context:
     @property
     def robot(self) -> Robot:
         return self.nominal.robot
+
+    def saturation(self, margin: float) -> Saturation | None:
+        """The walks' input saturation of ``margin`` (None for 0), built once per margin."""
+        if margin <= 0:
+            return None
+        cache = self.__dict__.setdefault("_saturations", {})
+        if margin not in cache:
+            cache[margin] = Saturation.from_orbit(self.nominal, self.H, margin)
+        return cache[margin]
 
     def guard(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """(s(x), ∂s/∂x(x)) of the plant's guard."""
@@ -481,10 +491,12 @@ def run_scenario(
     tol: float,
     mu: float = DEFAULT_MU,
     dt: float = STUDY_DT,
+    saturation: float = DEFAULT_MARGIN,
 ) -> dict:
-    """Walk one scenario (a :meth:`Scenario.to_json` dict) and return its
-    :class:`Outcome` as a dict; never raises for the scenario's own failures (an exception
-    is recorded as status ``"error"`` with its message)."""
+    """Walk one scenario (a :meth:`Scenario.to_json` dict), the input clipped by the
+    ``saturation`` margin (0: not at all), and return its :class:`Outcome` as a dict;
+    never raises for the scenario's own failures (an exception is recorded as status
+    ``"error"`` with its message)."""
     from ..control.walk import Noise, walk
 
     sc = Scenario.from_json(scenario)
@@ -519,6 +531,7 @@ def run_scenario(
             )
         else:
             raise StudyError(f"family: expected one of {', '.join(FAMILIES)}, got {sc.family!r}")
+        options["saturation"] = context.saturation(saturation)
         begin, cpu = time.perf_counter(), time.process_time()
         if dt > 0:
             options["dt"] = dt
@@ -671,7 +684,18 @@ def result_line(row: Mapping) -> str:
 
 # -- settings and the results file -----------------------------------------------------------
 def _check_inputs(
-    families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers, dt, noise_rate
+    families,
+    magnitudes,
+    scenarios,
+    steps,
+    seed,
+    tol,
+    mu,
+    subspace,
+    workers,
+    dt,
+    noise_rate,
+    saturation,
 ) -> tuple[tuple[str, ...], dict[str, tuple[float, ...]]]:
     families = tuple(dict.fromkeys(families or FAMILIES))
     for f in families:
@@ -717,6 +741,8 @@ def _check_inputs(
         raise StudyError(f"noise rate: expected a positive number of Hz, got {noise_rate!r}")
     if not (isinstance(mu, int | float) and math.isfinite(mu) and mu > 0):
         raise StudyError(f"mu: expected a positive number, got {mu!r}")
+    if not (isinstance(saturation, int | float) and math.isfinite(saturation) and saturation >= 0):
+        raise StudyError(f"saturation: expected a margin ≥ 0, got {saturation!r}")
     if subspace not in SUBSPACES:
         raise StudyError(f"subspace: expected one of {', '.join(SUBSPACES)}, got {subspace!r}")
     if workers is not None and (
@@ -742,6 +768,7 @@ def run_study(
     noise_rate: float = DEFAULT_NOISE_RATE,
     mu: float = DEFAULT_MU,
     subspace: str = "velocity",
+    saturation: float = DEFAULT_MARGIN,
     resume: bool = False,
     restart: bool = False,
     out: Path | str | None = None,
@@ -755,7 +782,9 @@ def run_study(
     ``scenarios`` random rows per family and magnitude (``magnitudes``: per family, the
     defaults :data:`DEFAULT_MAGNITUDES` for a family left out), ``steps`` steps each, by
     compiled RK4 steps of ``dt`` s (``dt = 0``: the adaptive DOP853 at tolerance ``tol``);
-    the ``noise`` family samples at ``noise_rate`` Hz. Results go to ``out`` (default
+    the ``noise`` family samples at ``noise_rate`` Hz; the walks' input is clipped by the
+    ``saturation`` margin (:mod:`~hybridstab.control.saturation`; 0: not clipped, the
+    paper's loop). Results go to ``out`` (default
     ``folder``): with ``resume`` the scenarios already in ``robustness.jsonl`` are kept and
     not walked again (the file must have been made with the same settings); without it an
     existing file with results
@@ -763,8 +792,9 @@ def run_study(
     use (else :func:`connect` with ``scheduler`` and ``workers``). ``progress`` is called
     after each scenario; ``show_progress`` draws a tqdm bar on stderr."""
     families, chosen = _check_inputs(
-        families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers, dt, noise_rate
-    )
+        families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers, dt, noise_rate,
+        saturation,
+    )  # fmt: skip
     folder = Path(folder)
     out = Path(out) if out is not None else folder
     if not folder.is_dir():
@@ -790,6 +820,7 @@ def run_study(
             "mu": float(mu),
             "subspace": subspace,
             "velocity_error": PAPER_VELOCITY_ERROR,
+            "saturation": float(saturation),
         }
         out.mkdir(parents=True, exist_ok=True)
         path = out / RESULTS
@@ -841,7 +872,8 @@ def _execute(client, context, pending, settings, path, recorded, total, progress
     for sc in pending:
         future = client.submit(
             run_scenario, context.folder, context.digest, sc.to_json(), settings["steps"],
-            settings["tol"], settings["mu"], settings["dt"], key=f"robustness-{tag}-{sc.key}",
+            settings["tol"], settings["mu"], settings["dt"], settings["saturation"],
+            key=f"robustness-{tag}-{sc.key}",
             pure=False,
         )  # fmt: skip
         futures[future] = sc
