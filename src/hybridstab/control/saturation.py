@@ -29,7 +29,7 @@ from .constraints import ControlError, NominalOrbit
 
 #: The default ``margin`` of :meth:`Saturation.from_orbit`: the box reaches this fraction
 #: of the orbit's largest torque beyond each input's range along the orbit.
-DEFAULT_MARGIN = 2.0
+DEFAULT_MARGIN = 0.5
 #: Points of the orbit the torque range is taken from.
 ORBIT_SAMPLES = 401
 

@@ -97,25 +97,28 @@ METHODS = ("bmi", "spectral")
 class DesignPlan:
     """What a design does, the defaults of both ``hybridstab design`` and ``reproduce``.
 
-    ``omega`` 20 gives the paper's kind of start, an unstable η0 that the observer design
-    must stabilize; the transient refinement then shrinks the designed observer's
+    ``omega`` 400 (the default) starts from a fast observer, already stable (ρ(A22) ~1e-91
+    on the humanoid): with the walk's input saturation (``control.saturation``) it is the
+    combination the robustness study walks most often with (docs/method.md, "Input
+    saturation"), as a high-gain observer behind a saturated feedback recovers the state
+    feedback's behaviour. ``omega`` 20 gives the paper's kind of start, an unstable η0 that
+    the observer design must stabilize. The transient refinement shrinks the observer's
     first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
-    for the controller and BMI steps for the observer are the main job's combination, the
-    one the acceptance figures of ``docs`` and the README are for. ``kick_directions`` and
+    for the controller and BMI steps for the observer are the main job's combination.
     ``start`` adds the controller's start refinement after the controller design (beyond
     the paper, see ``stabilize.design_controller_start``: the first torque's contact
     excess over random velocity errors, ρ(A11) kept ≤ 0.76), before the transient
     refinement that follows its A11; it is on by default because the robustness study's
-    estimation and offset families walk more often with it (docs/method.md). ``kick_directions`` and
-    ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the paper's directions and the
-    Frobenius norm, or the study's velocity errors (``"velocity"``) and the worst case
-    (``"spectral"``); ``kick_horizon`` N follows the kick through N steps of the designed
-    A11 (G; 0: the first step's kick alone), because a non-normal A11 can amplify a small
-    first kick enough to fell the walk."""
+    estimation and offset families walk more often with it (docs/method.md).
+    ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
+    paper's directions and the Frobenius norm, or the study's velocity errors
+    (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick
+    through N steps of the designed A11 (G; 0: the first step's kick alone), because a
+    non-normal A11 can amplify a small first kick enough to fell the walk."""
 
     controller_method: str = "spectral"
     observer_method: str = "bmi"
-    omega: float = 20.0
+    omega: float = 400.0
     transient: bool = True
     kick_target: float = 0.2
     max_iter_controller: int = 10

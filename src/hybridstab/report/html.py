@@ -110,6 +110,7 @@ def _simulation(meta: dict | None) -> dict | None:
     sim = dict(meta["simulation"])
     sec, est = sim["section_error"], sim["estimation_error"]
     sim["velocity_error"] = meta["velocity_error"]
+    sim["saturation"] = meta.get("saturation")
     sim["requested_steps"] = meta.get("requested_steps", sim["steps"])
     sim["seconds"] = meta["seconds"]
     if sec and sec[0] > 0:
@@ -442,7 +443,8 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         parts += [
             "<h2>Closed-loop walk with the observer</h2>",
             f"<p>{sim['requested_steps']} steps requested from a {sim['velocity_error']:.0%} "
-            f"velocity-estimation error; {verdict}.</p>",
+            f"velocity-estimation error, {_saturation_words(sim.get('saturation'))}; "
+            f"{verdict}.</p>",
             _table(
                 [
                     ("section error ‖x[k] − x*‖, step 1", sec[0] if sec else None),
@@ -600,8 +602,19 @@ def _sensor_outcome(row: Mapping) -> str:
     return text + f"; walk: {row.get('cause') or 'not converged'} after {row.get('walk_steps')}"
 
 
+def _saturation_words(saturation) -> str:
+    """A walk's input saturation (a margin, a ``simulation.json`` record or None), in words."""
+    if isinstance(saturation, Mapping):
+        saturation = saturation.get("margin")
+    if not saturation:
+        return "the input not clipped (the paper's loop)"
+    return (f"the input clipped smoothly to the orbit's torques ± {saturation:g} × their peak "
+            "(against the observer's peaking)")  # fmt: skip
+
+
 def _study_walk(settings: Mapping) -> str:
     """How a study's walks were integrated, in words."""
+    clip = _saturation_words(settings.get("saturation"))
     if settings.get("dt"):
-        return f"compiled RK4 steps of {1000 * settings['dt']:g} ms"
-    return f"DOP853 at tolerance {settings['tol']:g}"
+        return f"compiled RK4 steps of {1000 * settings['dt']:g} ms, {clip}"
+    return f"DOP853 at tolerance {settings['tol']:g}, {clip}"

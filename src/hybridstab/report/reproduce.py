@@ -286,7 +286,10 @@ class Reproduction:
 
     def _simulation(self, resume: bool) -> None:
         o = self.options
-        self.progress(f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error")
+        clip = f"input saturation margin {o.saturation:g}" if o.saturation else "no saturation"
+        self.progress(
+            f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error, {clip}"
+        )
 
         def show(w: Walk) -> None:
             if w.steps % 10 == 0 or w.steps == o.steps:
