@@ -33,7 +33,7 @@ from hybridstab.study import (
 )
 from hybridstab.study.cli import main as robustness_main
 from hybridstab.study.cli import robustness
-from hybridstab.study.robustness import RESULTS, mismatched_robot
+from hybridstab.study.robustness import DEFAULT_MARGIN, RESULTS, mismatched_robot
 
 STEPS = 4
 TOL = 1e-8
@@ -211,6 +211,7 @@ def test_local_study_records_summarizes_and_draws(folder, local, context):
     header = json.loads(lines[0])
     assert header["format"] == "hybridstab-robustness/1"
     assert header["settings"]["steps"] == STEPS and header["settings"]["tol"] == TOL
+    assert header["settings"]["saturation"] == DEFAULT_MARGIN  # the walks' input clip
     assert len(lines) == 1 + 12 == 1 + len(result.outcomes)
     assert [p.done for p in seen] == list(range(1, 13)) and seen[-1].total == 12
     assert all(o.status != "error" for o in result.outcomes), [o.error for o in result.outcomes]

@@ -46,7 +46,7 @@ def test_the_clip_is_c1_and_the_same_in_numpy_and_casadi(u):
     if LO + WIDTH <= u <= HI - WIDTH:
         assert value[0] == u and slope[0] == 1.0
     h = 1e-6
-    fd = (clip(np.array([u + h]), LO, HI, WIDTH)[0] - clip(np.array([u - h]), LO, HI, WIDTH)[0])
+    fd = clip(np.array([u + h]), LO, HI, WIDTH)[0] - clip(np.array([u - h]), LO, HI, WIDTH)[0]
     assert slope[0] == pytest.approx(fd[0] / (2 * h), abs=1e-5)
 
 
@@ -154,3 +154,23 @@ def test_a_box_that_never_acts_leaves_the_walk_as_it_was(rabbit, dt):
     assert max(plain.peak_torque) < np.min(wide.hi - wide.width)
     np.testing.assert_array_equal(clipped.section_error, plain.section_error)
     np.testing.assert_array_equal(clipped.estimation_error, plain.estimation_error)
+
+
+def test_simulate_records_its_saturation_and_refuses_a_negative_margin(tmp_path, capsys):
+    import json
+    import shutil
+
+    from hybridstab.cli import main
+    from hybridstab.control.saturation import DEFAULT_MARGIN
+
+    folder = tmp_path / "rabbit"
+    shutil.copytree(REFERENCE_DIR / "rabbit", folder)
+    assert main(["simulate", str(folder), "--initial", "--steps", "1"]) == 0
+    saved = json.loads((folder / "simulation.json").read_text())["saturation"]
+    assert saved["margin"] == DEFAULT_MARGIN and len(saved["lo"]) == len(saved["hi"]) == 4
+    assert main(["simulate", str(folder), "--initial", "--steps", "1", "--saturation", "0"]) == 0
+    assert json.loads((folder / "simulation.json").read_text())["saturation"] is None
+    capsys.readouterr()
+    assert main(["simulate", str(folder), "--initial", "--steps", "1", "--saturation", "-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--saturation" in err

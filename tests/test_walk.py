@@ -26,8 +26,8 @@ def test_simulate_cli_walks_and_the_estimate_converges(tmp_path, capsys):
     sim = summary["simulation"]
     assert sim["steps"] == 4 and not sim["fell"]
     est, sec = sim["estimation_error"], sim["section_error"]
-    # ρ(A22) ≈ 0.0035 with the default observer on RABBIT: the estimate locks on in a step.
-    assert est[-1] < 1e-6 * est[0]
+    # η0 at the design's ω (400) on RABBIT: the estimate locks on within the first step.
+    assert est[-1] < 1e-6 * sim["initial_estimation_error"]
     assert sec[-1] < sec[0]
     assert min(sim["min_normal_force_per_weight"]) > 0
     assert max(sim["max_friction_ratio"]) < 0.6

@@ -13,9 +13,9 @@ unsaturated loop, and far from it the torque stays bounded while the estimate co
 [lo + width, hi − width], a C¹ quadratic blend to lo or hi over ``width`` either side of
 each end (:func:`~hybridstab.hybrid.numeric.smooth_clip`; a C¹ right-hand side keeps the
 solvers' steps regular where a hard clip makes DOP853 fail). :meth:`Saturation.from_orbit`
-builds the box from the torques along the orbit: each input's range there, widened by
-``margin`` × the largest torque of the orbit, the blend over the outer half of that
-margin, and the robot file's effort limits where it has them.
+builds the box from the torques along the orbit: each input's range there widened by
+r = ``margin`` × the orbit's largest |u| (no wider than the robot file's effort limit where
+it has one), width r/2: u itself up to r/2 beyond the range, the box's edge from 3r/2 on.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from .constraints import ControlError, NominalOrbit
 
 #: The default ``margin`` of :meth:`Saturation.from_orbit`: the box reaches this fraction
 #: of the orbit's largest torque beyond each input's range along the orbit.
-DEFAULT_MARGIN = 0.5
+DEFAULT_MARGIN = 1.0
 #: Points of the orbit the torque range is taken from.
 ORBIT_SAMPLES = 401
 
@@ -85,8 +85,8 @@ class Saturation:
         cls, nominal: NominalOrbit, H: np.ndarray, margin: float = DEFAULT_MARGIN
     ) -> Saturation:
         """The box around the torques Γ(x) along the orbit (module docstring): input j's
-        range there ± ``margin`` × the orbit's largest |u|, the blend over the outer half,
-        and no wider than the robot file's effort limit of its joint."""
+        range there ± r, r = ``margin`` × the orbit's largest |u|, width r/2, and no wider
+        than the robot file's effort limit of its joint."""
         if not (np.isfinite(margin) and margin > 0):
             raise ControlError(f"saturation margin: expected a positive number, got {margin}")
         loop = numeric(nominal.closed_loop(H))

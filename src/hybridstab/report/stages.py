@@ -21,7 +21,7 @@ from ..control import NominalOrbit, ObserverGain, default_gain, selector, unvec
 from ..control.constraints import ControlError
 from ..control.saturation import DEFAULT_MARGIN, Saturation
 from ..control.walk import Walk, walk
-from ..design.runs import OPTIONAL_ARRAYS, design_arrays, gait_sha256
+from ..design.runs import OPTIONAL_ARRAYS, DesignPlan, design_arrays, gait_sha256
 from ..design.runs import SCHEMA as DESIGN_SCHEMA
 from ..gait.files import (
     REFERENCE_DIR,
@@ -201,7 +201,7 @@ def analyze(
     sensors: str | None = None,
     fd: bool = True,
     sensitivities: bool = True,
-    omega: float = 20.0,
+    omega: float = DesignPlan.omega,
     progress: Progress = lambda message: None,
 ) -> dict:
     """A11, A22 and the augmented Jacobian at (ξ0, η0 = ``default_gain`` at ``omega``);
@@ -317,7 +317,7 @@ def simulate(
         sensors = designed_for
     nominal = NominalOrbit.from_gait(gait, sensors)
     if initial:
-        H, gain = selector(robot), default_gain(nominal)
+        H, gain = selector(robot), default_gain(nominal, omega=DesignPlan.omega)
     clip = Saturation.from_orbit(nominal, H, saturation) if saturation > 0 else None
     result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error,
                   progress=progress, saturation=clip)  # fmt: skip
