@@ -602,7 +602,7 @@ def _sensor_outcome(row: Mapping) -> str:
     return text + f"; walk: {row.get('cause') or 'not converged'} after {row.get('walk_steps')}"
 
 
-def _saturation_words(saturation) -> str:
+def _saturation_words(saturation: Mapping | float | None) -> str:
     """A walk's input saturation (a margin, a ``simulation.json`` record or None), in words."""
     if isinstance(saturation, Mapping):
         saturation = saturation.get("margin")
