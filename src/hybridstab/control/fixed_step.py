@@ -43,7 +43,7 @@ from scipy.optimize import brentq
 from ..hybrid import FallError, IntegrationError, NoImpactError
 from ..hybrid.compiled import compile_functions
 from ..hybrid.mechanics import PiecewiseReference, window_jet
-from ..hybrid.numeric import NO_LIMIT, NumericSystem, cached_functions, smooth_clip
+from ..hybrid.numeric import NumericSystem, cached_functions, clip_function, no_limits
 from ..models.robot import Robot
 from .constraints import ControlError
 from .observer import AugmentedLoop
@@ -114,8 +114,7 @@ def _functions(aug: AugmentedLoop, body: Robot, window: int) -> list[ca.Function
     held, use_held, dt = ca.MX.sym("held", nu), ca.MX.sym("use_held"), ca.MX.sym("dt")
     bounds = [ca.MX.sym(name, m) for name in ("lo", "hi", "width")]
     params = [L, HM, cM, kM, kn, co, *bounds, held, use_held]
-    us, box = ca.SX.sym("u", m), [ca.SX.sym(name, m) for name in ("lo", "hi", "width")]
-    clip = ca.Function("clip", [us, *box], [smooth_clip(us, *box)])
+    clip = clip_function(m)
 
     def flow(Y):
         x, xh = Y[:n], Y[n:]
@@ -193,14 +192,9 @@ class FixedStepLoop:
             sources, lambda: compile_functions(_functions(aug, body, self.window), label, optimize)
         )
         vc = loop.constraints
-        m = vc.H.shape[0]
-        box = (
-            (np.full(m, -NO_LIMIT), np.full(m, NO_LIMIT), np.ones(m))
-            if aug.saturation is None
-            else aug.saturation.bounds
-        )
         self._fixed = [aug.L, vc.H, vc.c, vc.gains]
-        self._box = list(box)
+        saturation = aug.saturation
+        self._box = list(no_limits(vc.H.shape[0]) if saturation is None else saturation.bounds)
         self._lo, self._hi = np.inf, -np.inf  # the window's inner θ range (none yet)
         self._span = 0.0  # how far θ(x̂) moved over the last whole call
         self._params: list[np.ndarray] = []

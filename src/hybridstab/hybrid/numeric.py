@@ -206,6 +206,18 @@ def smooth_clip(u, lo, hi, width):
     return ca.if_else(down > 0, ca.if_else(down < 2 * width, u + down**2 / (4 * width), lo), out)
 
 
+def clip_function(m: int) -> ca.Function:
+    """``hs_clip(u, lo, hi, width)`` → :func:`smooth_clip` of m inputs, as one SX function
+    (to be called on MX)."""
+    u, lo, hi, width = (ca.SX.sym(name, m) for name in ("u", "lo", "hi", "width"))
+    return ca.Function("hs_clip", [u, lo, hi, width], [smooth_clip(u, lo, hi, width)])
+
+
+def no_limits(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, width) of m inputs that are never clipped (:data:`NO_LIMIT`)."""
+    return np.full(m, -NO_LIMIT), np.full(m, NO_LIMIT), np.ones(m)
+
+
 def saturated_flow(fns: dict[str, ca.Function]) -> ca.Function:
     """``hs_aug_sat(x, x̂, jet, H, c, k, L, lo, hi, width)`` → (ẋ, x̂̇): :func:`augmented_flow`'s
     loop with the applied input u_s = :func:`smooth_clip` (Γ(x̂), lo, hi, width) — the
@@ -221,10 +233,7 @@ def saturated_flow(fns: dict[str, ca.Function]) -> ca.Function:
     lo, hi, width = (ca.MX.sym(name, m) for name in ("lo", "hi", "width"))
     A, w, _, _ = _constrained_solution(fns, xh, (jet, H, c, k), jacobian=False)
     u = w[nq:]
-    us = ca.SX.sym("u", m)
-    bounds = [ca.SX.sym(name, m) for name in ("lo", "hi", "width")]
-    clip = ca.Function("hs_clip", [us, *bounds], [smooth_clip(us, *bounds)])
-    applied = clip(u, lo, hi, width)
+    applied = clip_function(m)(u, lo, hi, width)
     M, bias, B = dyn(x)
     qdd = ca.solve(M, ca.mtimes(B, applied) - bias, "qr")
     # A = [M, −B; …] at x̂, so M(x̂)⁻¹ B(x̂) (u_s − u) = −A₁₁⁻¹ A₁₂ (u_s − u).
@@ -494,8 +503,7 @@ class ConstrainedFlow(Flow):
         padded[:, :powers] = ref.coefficients
         coef = padded.reshape(pieces, -1).T
         if bounds is None:
-            m = self.vc.H.shape[0]
-            bounds = (np.full(m, -NO_LIMIT), np.full(m, NO_LIMIT), np.ones(m))
+            bounds = no_limits(self.vc.H.shape[0])
         numbers = (ref.knots, coef, self.vc.H, self.vc.c, self.vc.gains, L, *bounds)
         return lambda y, f, h: fn(y, f, h, *numbers)
 
