@@ -174,3 +174,18 @@ def test_simulate_records_its_saturation_and_refuses_a_negative_margin(tmp_path,
     assert main(["simulate", str(folder), "--initial", "--steps", "1", "--saturation", "-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--saturation" in err
+
+
+@pytest.mark.parametrize("dt", [None, 0.002])
+def test_the_saturation_acts_in_the_first_steps_asked_for(rabbit, dt):
+    nominal, H, gain = rabbit
+    box = Saturation.from_orbit(nominal, H, margin=0.2)
+    common = dict(steps=2, velocity_error=0.5, keep=0, dt=dt)
+    plain = walk(nominal, H, gain, **common)
+    always = walk(nominal, H, gain, saturation=box, **common)
+    first = walk(nominal, H, gain, saturation=box, saturated_steps=1, **common)
+    never = walk(nominal, H, gain, saturation=box, saturated_steps=0, **common)
+    assert always.section_error[0] != plain.section_error[0]  # the clip acts in step 1
+    np.testing.assert_array_equal(never.section_error, plain.section_error)
+    assert first.section_error[0] == always.section_error[0]
+    assert not first.fell and first.steps == 2

@@ -39,7 +39,7 @@ import numpy as np
 
 from . import __version__, models
 from .control.constraints import ControlError
-from .control.saturation import DEFAULT_MARGIN
+from .control.saturation import DEFAULT_MARGIN, DEFAULT_SATURATED_STEPS
 from .design.kick import KickNormName
 from .design.runs import MAX_HORIZON, DesignPlan
 from .design.stabilize import KickDirections
@@ -366,6 +366,11 @@ SATURATION = click.option(
          "peak torque, smoothly (protects the walk from the observer's peaking; 0: no clip, "
          "the paper's loop).",
 )  # fmt: skip
+SATURATED_STEPS = click.option(
+    "--saturated-steps", type=click.IntRange(0), default=DEFAULT_SATURATED_STEPS,
+    help="Clip in the walk's first N steps only (the observer's start-up, where its peaking "
+         "is) [default: every step].",
+)  # fmt: skip
 
 
 @cli.command()
@@ -485,9 +490,11 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
     "--sensors", default=None, help="Sensor set [default: the design's]; another one is refused."
 )
 @SATURATION
+@SATURATED_STEPS
 @click.option("--json", "as_json", is_flag=True, help="Print simulation.json to stdout.")
 def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
-             sensors: str | None, saturation: float, as_json: bool) -> None:  # fmt: skip
+             sensors: str | None, saturation: float, saturated_steps: int | None,
+             as_json: bool) -> None:  # fmt: skip
     """Walk STEPS steps with the observer-based controller from the start of a stance phase,
     the velocity estimates off by VELOCITY-ERROR; write FOLDER/simulation.json and
     FOLDER/simulation.npz."""
@@ -498,7 +505,7 @@ def simulate(folder: Path, steps: int, velocity_error: float, initial: bool,
         with _run_folder(folder, "simulate"):
             summary, result = run_simulate(
                 folder, steps=steps, velocity_error=velocity_error, initial=initial,
-                sensors=sensors, saturation=saturation,
+                sensors=sensors, saturation=saturation, saturated_steps=saturated_steps,
                 notify=lambda m: click.echo(f"simulate: {m}", err=True),
                 progress=lambda w: _walk_progress(w, steps),
             )  # fmt: skip
@@ -587,6 +594,7 @@ def report(folder: Path) -> None:
 @click.option("--velocity-error", type=Number(0, 10, max_open=True), default=0.9,
               show_default=True)  # fmt: skip
 @SATURATION
+@SATURATED_STEPS
 @click.option("--robustness", is_flag=True,
               help="Also run a small robustness study (random estimation-error directions; "
                    "`hybridstab robustness` runs bigger ones) and report it.")  # fmt: skip
@@ -597,7 +605,8 @@ def report(folder: Path) -> None:
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, start: bool,
               kick_target: float,
-              steps: int, velocity_error: float, saturation: float, robustness: bool,
+              steps: int, velocity_error: float, saturation: float,
+              saturated_steps: int | None, robustness: bool,
               sensors: str | None) -> None:  # fmt: skip
     """The paper's experiment in one command: gait → analyze → design → simulate → report.
 
@@ -614,7 +623,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                       start=start)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
                       velocity_error=velocity_error, saturation=saturation,
-                      robustness=robustness, sensors=sensors)  # fmt: skip
+                      saturated_steps=saturated_steps, robustness=robustness,
+                      sensors=sensors)  # fmt: skip
     began = time.perf_counter()
 
     def progress(message: str) -> None:

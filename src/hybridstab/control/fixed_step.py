@@ -193,8 +193,8 @@ class FixedStepLoop:
         )
         vc = loop.constraints
         self._fixed = [aug.L, vc.H, vc.c, vc.gains]
-        saturation = aug.saturation
-        self._box = list(no_limits(vc.H.shape[0]) if saturation is None else saturation.bounds)
+        self._box: list[np.ndarray] = []  # the saturation's numbers (see _clip)
+        self._clip()
         self._lo, self._hi = np.inf, -np.inf  # the window's inner θ range (none yet)
         self._span = 0.0  # how far θ(x̂) moved over the last whole call
         self._params: list[np.ndarray] = []
@@ -217,6 +217,14 @@ class FixedStepLoop:
             self._coef[:, first:last],
             *self._box,
         ]
+
+    def _clip(self) -> None:
+        """Take the loop's present saturation (a walk may clip its first steps only); the
+        next call's window carries it."""
+        saturation = self.aug.saturation
+        m = self._fixed[1].shape[0]
+        self._box = list(no_limits(m) if saturation is None else saturation.bounds)
+        self._lo, self._hi = np.inf, -np.inf
 
     def _follow(self, y: np.ndarray, ahead: float = 0.0) -> None:
         """Move the window to θ(x̂) of y if θ has left its inner pieces, or if θ + ``ahead``
@@ -294,6 +302,7 @@ class FixedStepLoop:
         aug, n = self.aug, self.aug.nx
         ground = aug.ground
         t_max = aug.max_step_time
+        self._clip()
         if sampler is None:
             dt, per_call = self.dt, CHUNK
         else:

@@ -30,6 +30,8 @@ from .constraints import ControlError, NominalOrbit
 #: The default ``margin`` of :meth:`Saturation.from_orbit`: the box reaches this fraction
 #: of the orbit's largest torque beyond each input's range along the orbit.
 DEFAULT_MARGIN = 1.0
+#: The default number of a walk's first steps the saturation acts in (None: every step).
+DEFAULT_SATURATED_STEPS: int | None = None
 #: Points of the orbit the torque range is taken from.
 ORBIT_SAMPLES = 401
 

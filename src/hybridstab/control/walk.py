@@ -171,6 +171,7 @@ def walk(
     x_hat0: np.ndarray | None = None,
     ground: np.ndarray | None = None,
     saturation: Saturation | None = None,
+    saturated_steps: int | None = None,
 ) -> Walk:
     """Walk ``steps`` steps (see the module docstring); dense records of the first
     ``keep`` steps (t, x, x̂, u) are kept for figures; ``progress`` sees the walk after
@@ -185,7 +186,8 @@ def walk(
     ``velocity_error`` gives. ``ground``: per step, the height (m) of the foothold it
     lands on above its stance foot (uneven terrain; at least ``steps`` entries).
     ``saturation``: the applied input is Γ(x̂) clipped by it (:mod:`.saturation`; default
-    none, the paper's loop)."""
+    none, the paper's loop), in every step or, with ``saturated_steps`` N, in the first N
+    (the observer's start-up, where its peaking is)."""
     if steps < 1:
         raise ValueError(f"steps: expected a positive number, got {steps}")
     if ground is not None and (len(ground) < steps or not np.all(np.isfinite(ground))):
@@ -194,6 +196,8 @@ def walk(
         raise ValueError(f"velocity_error: expected a fraction ≥ 0, got {velocity_error}")
     if tol is not None and not (np.isfinite(tol) and 0 < tol < 1):
         raise ValueError(f"tol: expected a number in (0, 1), got {tol}")
+    if saturated_steps is not None and saturated_steps < 0:
+        raise ValueError(f"saturated_steps: expected a number ≥ 0, got {saturated_steps}")
     if noise is not None and dt is None:
         raise ValueError("noise: sampled measurements need the fixed-step walk (give dt)")
     rtol, atol = (RTOL, ATOL) if tol is None else (float(tol), float(tol))
@@ -221,8 +225,9 @@ def walk(
         phase = _adaptive_phases(aug, body, rtol, atol)
     else:
         phase = _fixed_phases(aug, body, dt, noise)
+    clipped = steps if saturated_steps is None else saturated_steps
     return _walk(nominal, aug, body, phase, np.concatenate((x0, x_hat)), steps, mu, keep,
-                 progress, ground)  # fmt: skip
+                 progress, ground, clipped)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -285,8 +290,10 @@ def _fixed_phases(aug: AugmentedLoop, body: Robot, dt: float, noise: Noise | Non
     return phase
 
 
-def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Walk:
-    """The walk's loop over stance phases (see :func:`walk`)."""
+def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground, clipped) -> Walk:
+    """The walk's loop over stance phases (see :func:`walk`); ``aug``'s saturation acts in
+    the first ``clipped`` of them."""
+    saturation = aug.saturation
     n, nq = body.n, body.nq
     weight = body.desc.total_mass * body.desc.gravity
     result = Walk(0, False, "", float(np.linalg.norm(y[:n] - y[n:])))
@@ -295,6 +302,7 @@ def _walk(nominal, aug, body, phase, y, steps, mu, keep, progress, ground) -> Wa
     t0 = 0.0
     for k in range(steps):
         aug.ground = 0.0 if ground is None else float(ground[k])
+        aug.saturation = saturation if k < clipped else None
         try:
             t, X, torque, grf, x_minus, x_plus = phase(y, k)
         except SimulationError as exc:

@@ -602,19 +602,22 @@ def _sensor_outcome(row: Mapping) -> str:
     return text + f"; walk: {row.get('cause') or 'not converged'} after {row.get('walk_steps')}"
 
 
-def _saturation_words(saturation: Mapping | float | None) -> str:
-    """A walk's input saturation (a margin, a ``simulation.json`` record or None), in words."""
+def _saturation_words(saturation: Mapping | float | None, steps: int | None = None) -> str:
+    """A walk's input saturation (a margin and the steps it acts in, or a
+    ``simulation.json`` record of both, or None), in words."""
     if isinstance(saturation, Mapping):
-        saturation = saturation.get("margin")
+        record = saturation
+        saturation, steps = record.get("margin"), record.get("steps")
     if not saturation:
         return "the input not clipped (the paper's loop)"
-    return (f"the input clipped smoothly to the orbit's torques ± {saturation:g} × their peak "
-            "(against the observer's peaking)")  # fmt: skip
+    when = "" if steps is None else f" in the first {steps} step{'s' * (steps != 1)}"
+    return (f"the input clipped smoothly to the orbit's torques ± {saturation:g} × their peak"
+            f"{when} (against the observer's peaking)")  # fmt: skip
 
 
 def _study_walk(settings: Mapping) -> str:
     """How a study's walks were integrated, in words."""
-    clip = _saturation_words(settings.get("saturation"))
+    clip = _saturation_words(settings.get("saturation"), settings.get("saturated_steps"))
     if settings.get("dt"):
         return f"compiled RK4 steps of {1000 * settings['dt']:g} ms, {clip}"
     return f"DOP853 at tolerance {settings['tol']:g}, {clip}"

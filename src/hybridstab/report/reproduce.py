@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, TypedDict
 
-from ..control.saturation import DEFAULT_MARGIN
+from ..control.saturation import DEFAULT_MARGIN, DEFAULT_SATURATED_STEPS
 from ..design.runs import DesignPlan
 from ..gait.files import SENSOR_SETS
 from ..storage import (
@@ -104,6 +104,7 @@ class Options:
     velocity_error: float = 0.9
     #: The walk's input saturation margin (``stages.simulate``'s; 0: none).
     saturation: float = DEFAULT_MARGIN
+    saturated_steps: int | None = DEFAULT_SATURATED_STEPS
     animate_steps: int = 6
     robustness: bool = False
     #: The sensor set of the observer (None: the robot's first): the robot's own, or one
@@ -166,7 +167,7 @@ class Reproduction:
             "gait": ("model",),
             "analysis": ("quick",),
             "design": (),
-            "simulation": ("steps", "velocity_error", "saturation"),
+            "simulation": ("steps", "velocity_error", "saturation", "saturated_steps"),
             "robustness": ("quick",),
             "report": ("animate_steps",),
         }[stage]
@@ -303,6 +304,7 @@ class Reproduction:
             steps=o.steps,
             velocity_error=o.velocity_error,
             saturation=o.saturation,
+            saturated_steps=o.saturated_steps,
             sensors=o.sensors,
             progress=show,
         )

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..control import NominalOrbit, ObserverGain, default_gain, selector, unvec
 from ..control.constraints import ControlError
-from ..control.saturation import DEFAULT_MARGIN, Saturation
+from ..control.saturation import DEFAULT_MARGIN, DEFAULT_SATURATED_STEPS, Saturation
 from ..control.walk import Walk, walk
 from ..design.runs import OPTIONAL_ARRAYS, DesignPlan, design_arrays, gait_sha256
 from ..design.runs import SCHEMA as DESIGN_SCHEMA
@@ -289,19 +289,23 @@ def simulate(
     initial: bool = False,
     sensors: str | None = None,
     saturation: float = DEFAULT_MARGIN,
+    saturated_steps: int | None = DEFAULT_SATURATED_STEPS,
     progress: Callable[[Walk], None] = lambda walk: None,
     notify: Callable[[str], None] = lambda message: None,
 ) -> tuple[dict, Walk]:
     """The observer-based walk with the designed (ξ, η) (or ξ0, η0 with ``initial``), its
     input clipped to the orbit's torques ± ``saturation`` × their peak
     (:meth:`~hybridstab.control.saturation.Saturation.from_orbit`; 0: not clipped, the
-    paper's loop); writes simulation.json/.npz."""
+    paper's loop) in the first ``saturated_steps`` steps (None: every step); writes
+    simulation.json/.npz."""
     if steps < 1:
         raise StageError(f"--steps: expected a positive number, got {steps}")
     if not 0 <= velocity_error < 10:
         raise StageError(f"--velocity-error: expected a fraction ≥ 0, got {velocity_error}")
     if not (np.isfinite(saturation) and saturation >= 0):
         raise StageError(f"--saturation: expected a margin ≥ 0, got {saturation}")
+    if saturated_steps is not None and saturated_steps < 0:
+        raise StageError(f"--saturated-steps: expected a number ≥ 0, got {saturated_steps}")
     gait = _open_gait(folder, sensors)
     robot = gait.robot
     start = time.perf_counter()
@@ -320,12 +324,15 @@ def simulate(
         H, gain = selector(robot), default_gain(nominal, omega=DesignPlan.omega)
     clip = Saturation.from_orbit(nominal, H, saturation) if saturation > 0 else None
     result = walk(nominal, H, gain, steps=steps, velocity_error=velocity_error,
-                  progress=progress, saturation=clip)  # fmt: skip
+                  progress=progress, saturation=clip,
+                  saturated_steps=saturated_steps)  # fmt: skip
     summary = {
         "format": "hybridstab-simulation/1",
         "model": robot.desc.name,
         "velocity_error": velocity_error,
-        "saturation": None if clip is None else {"margin": saturation, **clip.to_json()},
+        "saturation": None
+        if clip is None
+        else {"margin": saturation, "steps": saturated_steps, **clip.to_json()},
         "requested_steps": steps,
         "parameters": "initial (ξ0, η0)" if initial else "designed (design.npz)",
         "gait_sha256": gait_sha256(folder),

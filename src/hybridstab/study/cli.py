@@ -19,6 +19,7 @@ from .engine import StudyError
 from .robustness import (
     DEFAULT_MARGIN,
     DEFAULT_NOISE_RATE,
+    DEFAULT_SATURATED_STEPS,
     DEFAULT_SCENARIOS,
     DEFAULT_STEPS,
     FAMILIES,
@@ -133,6 +134,11 @@ def _results_options(stem: str):
     "(0: no clip, the paper's loop).",
 )  # fmt: skip
 @click.option(
+    "--saturated-steps", type=click.IntRange(0), default=DEFAULT_SATURATED_STEPS,
+    help="Clip in the first N steps only, as `hybridstab simulate --saturated-steps` "
+    "[default: every step].",
+)  # fmt: skip
+@click.option(
     "--out", type=click.Path(path_type=Path, file_okay=False), default=None,
     help="Results folder (default DIR; the report of DIR shows the study in DIR).",
 )  # fmt: skip
@@ -140,7 +146,8 @@ def _results_options(stem: str):
 def robustness(
     folder: Path, families: tuple[str, ...], scenarios: int, magnitudes: tuple[str, ...],
     steps: int, seed: int, workers: int | None, scheduler: str | None, dt: float, tol: float,
-    noise_rate: float, subspace: str, saturation: float, out: Path | None, resume: bool,
+    noise_rate: float, subspace: str, saturation: float, saturated_steps: int | None,
+    out: Path | None, resume: bool,
     restart: bool, quiet: bool, as_json: bool,
 ) -> None:  # fmt: skip
     """Monte-Carlo robustness study of the designed run folder DIR: walk SCENARIOS perturbed
@@ -159,6 +166,7 @@ def robustness(
                 folder, families=chosen, scenarios=scenarios, magnitudes=parsed,
                 steps=steps, seed=seed, workers=workers, scheduler=scheduler, dt=dt, tol=tol,
                 noise_rate=noise_rate, subspace=subspace, saturation=saturation,
+                saturated_steps=saturated_steps,
                 resume=resume, restart=restart, out=out,
                 show_progress=not quiet,
             )  # fmt: skip

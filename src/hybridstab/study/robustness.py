@@ -60,7 +60,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..control.saturation import DEFAULT_MARGIN, Saturation
+from ..control.saturation import DEFAULT_MARGIN, DEFAULT_SATURATED_STEPS, Saturation
 from ..gait.files import SENSOR_SETS
 from ..storage import sha256_file, write_json
 from .engine import (
@@ -492,9 +492,11 @@ def run_scenario(
     mu: float = DEFAULT_MU,
     dt: float = STUDY_DT,
     saturation: float = DEFAULT_MARGIN,
+    saturated_steps: int | None = DEFAULT_SATURATED_STEPS,
 ) -> dict:
     """Walk one scenario (a :meth:`Scenario.to_json` dict), the input clipped by the
-    ``saturation`` margin (0: not at all), and return its :class:`Outcome` as a dict;
+    ``saturation`` margin (0: not at all) in the first ``saturated_steps`` steps (None:
+    every step), and return its :class:`Outcome` as a dict;
     never raises for the scenario's own failures (an exception is recorded as status
     ``"error"`` with its message)."""
     from ..control.walk import Noise, walk
@@ -532,6 +534,7 @@ def run_scenario(
         else:
             raise StudyError(f"family: expected one of {', '.join(FAMILIES)}, got {sc.family!r}")
         options["saturation"] = context.saturation(saturation)
+        options["saturated_steps"] = saturated_steps
         begin, cpu = time.perf_counter(), time.process_time()
         if dt > 0:
             options["dt"] = dt
@@ -696,6 +699,7 @@ def _check_inputs(
     dt,
     noise_rate,
     saturation,
+    saturated_steps,
 ) -> tuple[tuple[str, ...], dict[str, tuple[float, ...]]]:
     families = tuple(dict.fromkeys(families or FAMILIES))
     for f in families:
@@ -743,6 +747,12 @@ def _check_inputs(
         raise StudyError(f"mu: expected a positive number, got {mu!r}")
     if not (isinstance(saturation, int | float) and math.isfinite(saturation) and saturation >= 0):
         raise StudyError(f"saturation: expected a margin ≥ 0, got {saturation!r}")
+    if saturated_steps is not None and (
+        isinstance(saturated_steps, bool)
+        or not isinstance(saturated_steps, int | np.integer)
+        or saturated_steps < 0
+    ):
+        raise StudyError(f"saturated steps: expected an integer ≥ 0, got {saturated_steps!r}")
     if subspace not in SUBSPACES:
         raise StudyError(f"subspace: expected one of {', '.join(SUBSPACES)}, got {subspace!r}")
     if workers is not None and (
@@ -769,6 +779,7 @@ def run_study(
     mu: float = DEFAULT_MU,
     subspace: str = "velocity",
     saturation: float = DEFAULT_MARGIN,
+    saturated_steps: int | None = DEFAULT_SATURATED_STEPS,
     resume: bool = False,
     restart: bool = False,
     out: Path | str | None = None,
@@ -784,16 +795,16 @@ def run_study(
     compiled RK4 steps of ``dt`` s (``dt = 0``: the adaptive DOP853 at tolerance ``tol``);
     the ``noise`` family samples at ``noise_rate`` Hz; the walks' input is clipped by the
     ``saturation`` margin (:mod:`~hybridstab.control.saturation`; 0: not clipped, the
-    paper's loop). Results go to ``out`` (default
-    ``folder``): with ``resume`` the scenarios already in ``robustness.jsonl`` are kept and
-    not walked again (the file must have been made with the same settings); without it an
-    existing file with results
-    is refused unless ``restart``. ``client``: an existing ``dask.distributed`` client to
-    use (else :func:`connect` with ``scheduler`` and ``workers``). ``progress`` is called
-    after each scenario; ``show_progress`` draws a tqdm bar on stderr."""
+    paper's loop) in the first ``saturated_steps`` steps (None: every step). Results go to
+    ``out`` (default ``folder``): with ``resume`` the scenarios already in
+    ``robustness.jsonl`` are kept and not walked again (the file must have been made with
+    the same settings); without it an existing file with results is refused unless
+    ``restart``. ``client``: an existing ``dask.distributed`` client to use (else
+    :func:`connect` with ``scheduler`` and ``workers``). ``progress`` is called after each
+    scenario; ``show_progress`` draws a tqdm bar on stderr."""
     families, chosen = _check_inputs(
         families, magnitudes, scenarios, steps, seed, tol, mu, subspace, workers, dt, noise_rate,
-        saturation,
+        saturation, saturated_steps,
     )  # fmt: skip
     folder = Path(folder)
     out = Path(out) if out is not None else folder
@@ -821,6 +832,7 @@ def run_study(
             "subspace": subspace,
             "velocity_error": PAPER_VELOCITY_ERROR,
             "saturation": float(saturation),
+            "saturated_steps": None if saturated_steps is None else int(saturated_steps),
         }
         out.mkdir(parents=True, exist_ok=True)
         path = out / RESULTS
@@ -873,7 +885,7 @@ def _execute(client, context, pending, settings, path, recorded, total, progress
         future = client.submit(
             run_scenario, context.folder, context.digest, sc.to_json(), settings["steps"],
             settings["tol"], settings["mu"], settings["dt"], settings["saturation"],
-            key=f"robustness-{tag}-{sc.key}",
+            settings["saturated_steps"], key=f"robustness-{tag}-{sc.key}",
             pure=False,
         )  # fmt: skip
         futures[future] = sc
