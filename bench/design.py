@@ -5,11 +5,13 @@ Run: ``python bench/design.py [--model humanoid3d] [--compare]``.
 On the model's shipped reference gait, after one controller and one observer pass with
 sensitivities (which compile or load every function the design calls), it runs the design
 of ``hybridstab reproduce`` (``DesignPlan()``: controller, observer, the start and the
-transient refinements)
-on a fresh run folder in this process, as ``hybridstab design`` does. Per part it prints the
-iterations, the objective initial → final and the wall time, split into the exact
-sensitivities, the convex subproblems (SDP) and the true-value checks on the nonlinear
-model; then the total and its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare``
+transient refinements) on a fresh run folder in this process, as ``hybridstab design``
+does, and then the same plan from the paper's kind of observer start (``--omega 20``: an
+unstable η0 that the BMI and the transient refinement must work on; the default ω = 400
+starts from an observer already past its targets). Per part it prints the iterations, the
+objective initial → final and the wall time, split into the exact sensitivities, the
+convex subproblems (SDP) and the true-value checks on the nonlinear model; then each
+total and its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare``
 also designs the controller and the observer by each method (``bmi``, ``spectral``) from
 ξ0 and η0. The last line is the same as JSON.
 """
@@ -30,6 +32,7 @@ from hybridstab.design.stabilize import design_controller, design_observer
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 GOAL_SECONDS = 20.0
+PAPER_OMEGA = 20.0
 
 
 def by_kind(iterations: list[dict]) -> dict[str, float]:
@@ -41,17 +44,17 @@ def by_kind(iterations: list[dict]) -> dict[str, float]:
     return parts
 
 
-def main_job_design(model: str) -> dict:
-    """The main job's design on a fresh copy of the shipped gait: per part its figures and
-    wall time (from the part's end to the next one's)."""
+def main_job_design(model: str, plan: DesignPlan) -> dict:
+    """``plan`` on a fresh copy of the shipped gait: per part its figures and wall time
+    (from the part's end to the next one's)."""
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for name in ("gait.json", "gait.npz"):
             shutil.copy(REFERENCE_DIR / model / name, folder / name)
-        run = DesignRun.open(folder)
+        run = DesignRun.open(folder, omega=plan.omega)
         start = time.perf_counter()
         ends: dict[str, float] = {}
-        run_plan(run, DesignPlan(), done=lambda part, record: ends.setdefault(
+        run_plan(run, plan, done=lambda part, record: ends.setdefault(
             part, time.perf_counter() - start))  # fmt: skip
         total = time.perf_counter() - start
         rows, previous = [], 0.0
@@ -117,14 +120,16 @@ def main() -> None:
     lin.controller(selector(nominal.robot))  # warm up: compile or load every function
     lin.observer(default_gain(nominal))
     print(f"warm-up (compile or load, one pass of each block) {time.perf_counter() - start:.1f} s")
-    result = main_job_design(args.model)
-    print("the main job's design (DesignPlan(): controller, observer, start, transient)")
-    for row in result["parts"]:
-        print(line(row), flush=True)
-    total = result["total_seconds"]
-    print(f"total {total:.1f} s = {total / GOAL_SECONDS:.2f}× the goal ({GOAL_SECONDS:g} s)")
-    out = {"model": args.model, "goal_seconds": GOAL_SECONDS, **result,
-           "ratio_to_goal": total / GOAL_SECONDS}  # fmt: skip
+    out: dict = {"model": args.model, "goal_seconds": GOAL_SECONDS}
+    plans = {"main job": DesignPlan(), "paper's η0": DesignPlan(omega=PAPER_OMEGA)}
+    for name, plan in plans.items():
+        result = main_job_design(args.model, plan)
+        print(f"{name} (ω {plan.omega:g}: controller, observer, start, transient)")
+        for row in result["parts"]:
+            print(line(row), flush=True)
+        total = result["total_seconds"]
+        print(f"total {total:.1f} s = {total / GOAL_SECONDS:.2f}× the goal ({GOAL_SECONDS:g} s)")
+        out[name] = {"omega": plan.omega, **result, "ratio_to_goal": total / GOAL_SECONDS}
     if args.compare:
         out["methods"] = compare(args.model)
         for row in out["methods"]:
