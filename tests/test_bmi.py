@@ -31,6 +31,7 @@ from hybridstab.design.kick import (
     kick_design,
     model_bound,
 )
+from hybridstab.design.sensitivity import PassError
 from hybridstab.design.trust_region import DesignState, Trial
 from hybridstab.gait.files import REFERENCE_DIR
 
@@ -262,6 +263,43 @@ def test_a_rejected_step_backtracks_within_the_iteration():
     assert len(calls) == len(distinct)
     rhos = [state.value_initial] + [it.rho for it in state.iterations]
     assert all(b <= a for a, b in zip(rhos, rhos[1:], strict=False))
+    assert state.value < state.value_initial
+
+
+def test_trials_the_integrator_cannot_follow_are_rejected_not_fatal():
+    """A trial point whose along-orbit pass fails (PassError) is a rejected try with its
+    reason, for the ρ and the kick objectives alike: the trust region shrinks and the
+    design goes on from the accepted points."""
+    rng = np.random.default_rng(3)
+    A0 = rng.normal(size=(5, 5))
+    A0 *= 3.0 / spectral_radius(A0)
+    Ak = rng.normal(size=(10, 5, 5))
+
+    def evaluate(p):
+        if np.linalg.norm(p) > 0.2:  # far trials "diverge"
+            raise PassError("variational equation along the orbit: step size too small")
+        return A0 + np.einsum("k,kab->ab", p, Ak)
+
+    state = bmi_design(evaluate, lambda p: (evaluate(p), Ak), np.zeros(10), np.ones_like,
+                       target=0.5, max_iter=4, radius=1.0, method="spectral")  # fmt: skip
+    notes = [it.note for it in state.iterations]
+    assert any("not integrable" in note for note in notes), notes
+    assert state.value < state.value_initial and np.linalg.norm(state.p) <= 0.2
+
+    k0, G = rng.normal(size=6), rng.normal(size=(12, 6))
+    B0 = 0.3 * A0 / spectral_radius(A0)
+    Bk = 0.2 * rng.normal(size=(12, 5, 5))
+
+    def evaluate_kick(p):
+        if np.linalg.norm(p) > 0.05:
+            raise PassError("kick along the orbit: step size too small")
+        return B0 + np.einsum("k,kab->ab", p, Bk), k0 + G.T @ p
+
+    state = kick_design(evaluate_kick, lambda p: (*evaluate_kick(p)[:1], Bk,
+                                                  evaluate_kick(p)[1], G),
+                        np.zeros(12), np.ones_like, rho_max=0.5, target=1e-3, max_iter=3,
+                        radius=0.2)  # fmt: skip
+    assert any("not integrable" in it.note for it in state.iterations)
     assert state.value < state.value_initial
 
 

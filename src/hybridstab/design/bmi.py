@@ -48,7 +48,7 @@ import scipy.linalg
 import scipy.optimize
 
 from .conic import SOLVERS, solve
-from .sensitivity import dominant_eigenvalues, spectral_radius
+from .sensitivity import PassError, dominant_eigenvalues, spectral_radius
 from .trust_region import (
     Attempt,
     DesignState,
@@ -314,8 +314,11 @@ class SpectralRadius:
         note = self.admissible(p)
         rho, A = np.inf, None
         if not note and proposal.size > 0:
-            A = self.evaluate(p)
-            rho = spectral_radius(A)
+            try:
+                A = self.evaluate(p)
+                rho = spectral_radius(A)
+            except PassError as exc:  # a trial the integrator cannot follow is rejected
+                note = f"not integrable: {exc}"
         accepted = rho < model.value
         if A is not None and accepted and self.max_growth is not None and rho < 1:
             growth = transient_growth(A)

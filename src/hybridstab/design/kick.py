@@ -27,7 +27,7 @@ import scipy.optimize
 
 from .bmi import lyapunov_factor, reduced_basis, smooth_radius
 from .conic import SOLVERS, solve
-from .sensitivity import spectral_radius
+from .sensitivity import PassError, spectral_radius
 from .trust_region import (
     Attempt,
     DesignState,
@@ -291,9 +291,12 @@ class Kick:
         A = None
         why = self.admissible(p) if self.admissible is not None and proposal.size > 0 else ""
         if proposal.size > 0 and not why:
-            A, k = self.evaluate(p)
-            rho = spectral_radius(A)
-            kick = np.inf if k is None else self.norm(k)
+            try:
+                A, k = self.evaluate(p)
+                rho = spectral_radius(A)
+                kick = np.inf if k is None else self.norm(k)
+            except PassError as exc:  # a trial the integrator cannot follow is rejected
+                why = f"not integrable: {exc}"
         seconds = time.perf_counter() - start
         accepted = kick < model.value and rho <= self.rho_max
         note = "" if accepted or proposal.size == 0 else why or (

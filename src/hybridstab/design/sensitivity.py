@@ -58,6 +58,11 @@ STIFF_SPAN = 4.0
 ERROR_SEGMENTS = 16
 
 
+class PassError(RuntimeError):
+    """An along-orbit pass could not be integrated (the integrator gave up, e.g. on the
+    diverging variational equation of a wild trial point)."""
+
+
 @dataclass
 class Pass:
     """One integration along the orbit: per piece, a dense solution of the stacked states."""
@@ -246,7 +251,7 @@ class OrbitLinearization:
             args=(k,), first_step=first,
         )  # fmt: skip
         if sol.status != 0:
-            raise RuntimeError(f"{what} along the orbit: {sol.message}")
+            raise PassError(f"{what} along the orbit: {sol.message}")
         return sol, float(np.abs(np.diff(sol.t))[-2:].max())
 
     def _final(self, fwd: Pass, block: str) -> np.ndarray:
