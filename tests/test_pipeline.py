@@ -42,7 +42,10 @@ def test_the_stage_commands_give_the_main_jobs_result(tmp_path, capsys):
     with np.load(tour / "analysis.npz") as a, np.load(main_job / "analysis.npz") as b:
         assert all(np.array_equal(a[k], b[k]) for k in ("A11", "A22", "A"))
     expected = json.loads((main_job / "summary.json").read_text())
-    for part in ("controller", "observer", "transient"):
+    names = ("controller", "observer", "start", "transient")
+    parts = [p for p in names if expected.get(p)]
+    assert [p for p in names if summary.get(p)] == parts
+    for part in parts:
         for key in ("iterations", "met", "rho_final"):
             assert summary[part][key] == expected[part][key], (part, key)
     assert summary["simulation"]["section_error"] == expected["simulation"]["section_error"]

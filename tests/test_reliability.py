@@ -24,13 +24,17 @@ from hybridstab.cli import main
 from hybridstab.storage import LOCK_NAME, FolderLock
 
 EXE = Path(sys.executable).parent / "hybridstab"
+#: The fixture's main job: the paper's kind of observer start and the transient refinement,
+#: so that the folder has every design part, and the unsaturated walk, so that a large
+#: velocity error fells it.
+RUN = ["--model", "rabbit", "--quick", "--omega", "20", "--transient", "--saturation", "0"]
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
     """A finished quick ``reproduce`` of RABBIT: every stage's files."""
     folder = tmp_path_factory.mktemp("reliability") / "rabbit"
-    assert main(["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"]) == 0
+    assert main(["reproduce", "--out", str(folder), *RUN]) == 0
     return folder
 
 
@@ -87,7 +91,7 @@ READER = {
     "analysis.npz": ["report", "{d}"],
     "simulation.json": ["report", "{d}"],
     "simulation.npz": ["report", "{d}"],
-    "stages.json": ["reproduce", "--out", "{d}", "--model", "rabbit", "--quick"],
+    "stages.json": ["reproduce", "--out", "{d}", *RUN],
 }
 WRONG = ["text", [1, "x"], {"a": 1}, True, None, -1]
 
@@ -301,7 +305,7 @@ def test_a_busy_folder_fails_at_once_naming_the_holder(run, tmp_path):
         for args in (
             ["simulate", str(folder), "--steps", "1"],
             ["report", str(folder)],
-            ["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"],
+            ["reproduce", "--out", str(folder), *RUN],
         ):
             proc = subprocess.run([EXE, *args], capture_output=True, text=True, timeout=120)
             assert proc.returncode == 2, proc.stderr
@@ -383,12 +387,14 @@ def test_design_resume_on_a_reproduce_folder_keeps_everything(run, tmp_path, cap
     folder = tmp_path / "resume"
     shutil.copytree(run, folder)
     before = _snapshot(folder)
-    assert main(["design", str(folder), "--resume"]) == 0, capsys.readouterr().err
+    assert main(["design", str(folder), "--resume", "--transient"]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "controller ρ" in out and "transient  κ" in out and "separation" in out
     assert _snapshot(folder) == before  # finished: nothing recomputed or rewritten
     # A method other than the saved one applies only to unfinished parts.
-    assert main(["design", str(folder), "--resume", "--controller-method", "bmi"]) == 0
+    assert (
+        main(["design", str(folder), "--resume", "--transient", "--controller-method", "bmi"]) == 0
+    )
     assert _snapshot(folder) == before
 
 
@@ -416,7 +422,7 @@ def test_reproduce_reruns_a_stage_whose_outputs_were_replaced(run, tmp_path, cap
         arrays = {k: data[k] for k in data.files}
     arrays["xi"] = arrays["xi"] * 1.01  # another design than design.json describes
     np.savez(folder / "design.npz", **arrays)
-    assert main(["reproduce", "--out", str(folder), "--model", "rabbit", "--quick"]) == 0
+    assert main(["reproduce", "--out", str(folder), *RUN]) == 0
     err = capsys.readouterr().err
     assert "design: its files changed since it ran; running it again" in err
     with np.load(folder / "design.npz") as d, np.load(run / "design.npz") as d0:
@@ -428,7 +434,9 @@ def test_a_failed_walk_keeps_the_last_successful_one(run, tmp_path, capsys):
     folder = tmp_path / "fall"
     shutil.copytree(run, folder)
     good = {n: (folder / n).read_bytes() for n in ("simulation.json", "simulation.npz")}
-    status = main(["simulate", str(folder), "--steps", "3", "--velocity-error", "5"])
+    status = main(
+        ["simulate", str(folder), "--steps", "3", "--velocity-error", "5", "--saturation", "0"]
+    )
     err = capsys.readouterr().err
     assert status == 1 and "fell" in err and "Traceback" not in err
     assert "the previous walk, which did not, is kept as" in err
@@ -505,7 +513,9 @@ def test_a_falling_walk_over_a_damaged_record_still_writes_its_own(run, tmp_path
     data = json.loads((folder / "simulation.json").read_text())
     data["simulation"] = [1]
     (folder / "simulation.json").write_text(json.dumps(data))
-    status = main(["simulate", str(folder), "--steps", "3", "--velocity-error", "5"])
+    status = main(
+        ["simulate", str(folder), "--steps", "3", "--velocity-error", "5", "--saturation", "0"]
+    )
     err = capsys.readouterr().err
     assert status == 1 and "Traceback" not in err and "fell" in err
     assert json.loads((folder / "simulation.json").read_text())["simulation"]["fell"]

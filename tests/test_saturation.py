@@ -161,13 +161,21 @@ def test_simulate_records_its_saturation_and_refuses_a_negative_margin(tmp_path,
     import shutil
 
     from hybridstab.cli import main
-    from hybridstab.control.saturation import DEFAULT_MARGIN
+    from hybridstab.control.saturation import DEFAULT_MARGIN, DEFAULT_SATURATED_STEPS
 
     folder = tmp_path / "rabbit"
     shutil.copytree(REFERENCE_DIR / "rabbit", folder)
     assert main(["simulate", str(folder), "--initial", "--steps", "1"]) == 0
     saved = json.loads((folder / "simulation.json").read_text())["saturation"]
     assert saved["margin"] == DEFAULT_MARGIN and len(saved["lo"]) == len(saved["hi"]) == 4
+    assert saved["steps"] == DEFAULT_SATURATED_STEPS
+    args = ["simulate", str(folder), "--initial", "--steps", "1", "--saturated-steps"]
+    assert main([*args, "all"]) == 0
+    assert json.loads((folder / "simulation.json").read_text())["saturation"]["steps"] is None
+    capsys.readouterr()
+    assert main([*args, "first"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--saturated-steps" in err and "'all'" in err
     assert main(["simulate", str(folder), "--initial", "--steps", "1", "--saturation", "0"]) == 0
     assert json.loads((folder / "simulation.json").read_text())["saturation"] is None
     capsys.readouterr()

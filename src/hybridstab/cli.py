@@ -39,7 +39,7 @@ import numpy as np
 
 from . import __version__, models
 from .control.constraints import ControlError
-from .control.saturation import DEFAULT_MARGIN, DEFAULT_SATURATED_STEPS
+from .control.saturation import DEFAULT_MARGIN
 from .design.kick import KickNormName
 from .design.runs import MAX_HORIZON, DesignPlan
 from .design.stabilize import KickDirections
@@ -54,7 +54,7 @@ from .gait.collocation import (
 from .hybrid import ShootingError, SimulationError, find_periodic_orbit, poincare_jacobian
 from .models.base import ModelError
 from .storage import INTERRUPT, FileFormatError, FolderError, FolderLock, Interrupted, write_text
-from .study.cli import robustness, sensors
+from .study.cli import robustness, saturated_steps_option, sensors
 
 if TYPE_CHECKING:
     from .control.walk import Walk
@@ -366,11 +366,10 @@ SATURATION = click.option(
          "peak torque, smoothly (protects the walk from the observer's peaking; 0: no clip, "
          "the paper's loop).",
 )  # fmt: skip
-SATURATED_STEPS = click.option(
-    "--saturated-steps", type=click.IntRange(0), default=DEFAULT_SATURATED_STEPS,
-    help="Clip in the walk's first N steps only (the observer's start-up, where its peaking "
-         "is) [default: every step].",
-)  # fmt: skip
+SATURATED_STEPS = saturated_steps_option(
+    "Clip in the walk's first N steps only (the observer's start-up, where its peaking is; "
+    "all: every step)."
+)
 
 
 @cli.command()

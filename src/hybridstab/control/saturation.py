@@ -30,8 +30,11 @@ from .constraints import ControlError, NominalOrbit
 #: The default ``margin`` of :meth:`Saturation.from_orbit`: the box reaches this fraction
 #: of the orbit's largest torque beyond each input's range along the orbit.
 DEFAULT_MARGIN = 1.0
-#: The default number of a walk's first steps the saturation acts in (None: every step).
-DEFAULT_SATURATED_STEPS: int | None = None
+#: The default number of a walk's first steps the saturation acts in (None: every step):
+#: the first, where the observer's peaking is; once the estimate is right the clip only
+#: takes authority from the state feedback (the terrain family walks less often with a
+#: clip in every step: docs/method.md, "Input saturation").
+DEFAULT_SATURATED_STEPS: int | None = 1
 #: Points of the orbit the torque range is taken from.
 ORBIT_SAMPLES = 401
 

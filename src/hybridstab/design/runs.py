@@ -102,14 +102,16 @@ class DesignPlan:
     combination the robustness study walks most often with (docs/method.md, "Input
     saturation"), as a high-gain observer behind a saturated feedback recovers the state
     feedback's behaviour. ``omega`` 20 gives the paper's kind of start, an unstable η0 that
-    the observer design must stabilize. The transient refinement shrinks the observer's
-    first-step kick κ to ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps
-    for the controller and BMI steps for the observer are the main job's combination.
-    ``start`` adds the controller's start refinement after the controller design (beyond
-    the paper, see ``stabilize.design_controller_start``: the first torque's contact
-    excess over random velocity errors, ρ(A11) kept ≤ 0.76), before the transient
-    refinement that follows its A11; it is on by default because the robustness study's
-    estimation and offset families walk more often with it (docs/method.md).
+    the observer design must stabilize. ``transient`` adds the transient refinement, which
+    shrinks the observer's first-step kick κ to ``kick_target`` with ρ(A22) ≤
+    ``OBSERVER_TARGET``. Spectral steps for the controller and BMI steps for the observer
+    are the main job's combination. ``start`` adds the controller's start refinement after
+    the controller design (beyond the paper, see ``stabilize.design_controller_start``:
+    the first torque's contact excess over random velocity errors, ρ(A11) kept ≤ 0.76),
+    before the transient refinement that follows its A11. Both refinements are remedies of
+    the unsaturated loop's first step and are off by default: behind the saturated walk
+    the unrefined design walks as often (humanoid) or at all (five_link_3d, which both
+    refinements make fall; docs/method.md, "Input saturation").
     ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
     paper's directions and the Frobenius norm, or the study's velocity errors
     (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick
@@ -119,7 +121,7 @@ class DesignPlan:
     controller_method: str = "spectral"
     observer_method: str = "bmi"
     omega: float = 400.0
-    transient: bool = True
+    transient: bool = False
     kick_target: float = 0.2
     max_iter_controller: int = 10
     max_iter_observer: int = 25
@@ -128,7 +130,7 @@ class DesignPlan:
     kick_directions: KickDirections = "paper"
     kick_norm: KickNormName = "frobenius"
     kick_horizon: int = KICK_HORIZON
-    start: bool = True
+    start: bool = False
     max_iter_start: int = 6
 
     def __post_init__(self) -> None:

@@ -36,6 +36,32 @@ class StudyInputError(click.UsageError):
     """Bad input of the study (one line, exit status 2)."""
 
 
+class SaturatedSteps(click.ParamType):
+    """``--saturated-steps``: a count of first steps ≥ 0, or ``all`` (every step: None)."""
+
+    name = "N|all"
+
+    def convert(self, value, param, ctx) -> int | None:
+        if value is None or isinstance(value, int):
+            return value
+        if str(value).strip().lower() == "all":
+            return None
+        try:
+            count = int(str(value))
+        except ValueError:
+            count = -1
+        if count < 0:
+            self.fail(f"expected a count ≥ 0 or 'all', got {value!r}", param, ctx)
+        return count
+
+
+def saturated_steps_option(help_text: str):
+    """The ``--saturated-steps`` option of simulate, reproduce and robustness."""
+    default = "all" if DEFAULT_SATURATED_STEPS is None else DEFAULT_SATURATED_STEPS
+    return click.option("--saturated-steps", type=SaturatedSteps(), default=default,
+                        show_default=True, help=help_text)  # fmt: skip
+
+
 def parse_magnitudes(items: tuple[str, ...], families: tuple[str, ...]) -> dict[str, list[float]]:
     """``--magnitudes`` values: ``0.5,1,2`` (every family chosen) or ``FAMILY=0.5,1,2``
     (one family; later ones win)."""
@@ -133,11 +159,10 @@ def _results_options(stem: str):
     help="The walks' input saturation margin, as `hybridstab simulate --saturation` "
     "(0: no clip, the paper's loop).",
 )  # fmt: skip
-@click.option(
-    "--saturated-steps", type=click.IntRange(0), default=DEFAULT_SATURATED_STEPS,
-    help="Clip in the first N steps only, as `hybridstab simulate --saturated-steps` "
-    "[default: every step].",
-)  # fmt: skip
+@saturated_steps_option(
+    "Clip in the walks' first N steps only (all: every step), as `hybridstab simulate "
+    "--saturated-steps`."
+)
 @click.option(
     "--out", type=click.Path(path_type=Path, file_okay=False), default=None,
     help="Results folder (default DIR; the report of DIR shows the study in DIR).",
