@@ -177,7 +177,7 @@ def test_design_cli_refines_the_study_kick_and_records_it(tmp_path, capsys):
     folder = tmp_path / "rabbit"
     shutil.copytree(REFERENCE_DIR / "rabbit", folder)
     args = ["design", str(folder), "--no-controller", "--omega", "20", "--max-iter", "1",
-            "--kick-directions", "velocity", "--kick-norm", "spectral"]  # fmt: skip
+            "--transient", "--kick-directions", "velocity", "--kick-norm", "spectral"]  # fmt: skip
     assert main(args) == 0, capsys.readouterr().err
     assert "transient  κ (velocity directions, spectral) over 20 steps " in capsys.readouterr().out
     record = json.loads((folder / "design.json").read_text())
@@ -191,7 +191,7 @@ def test_design_cli_refines_the_study_kick_and_records_it(tmp_path, capsys):
         assert np.abs(np.linalg.eigvals(d["A22"])).max() == pytest.approx(tr["rho_final"])
     tr["finished"] = ""
     (folder / "design.json").write_text(json.dumps(record))
-    resume = ["design", str(folder), "--no-controller", "--no-observer", "--resume"]
+    resume = ["design", str(folder), "--no-controller", "--no-observer", "--transient", "--resume"]
     assert main([*resume, "--kick-norm", "frobenius", "--kick-directions", "velocity"]) != 0
     assert "the unfinished refinement is of κ over velocity directions in the spectral norm" in (
         capsys.readouterr().err
@@ -203,7 +203,7 @@ def test_the_first_step_kick_keeps_the_design_plans_fingerprint():
     before its options existed (paper directions, Frobenius, the first step alone) adds
     nothing to it (such run folders stay valid); another κ, the default's horizon included,
     does."""
-    plan = DesignPlan(kick_horizon=0)
+    plan = DesignPlan(kick_horizon=0, start=True)
     assert plan.key() == {k: v for k, v in asdict(plan).items()
                           if k not in ("kick_directions", "kick_norm", "kick_horizon")}  # fmt: skip
     assert DesignPlan().key()["kick_horizon"] == 20

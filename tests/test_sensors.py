@@ -209,11 +209,8 @@ def test_a_folder_set_is_used_by_reproduce_and_by_the_stages_alike(folder, tmp_p
     shutil.copy(main_job / "gait.npz", stages)
     assert hybridstab_main(["analyze", str(stages), "--sensors", "reversed", "--no-fd",
                             "--no-sensitivities"]) == 0  # fmt: skip
-    # reproduce --quick: 2 iterations per part, 1 of the transient refinement.
-    assert hybridstab_main(["design", str(stages), "--sensors", "reversed", "--max-iter", "2",
-                            "--no-transient"]) == 0  # fmt: skip
-    assert hybridstab_main(["design", str(stages), "--no-controller", "--no-observer",
-                            "--max-iter", "1"]) == 0  # fmt: skip
+    # reproduce --quick: 2 iterations per part.
+    assert hybridstab_main(["design", str(stages), "--sensors", "reversed", "--max-iter", "2"]) == 0
     capsys.readouterr()
     assert np.array_equal(np.load(stages / "design.npz")["eta"], eta)
     assert hybridstab_main(["simulate", str(stages), "--steps", "4", "--json"]) == 0
