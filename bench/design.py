@@ -4,15 +4,15 @@ Run: ``python bench/design.py [--model humanoid3d] [--compare]``.
 
 On the model's shipped reference gait, after one controller and one observer pass with
 sensitivities (which compile or load every function the design calls), it runs the design
-of ``hybridstab reproduce`` (``DesignPlan()``: controller, observer, the start and the
-transient refinements) on a fresh run folder in this process, as ``hybridstab design``
-does, and then the same plan from the paper's kind of observer start (``--omega 20``: an
-unstable η0 that the BMI and the transient refinement must work on; the default ω = 400
-starts from an observer already past its targets). Per part it prints the iterations, the
-objective initial → final and the wall time, split into the exact sensitivities, the
-convex subproblems (SDP) and the true-value checks on the nonlinear model; then each
-total and its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare``
-also designs the controller and the observer by each method (``bmi``, ``spectral``) from
+of ``hybridstab reproduce`` (``DesignPlan()``) on a fresh run folder in this process, as
+``hybridstab design`` does, and then the previous default: the paper's kind of observer
+start (``--omega 20``, an unstable η0 that the BMI must work on; the default ω = 400
+starts from an observer already past its targets) with the start and transient
+refinements (``--start --transient``). Per part it prints the iterations, the objective
+initial → final and the wall time, split into the exact sensitivities, the convex
+subproblems (SDP) and the true-value checks on the nonlinear model; then each total and
+its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare`` also designs the
+controller and the observer by each method (``bmi``, ``spectral``) from
 ξ0 and η0. The last line is the same as JSON.
 """
 
@@ -121,10 +121,14 @@ def main() -> None:
     lin.observer(default_gain(nominal))
     print(f"warm-up (compile or load, one pass of each block) {time.perf_counter() - start:.1f} s")
     out: dict = {"model": args.model, "goal_seconds": GOAL_SECONDS}
-    plans = {"main job": DesignPlan(), "paper's η0": DesignPlan(omega=PAPER_OMEGA)}
+    plans = {
+        "main job": DesignPlan(),
+        "previous default": DesignPlan(omega=PAPER_OMEGA, start=True, transient=True),
+    }
     for name, plan in plans.items():
         result = main_job_design(args.model, plan)
-        print(f"{name} (ω {plan.omega:g}: controller, observer, start, transient)")
+        parts = [p for p in ("start", "transient") if getattr(plan, p)]
+        print(f"{name} (ω {plan.omega:g}: controller, observer{''.join(', ' + p for p in parts)})")
         for row in result["parts"]:
             print(line(row), flush=True)
         total = result["total_seconds"]
