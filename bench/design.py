@@ -6,7 +6,7 @@ On the model's shipped reference gait, after one controller and one observer pas
 sensitivities (which compile or load every function the design calls), it runs the design
 of ``hybridstab reproduce`` (``DesignPlan()``) on a fresh run folder in this process, as
 ``hybridstab design`` does, and then the previous default: the paper's kind of observer
-start (``--omega 20``, an unstable η0 that the BMI must work on; the default ω = 400
+start (``--omega 20``, an unstable η0 that the BMI must work on; the default ω = 200
 starts from an observer already past its targets) with the start and transient
 refinements (``--start --transient``). Per part it prints the iterations, the objective
 initial → final and the wall time, split into the exact sensitivities, the convex

@@ -51,7 +51,7 @@ def _no_scheduler_from_the_environment(monkeypatch):
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory, _isolated_cache):
     out = tmp_path_factory.mktemp("robustness") / "rabbit"
-    # The paper's kind of observer (ω 20, refined): the ω 400 default is stiff enough that
+    # The paper's kind of observer (ω 20, refined): the fast default observer is stiff enough that
     # DOP853 at the tests' 1e-8 leaves a 2e-4 estimation error, and 1° of noise fells it.
     args = ["reproduce", "--model", "rabbit", "--quick", "--omega", "20", "--transient"]
     assert hybridstab_main([*args, "--out", str(out)]) == 0

@@ -574,7 +574,7 @@ def report(folder: Path) -> None:
 @click.option("--observer-method", type=_METHOD, default=_PLAN.observer_method,
               show_default=True, help="Observer design steps.")  # fmt: skip
 @click.option("--omega", type=OMEGA, default=_PLAN.omega, show_default=True,
-              help="ω of the initial observer gain η0 (400: fast, already stable, the robust "
+              help="ω of the initial observer gain η0 (200: fast, already stable, the robust "
                    "default with --saturation; 20: unstable, the paper's start, designed by "
                    "the BMI).")  # fmt: skip
 @click.option(

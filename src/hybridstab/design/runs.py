@@ -97,11 +97,12 @@ METHODS = ("bmi", "spectral")
 class DesignPlan:
     """What a design does, the defaults of both ``hybridstab design`` and ``reproduce``.
 
-    ``omega`` 400 (the default) starts from a fast observer, already stable (ρ(A22) ~1e-91
+    ``omega`` 200 (the default) starts from a fast observer, already stable (ρ(A22) ~1e-44
     on the humanoid): with the walk's input saturation (``control.saturation``) it is the
     combination the robustness study walks most often with (docs/method.md, "Input
     saturation"), as a high-gain observer behind a saturated feedback recovers the state
-    feedback's behaviour. ``omega`` 20 gives the paper's kind of start, an unstable η0 that
+    feedback's behaviour; ω 400 walks the velocity errors as often but amplifies IMU noise
+    more, ω 100 the reverse. ``omega`` 20 gives the paper's kind of start, an unstable η0 that
     the observer design must stabilize. ``transient`` adds the transient refinement, which
     shrinks the observer's first-step kick κ to ``kick_target`` with ρ(A22) ≤
     ``OBSERVER_TARGET``. Spectral steps for the controller and BMI steps for the observer
@@ -120,7 +121,7 @@ class DesignPlan:
 
     controller_method: str = "spectral"
     observer_method: str = "bmi"
-    omega: float = 400.0
+    omega: float = 200.0
     transient: bool = False
     kick_target: float = 0.2
     max_iter_controller: int = 10
