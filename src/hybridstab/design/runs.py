@@ -101,18 +101,19 @@ class DesignPlan:
     on the humanoid): with the walk's input saturation (``control.saturation``) it is the
     combination the robustness study walks most often with (docs/method.md, "Input
     saturation"), as a high-gain observer behind a saturated feedback recovers the state
-    feedback's behaviour; ω 400 walks the velocity errors as often but amplifies IMU noise
-    more, ω 100 the reverse. ``omega`` 20 gives the paper's kind of start, an unstable η0 that
-    the observer design must stabilize. ``transient`` adds the transient refinement, which
-    shrinks the observer's first-step kick κ to ``kick_target`` with ρ(A22) ≤
-    ``OBSERVER_TARGET``. Spectral steps for the controller and BMI steps for the observer
-    are the main job's combination. ``start`` adds the controller's start refinement after
-    the controller design (beyond the paper, see ``stabilize.design_controller_start``:
-    the first torque's contact excess over random velocity errors, ρ(A11) kept ≤ 0.76),
-    before the transient refinement that follows its A11. Both refinements are remedies of
-    the unsaturated loop's first step and are off by default: behind the saturated walk
-    the unrefined design walks as often (humanoid) or at all (five_link_3d, which both
-    refinements make fall; docs/method.md, "Input saturation").
+    feedback's behaviour (ω 400 walks the velocity errors as often but amplifies IMU noise
+    more; ω 100 amplifies it less but walks fewer of them). ``omega`` 20 gives the paper's
+    kind of start, an unstable η0 that the observer design must stabilize. ``transient``
+    adds the transient refinement, which shrinks the observer's first-step kick κ to
+    ``kick_target`` with ρ(A22) ≤ ``OBSERVER_TARGET``. Spectral steps for the controller and
+    BMI steps for the observer are the main job's combination. ``start`` adds the
+    controller's start refinement after the controller design (beyond the paper, see
+    ``stabilize.design_controller_start``: the first torque's contact excess over random
+    velocity errors, ρ(A11) kept ≤ 0.76), before the transient refinement that follows its
+    A11. Both refinements are remedies of the unsaturated loop's first step and are off by
+    default: behind the saturated walk the unrefined design walks as often (humanoid) or at
+    all (five_link_3d, which both refinements make fall; docs/method.md, "Input
+    saturation").
     ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
     paper's directions and the Frobenius norm, or the study's velocity errors
     (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick
