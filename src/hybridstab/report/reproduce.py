@@ -288,6 +288,8 @@ class Reproduction:
     def _simulation(self, resume: bool) -> None:
         o = self.options
         clip = f"input saturation margin {o.saturation:g}" if o.saturation else "no saturation"
+        if o.saturation and o.saturated_steps is not None:
+            clip += f" in the first {o.saturated_steps} step{'s' * (o.saturated_steps != 1)}"
         self.progress(
             f"simulation: {o.steps} steps from a {o.velocity_error:.0%} velocity error, {clip}"
         )
