@@ -207,6 +207,34 @@ def test_a_scenario_that_raises_is_an_error_outcome(context):
     json.dumps(outcome, allow_nan=False)
 
 
+def test_a_fixed_step_walk_that_blows_up_is_walked_again_adaptively(context, monkeypatch):
+    """The RK4 walk's non-finite state ("integration") is the integrator's failure: the
+    scenario is walked again by DOP853 at the study's tol, and that outcome is recorded
+    with ``integrator`` saying so; the other falls of the fixed step stand."""
+    import hybridstab.control.walk as walk_module
+
+    calls = []
+    real = walk_module.walk
+
+    def walk_once_blowing_up(*args, **options):
+        calls.append(options)
+        result = real(*args, **options)
+        if len(calls) == 1:
+            result.fell, result.cause, result.fall = True, "integration", "non-finite state"
+        return result
+
+    monkeypatch.setattr(walk_module, "walk", walk_once_blowing_up)
+    scenario = {"key": "x", "family": "estimation", "magnitude": 0.0, "index": 0, "seed": 0,
+                "parameters": {"velocity_error": 0.0}}  # fmt: skip
+    outcome = run_scenario(str(context.folder), context.digest, scenario, 2, TOL, dt=0.002)
+    assert [("dt" in c, c.get("tol")) for c in calls] == [(True, None), (False, TOL)]
+    assert outcome["status"] == "walked" and outcome["integrator"] == "dop853 after rk4"
+    calls.clear()
+    monkeypatch.setattr(walk_module, "walk", real)
+    assert run_scenario(str(context.folder), context.digest, scenario, 2, TOL,
+                        dt=0.002)["integrator"] == "rk4"  # fmt: skip
+
+
 # -- the study -------------------------------------------------------------------------------
 def test_local_study_records_summarizes_and_draws(folder, local, context):
     result, seen = local

@@ -366,6 +366,39 @@ SATURATION = click.option(
          "peak torque, smoothly (protects the walk from the observer's peaking; 0: no clip, "
          "the paper's loop).",
 )  # fmt: skip
+
+
+class H2Inputs(click.ParamType):
+    """A comma-separated list of the H2 refinement's inputs (``stabilize.H2_INPUTS``)."""
+
+    name = "INPUTS"
+
+    def convert(
+        self, value: object, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[str, ...]:
+        from .design.stabilize import H2_INPUTS
+
+        if isinstance(value, tuple):
+            return value
+        inputs = tuple(v.strip() for v in str(value).split(",") if v.strip())
+        if not inputs or any(v not in H2_INPUTS for v in inputs) or len(set(inputs)) < len(inputs):
+            self.fail(f"expected distinct ones of {', '.join(H2_INPUTS)} separated by commas, "
+                      f"got {value!r}", param, ctx)  # fmt: skip
+        return inputs
+
+
+H2 = click.option(
+    "--h2/--no-h2", default=_PLAN.h2, show_default=True,
+    help="Refine the designed controller: shrink the H2 norm of the step-to-step "
+         "linearization from --h2-inputs to the section deviation and the stance foot's "
+         "first-instant reaction, ρ(A11) kept ≤ 0.76 (beyond the paper; before the start "
+         "refinement).",
+)  # fmt: skip
+H2_INPUT_OPTION = click.option(
+    "--h2-inputs", type=H2Inputs(), default=",".join(_PLAN.h2_inputs), show_default=True,
+    help="The H2 refinement's inputs: ground (the next foothold's height) and/or state (a "
+         "deviation in every direction of the section: bounds the transient growth).",
+)  # fmt: skip
 SATURATED_STEPS = saturated_steps_option(
     "Clip in the walk's first N steps only (the observer's start-up, where its peaking is; "
     "all: every step)."
@@ -389,6 +422,8 @@ SATURATED_STEPS = saturated_steps_option(
               help="Refine the designed controller's first torque so that fewer initial "
                    "estimation errors break the stance foot's contact at t = 0⁺, ρ(A11) kept "
                    "≤ 0.76 (beyond the paper; before the transient refinement).")  # fmt: skip
+@H2
+@H2_INPUT_OPTION
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖ of the transient refinement.")  # fmt: skip
 @click.option("--kick-directions", type=click.Choice(["paper", "velocity"]),
@@ -408,7 +443,7 @@ SATURATED_STEPS = saturated_steps_option(
               help=f"Iteration cap of every part [default: controller "
                    f"{_PLAN.max_iter_controller}, observer {_PLAN.max_iter_observer}, "
                    f"transient {_PLAN.max_iter_transient}, start "
-                   f"{_PLAN.max_iter_start}].")  # fmt: skip
+                   f"{_PLAN.max_iter_start}, h2 {_PLAN.max_iter_h2}].")  # fmt: skip
 @click.option("--max-growth", type=Number(1, 1e12), default=None,
               help="Reject stable steps whose max‖Aᵏ‖ exceeds this (robustness).")  # fmt: skip
 @click.option("--omega", type=OMEGA, default=None,
@@ -419,9 +454,9 @@ SATURATED_STEPS = saturated_steps_option(
                    "(sensor_sets.toml) [default: the saved design's, else the model's "
                    "first].")  # fmt: skip
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
-           observer_method: str | None, transient: bool, start: bool, kick_target: float,
-           kick_directions: KickDirections, kick_norm: KickNormName, kick_horizon: int,
-           resume: bool,
+           observer_method: str | None, transient: bool, start: bool, h2: bool,
+           h2_inputs: tuple, kick_target: float, kick_directions: KickDirections,
+           kick_norm: KickNormName, kick_horizon: int, resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float | None,
            sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
@@ -434,10 +469,11 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
     from .gait.files import GaitFileError
 
     parts = tuple(p for p, on in (("controller", controller), ("observer", observer)) if on)
-    if not parts and not transient and not start:
+    if not parts and not transient and not start and not h2:
         raise InputError("design: nothing to do (--no-controller, --no-observer, --no-transient)")
     caps = {} if max_iter is None else dict.fromkeys(
-        ("max_iter_controller", "max_iter_observer", "max_iter_transient", "max_iter_start"),
+        ("max_iter_controller", "max_iter_observer", "max_iter_transient", "max_iter_start",
+         "max_iter_h2"),
         max_iter,
     )  # fmt: skip
     with _run_folder(folder, "design"):
@@ -462,7 +498,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
             observer_method=observer_method or saved_method("observer"),
             omega=run.record["omega"], transient=transient, kick_target=kick_target,
             kick_directions=kick_directions, kick_norm=kick_norm, kick_horizon=kick_horizon,
-            max_growth=max_growth, start=start, **caps,
+            max_growth=max_growth, start=start, h2=h2, h2_inputs=h2_inputs, **caps,
         )  # fmt: skip
         run_plan(
             run, plan, parts,
@@ -587,6 +623,8 @@ def report(folder: Path) -> None:
               help="Refine the designed controller's first torque so that fewer initial "
                    "estimation errors break the stance foot's contact at t = 0⁺, ρ(A11) kept "
                    "≤ 0.76 (beyond the paper; before the transient refinement).")  # fmt: skip
+@H2
+@H2_INPUT_OPTION
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
@@ -603,7 +641,7 @@ def report(folder: Path) -> None:
                    "model's first].")  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, start: bool,
-              kick_target: float,
+              h2: bool, h2_inputs: tuple, kick_target: float,
               steps: int, velocity_error: float, saturation: float,
               saturated_steps: int | None, robustness: bool,
               sensors: str | None) -> None:  # fmt: skip
@@ -619,7 +657,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     folder = out if out is not None else Path("results") / Path(model_name).stem
     plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
                       omega=omega, transient=transient, kick_target=kick_target,
-                      start=start)  # fmt: skip
+                      start=start, h2=h2, h2_inputs=h2_inputs)  # fmt: skip
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
                       velocity_error=velocity_error, saturation=saturation,
                       saturated_steps=saturated_steps, robustness=robustness,
@@ -645,6 +683,16 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                 f"{'met' if p['met'] else 'not met'}; paper {paper['rho_initial']} → "
                 f"{paper['rho_final']} in {paper['iterations']})"
             )
+    h2_part = summary.get("h2")
+    if h2_part:
+        norms = h2_part["norms"]
+        click.echo(
+            f"h2         κ {h2_part['kick_initial']:.4g} → {h2_part['kick_final']:.4g} in "
+            f"{h2_part['iterations']} iterations, ρ(A11) {h2_part['rho_final']:.4g}, max‖A11ᵏ‖ "
+            f"{norms.get('transient_growth', float('nan')):.4g} (H2 of "
+            f"{','.join(h2_part['inputs'])} → section and first reaction; "
+            f"{h2_part['finished']})"
+        )
     st = summary.get("start")
     if st:
         click.echo(

@@ -21,17 +21,21 @@ import numpy as np
 from ..hybrid import NumericSystem
 from ..models.robot import Robot
 
-#: (q, q̇, q̈) → (λ, ∂λ/∂q̈) by the identity of the robot's inverse dynamics (kept alive).
+#: Per inverse-dynamics function (kept alive): (q, q̇, q̈) → (λ, ∂λ/∂q̈, ∂λ/∂(q, q̇)).
 _REACTIONS: dict[int, tuple[ca.Function, ca.Function]] = {}
 
 
-def _reaction_jacobian(robot: Robot) -> ca.Function:
-    """(q, q̇, q̈) → (λ, ∂λ/∂q̈) of the stance foot's reaction (the inverse dynamics')."""
+def reaction_jacobian(robot: Robot) -> ca.Function:
+    """(q, q̇, q̈) → (λ, ∂λ/∂q̈, ∂λ/∂x) of the stance foot's reaction (the inverse
+    dynamics'), x = (q, q̇)."""
     inverse = robot.trajectory_functions["inverse_dynamics"]
     if id(inverse) not in _REACTIONS:
         q, dq, ddq = (ca.MX.sym(name, robot.nq) for name in ("q", "dq", "ddq"))
         reaction = inverse(q, dq, ddq)[1]
-        jacobian = ca.Function("reaction", [q, dq, ddq], [reaction, ca.jacobian(reaction, ddq)])
+        jacobian = ca.Function(
+            "reaction", [q, dq, ddq],
+            [reaction, ca.jacobian(reaction, ddq), ca.jacobian(reaction, ca.vertcat(q, dq))],
+        )  # fmt: skip
         _REACTIONS[id(inverse)] = (inverse, jacobian)
     return _REACTIONS[id(inverse)][1]
 
@@ -49,7 +53,9 @@ def contact_excess(
     ``derivative`` also ∂g/∂ξ (errors × m·nq), ξ = vec H, else None."""
     nq = robot.nq
     M, bias, B = loop.dyn(x0)
-    reaction, jac = (np.array(v) for v in _reaction_jacobian(robot)(x0[:nq], x0[nq:], np.zeros(nq)))
+    reaction, jac, _ = (
+        np.array(v) for v in reaction_jacobian(robot)(x0[:nq], x0[nq:], np.zeros(nq))
+    )
     reaction = reaction.ravel()
     G = jac @ np.linalg.solve(M, B)  # λ = c + G u at x0
     c = reaction - jac @ np.linalg.solve(M, bias)

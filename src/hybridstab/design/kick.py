@@ -220,7 +220,9 @@ class RadiusStep:
     over ‖Δc‖ ≤ radius with the Taylor model's smooth spectral radius
     (:func:`~.bmi.smooth_radius`) ≤ ``margin`` · ``rho_max``, by SLSQP. Where A sits just
     below ``rho_max``, :class:`KickStep`'s fixed-rate LMI leaves almost no room to move;
-    here the true ρ of every trial is still checked by the loop."""
+    here the true ρ of every trial is still checked by the loop. Where A's own smooth
+    radius is above the bound already (ρ(A) just below ``rho_max``), the bound is that
+    radius: the step may not raise it, and the zero step stays feasible."""
 
     rho_max: float
     norm: KickNorm = KickNorm()
@@ -229,11 +231,13 @@ class RadiusStep:
     def __call__(self, model: KickModel, radius: float, seen: list[Trial]) -> Proposal:
         start = time.perf_counter()
         radius_of = smooth_radius(model.A, model.dA)
-        bound = self.margin * self.rho_max
+        bound = max(self.margin * self.rho_max, radius_of(np.zeros(len(model.dA)))[0])
+
+        scale = 1.0 / max(float(model.k @ model.k), 1e-300)  # κ² relative to its start
 
         def objective(dc: np.ndarray) -> tuple[float, np.ndarray]:
             k = model.k_model(dc)
-            return float(k @ k), 2 * model.dk @ k
+            return float(k @ k) * scale, 2 * scale * (model.dk @ k)
 
         def room(dc: np.ndarray) -> float:
             return bound - radius_of(dc)[0]

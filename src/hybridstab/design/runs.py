@@ -21,7 +21,13 @@ the final (ξ, η)), ``finished``,
 ``iterations`` (``kick.KickIteration``: ``kick``, ``kick_trial``, ``kick_predicted``,
 ``rho``, ``rho_trial``, ``accepted``, ``step_norm``, ``radius``, ``solver_status``,
 ``seconds``, ``note``, ``trials`` as [radius, predicted κ, true κ, true ρ, model ρ]) and
-``state`` (its ``rho`` is κ); when present, its η is the design's. After the parts,
+``state`` (its ``rho`` is κ); when present, its η is the design's. The optional ``h2``
+part refines the controller's ξ (``stabilize.design_controller_h2``) with the same fields
+as ``start`` less ``errors``, ``seed`` and ``mu``, plus ``inputs``, ``weight`` (of the
+first-instant reaction), ``horizon`` and ``norms`` at its final ξ (``h2``: κ, ``section``:
+the H2 norm to the section deviation alone, ``transient_growth``: max‖A11ᵏ‖); the ``start``
+part, when present, refines the ξ before it (the ``h2`` part's, else the controller's),
+and the last of them is the design's. After the parts,
 ``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
 holds ``xi`` (vec H), ``eta`` ((vec L0, ε)), for each finished part the true Jacobian at
 its final parameters (``A11``, ``A22``) and, if stable, its Lyapunov matrix
@@ -62,23 +68,30 @@ from ..storage import (
     write_results,
 )
 from .analysis import augmented_jacobian
-from .bmi import Iteration, certificate
+from .bmi import Iteration, certificate, transient_growth
 from .kick import KICK_NORMS, KickIteration, KickNormName
 from .sensitivity import OrbitLinearization, spectral_radius
 from .stabilize import (
     CONTROLLER_TARGET,
+    H2_HORIZON,
+    H2_INPUTS,
+    H2_TARGET,
     KICK_DIRECTIONS,
     KICK_HORIZON,
     OBSERVER_TARGET,
+    REACTION_WEIGHT,
     START_ERRORS,
     START_MU,
     START_SEED,
     START_TARGET,
+    H2Input,
     KickDirections,
     design_controller,
+    design_controller_h2,
     design_controller_start,
     design_observer,
     design_observer_transient,
+    h2_norm,
     kick_measures,
     observer_gain,
 )
@@ -90,6 +103,11 @@ FORMAT = "hybridstab-design/1"
 #: The longest kick horizon a plan may ask (κ's stack grows by n − 1 rows a step).
 MAX_HORIZON = 200
 PARTS = ("controller", "observer")
+#: The refinements after the parts, in their order: the controller's H2 and start
+#: refinements (each refines the ξ before it), the observer's transient one.
+REFINEMENTS = ("h2", "start", "transient")
+#: The parts whose p is ξ.
+CONTROLLER_PARTS = ("controller", "h2", "start")
 METHODS = ("bmi", "spectral")
 
 
@@ -134,12 +152,18 @@ class DesignPlan:
     kick_horizon: int = KICK_HORIZON
     start: bool = False
     max_iter_start: int = 6
+    h2: bool = False
+    h2_inputs: tuple[H2Input, ...] = ("ground",)
+    max_iter_h2: int = 8
 
     def __post_init__(self) -> None:
         if self.kick_directions not in KICK_DIRECTIONS:
             raise ValueError(
                 f"kick_directions: expected one of {KICK_DIRECTIONS}, got {self.kick_directions!r}"
             )
+        inputs = self.h2_inputs
+        if not inputs or any(i not in H2_INPUTS for i in inputs) or len(set(inputs)) < len(inputs):
+            raise ValueError(f"h2_inputs: expected distinct ones of {H2_INPUTS}, got {inputs!r}")
         if self.kick_norm not in KICK_NORMS:
             raise ValueError(f"kick_norm: expected one of {KICK_NORMS}, got {self.kick_norm!r}")
         for name in ("controller_method", "observer_method"):
@@ -154,7 +178,7 @@ class DesignPlan:
                 f"kick_horizon: expected a count in [0, {MAX_HORIZON}], got {self.kick_horizon}"
             )
         for name in ("max_iter_controller", "max_iter_observer", "max_iter_transient",
-                     "max_iter_start"):  # fmt: skip
+                     "max_iter_start", "max_iter_h2"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: expected a count ≥ 0, got {getattr(self, name)}")
         if self.max_growth is not None and not (np.isfinite(self.max_growth)
@@ -167,16 +191,21 @@ class DesignPlan:
     def max_iter(self, part: str) -> int:
         return {"controller": self.max_iter_controller, "observer": self.max_iter_observer,
                 "transient": self.max_iter_transient,
-                "start": self.max_iter_start}[part]  # fmt: skip
+                "start": self.max_iter_start, "h2": self.max_iter_h2}[part]  # fmt: skip
 
     def key(self) -> dict:
         """The plan as a dict for fingerprints (``reproduce``'s stage keys): its fields,
         less the kick's ``kick_directions``, ``kick_norm`` and ``kick_horizon`` where they
         are what the plan did before those options existed, and the start refinement's
-        fields where it is off, so that such a plan keeps the key it had."""
+        fields where it is off (likewise the H2 refinement's), so that such a plan keeps the
+        key it had."""
         data = asdict(self)
         if not data["start"]:
             del data["start"], data["max_iter_start"]
+        if not data["h2"]:
+            del data["h2"], data["h2_inputs"], data["max_iter_h2"]
+        else:
+            data["h2_inputs"] = list(data["h2_inputs"])
         for name, default in (("kick_directions", "paper"), ("kick_norm", "frobenius"),
                               ("kick_horizon", 0)):  # fmt: skip
             if data[name] == default:
@@ -191,6 +220,7 @@ class DesignPlan:
             max_iter_observer=min(self.max_iter_observer, cap),
             max_iter_transient=min(self.max_iter_transient, cap),
             max_iter_start=min(self.max_iter_start, cap),
+            max_iter_h2=min(self.max_iter_h2, cap),
         )
 
 
@@ -287,6 +317,26 @@ _START = obj(
     },
     {"rho_final": nullable(NUMBER), "certificate_min_eig_final": nullable(NUMBER)},
 )
+_H2 = obj(
+    {
+        "method": {"const": "h2"},
+        "kick_initial": NUMBER,
+        "kick_final": NUMBER,
+        "kick_target": {"type": "number", "minimum": 0},
+        "rho_max": POSITIVE,
+        "inputs": {"type": "array", "items": {"enum": list(H2_INPUTS)}, "minItems": 1},
+        "weight": {"type": "number", "minimum": 0},
+        "horizon": {"type": "integer", "minimum": 0},
+        "finished": STRING,
+        "iterations": {"type": "array", "items": _KICK_ITERATION},
+        "state": _state(_KICK_ITERATION),
+    },
+    {
+        "rho_final": nullable(NUMBER),
+        "certificate_min_eig_final": nullable(NUMBER),
+        "norms": {"type": "object", "additionalProperties": NUMBER},
+    },
+)
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
     {"format": {"const": FORMAT}, "model": STRING, "omega": POSITIVE},
@@ -294,6 +344,7 @@ SCHEMA = obj(
         "gait_sha256": STRING,
         "sensors": nullable(STRING),
         "controller": _PART,
+        "h2": _H2,
         "start": _START,
         "observer": _PART,
         "transient": _TRANSIENT,
@@ -332,7 +383,7 @@ def _finished(record: dict, part: str) -> bool:
 def _kick_header(
     method: str, state: DesignState[KickIteration], target: float, rho_max: float, **extra
 ) -> dict:
-    """The record fields of a κ refinement (start or transient), then ``extra``."""
+    """The record fields of a κ refinement (h2, start or transient), then ``extra``."""
     return {
         "method": method,
         "kick_initial": state.value_initial,
@@ -407,7 +458,7 @@ class DesignRun:
                     f"({saved['model']}); design afresh without --resume"
                 )
             if other:
-                done = [p for p in (*PARTS, "start", "transient") if _finished(saved, p)]
+                done = [p for p in (*PARTS, *REFINEMENTS) if _finished(saved, p)]
                 if done:
                     notify(f"design.json was made for another gait: dropping {', '.join(done)}")
                 saved = None
@@ -454,7 +505,8 @@ class DesignRun:
 
     # -- parameters -------------------------------------------------------------------------
     def H(self) -> np.ndarray:
-        part = self.record.get("start") or self.record.get("controller")
+        record = self.record
+        part = record.get("start") or record.get("h2") or record.get("controller")
         if part is None:
             return selector(self.nominal.robot)
         return unvec(np.array(part["state"]["p"]), self.nominal.m)
@@ -529,9 +581,11 @@ class DesignRun:
                 f"replacing the finished {part} design (ρ {old['rho_final']:.6g}, {old['method']})"
             )
         if part == "controller":
-            if _finished(self.record, "start"):
-                self.notify("dropping the finished start refinement (it refined this controller)")
-            self.record.pop("start", None)
+            for refinement in ("h2", "start"):
+                if _finished(self.record, refinement):
+                    self.notify(f"dropping the finished {refinement} refinement (it refined "
+                                "this controller)")  # fmt: skip
+                self.record.pop(refinement, None)
         if _finished(self.record, "transient"):
             self.notify(f"dropping the finished transient refinement (it refined this {part})")
         if self.record.pop("transient", None) is not None:  # it refined this (ξ, η)
@@ -558,7 +612,7 @@ class DesignRun:
                 self.notify("dropping the finished transient refinement (it followed the old A11)")
             if self.record.pop("transient", None) is not None:
                 self._observer_arrays()
-        H0 = unvec(np.array(self.record["controller"]["state"]["p"]), self.nominal.m)
+        H0 = unvec(np.array(self._refined_from("start")["state"]["p"]), self.nominal.m)
         target = START_TARGET
 
         def run(
@@ -579,6 +633,66 @@ class DesignRun:
         self._arrays.pop("A11", None)
         self._arrays.pop("W_controller", None)
         return self._run_part("start", saved, KickIteration.from_json, header, run)
+
+    def _refined_from(self, refinement: str) -> dict:
+        """The record whose ξ ``refinement`` ("h2" or "start") refines: for the start
+        refinement the finished H2 refinement's, else the controller's."""
+        if refinement == "start" and _finished(self.record, "h2"):
+            return self.record["h2"]
+        return self.record["controller"]
+
+    def design_h2(
+        self,
+        inputs: tuple[H2Input, ...] = ("ground",),
+        max_iter: int = 8,
+        progress: Callable[[KickIteration], None] = lambda it: None,
+    ) -> dict:
+        """Run (or continue) the controller's H2 refinement of the designed ξ for the
+        ``inputs`` (``stabilize.design_controller_h2``); returns its record. Resuming keeps a
+        finished refinement; a fresh one replaces a finished one (named through
+        ``notify``) and drops the start and transient refinements, which followed the old
+        ξ. An unfinished one continues only with its own inputs."""
+        saved = self.record.get("h2") if self.resume else None
+        if saved is not None and saved["finished"]:
+            return saved
+        if saved is not None and tuple(saved["inputs"]) != tuple(inputs):
+            raise DesignFileError(
+                f"{self.folder / 'design.json'}: h2.inputs: the unfinished refinement is of "
+                f"{','.join(saved['inputs'])}, asked {','.join(inputs)} (resume with its own, "
+                "or start afresh without --resume)"
+            )
+        if saved is None:
+            if _finished(self.record, "h2"):
+                old = self.record["h2"]
+                self.notify(f"replacing the finished h2 refinement (κ {old['kick_final']:.4g})")
+            self.record.pop("h2", None)
+            for refinement in ("start", "transient"):
+                if _finished(self.record, refinement):
+                    self.notify(f"dropping the finished {refinement} refinement (it followed "
+                                "the old ξ)")  # fmt: skip
+            self.record.pop("start", None)
+            if self.record.pop("transient", None) is not None:
+                self._observer_arrays()
+        H0 = unvec(np.array(self._refined_from("h2")["state"]["p"]), self.nominal.m)
+
+        def run(
+            resume: DesignState[KickIteration] | None,
+            checkpoint: Callable[[DesignState[KickIteration]], None],
+        ) -> DesignState[KickIteration]:
+            return design_controller_h2(
+                self.lin, H0, inputs=inputs, max_iter=max_iter, resume=resume,
+                checkpoint=checkpoint, progress=progress,
+            )  # fmt: skip
+
+        def header(state: DesignState[KickIteration]) -> dict:
+            return _kick_header(
+                "h2", state, H2_TARGET, CONTROLLER_TARGET, inputs=list(inputs),
+                weight=REACTION_WEIGHT, horizon=H2_HORIZON,
+            )  # fmt: skip
+
+        self._arrays.pop("A11", None)
+        self._arrays.pop("W_controller", None)
+        return self._run_part("h2", saved, KickIteration.from_json, header, run)
 
     def design_transient(
         self,
@@ -664,8 +778,15 @@ class DesignRun:
         (and, for the transient refinement, its final ρ(A22)), both saved."""
         A = self._final_jacobian(part)
         record = self.record[part]
-        if part in ("transient", "start"):
+        if part in REFINEMENTS:
             record["rho_final"] = spectral_radius(A)
+        if part == "h2":
+            inputs = tuple(record["inputs"])
+            record["norms"] = {
+                "h2": h2_norm(self.lin, self.H(), inputs),
+                "section": h2_norm(self.lin, self.H(), inputs, weight=0.0),
+                "transient_growth": transient_growth(A),
+            }
         if part == "transient":
             record["kicks"] = kick_measures(
                 self.lin, self.H(), self.gain(), max(_kick_kind(record)[2], KICK_HORIZON)
@@ -679,7 +800,7 @@ class DesignRun:
         refinement) and, if stable, its Lyapunov matrix for design.npz; returns the
         certificate's smallest eigenvalue (None if unstable)."""
         name, lyapunov = (
-            ("A11", "W_controller") if part in ("controller", "start") else ("A22", "W_observer")
+            ("A11", "W_controller") if part in CONTROLLER_PARTS else ("A22", "W_observer")
         )
         W, margin = certificate(A)
         self._arrays[name] = A
@@ -696,7 +817,7 @@ class DesignRun:
             self._keep_jacobian("observer", self._final_jacobian("observer"))
 
     def _final_jacobian(self, part: str) -> np.ndarray:
-        if part in ("controller", "start"):
+        if part in CONTROLLER_PARTS:
             return self.lin.controller(self.H(), sensitivities=False).A11
         return self.lin.observer(self.gain(), sensitivities=False).A22
 
@@ -728,11 +849,11 @@ def _check_sizes(path: Path, record: dict, robot) -> None:
     """Parameter vectors of design.json that fit the gait's robot and sensor set."""
     sensors = record.get("sensors") or next(iter(robot.sensor_sets), None)
     nu = len(robot.desc.sensors.get(sensors, ()))
-    for part in PARTS + ("start", "transient"):
+    for part in PARTS + REFINEMENTS:
         if part not in record:
             continue
         p = record[part]["state"]["p"]
-        controller = part in ("controller", "start")
+        controller = part in CONTROLLER_PARTS
         if controller and len(p) != robot.m * robot.nq:
             raise DesignFileError(
                 f"{path}: {part}.state.p: expected {robot.m * robot.nq} entries (vec H for "
@@ -770,6 +891,19 @@ def run_plan(
         return _run_plan(run, plan, parts, progress, done)
 
 
+def _controller_refinement(run, name: str, refine, done) -> None:
+    """``done(name, refine())`` (the controller's ``name`` refinement) where the controller
+    design met ``CONTROLLER_TARGET``; else name why it is skipped."""
+    controller = run.record.get("controller") or {}
+    if not controller.get("finished") or controller["rho_final"] > CONTROLLER_TARGET:
+        why = (f"ρ(A11) = {controller['rho_final']:.3g} is above {CONTROLLER_TARGET}"
+               if controller.get("finished") else "no finished controller design")  # fmt: skip
+        run.notify(f"{name} refinement skipped: {why}")
+        done(name, None)
+    else:
+        done(name, refine())
+
+
 def _run_plan(run, plan, parts, progress, done) -> dict:
     before = json.dumps(run.record, sort_keys=True)
     for part in parts:
@@ -778,18 +912,14 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
             method=plan.method(part), progress=lambda it, p=part: progress(p, it),
         )  # fmt: skip
         done(part, record)
+    if plan.h2 and "controller" in parts:
+        _controller_refinement(run, "h2", lambda: run.design_h2(
+            plan.h2_inputs, max_iter=plan.max_iter_h2, progress=lambda it: progress("h2", it),
+        ), done)  # fmt: skip
     if plan.start and "controller" in parts:
-        controller = run.record.get("controller") or {}
-        if not controller.get("finished") or controller["rho_final"] > CONTROLLER_TARGET:
-            why = (f"ρ(A11) = {controller['rho_final']:.3g} is above {CONTROLLER_TARGET}"
-                   if controller.get("finished") else "no finished controller design")  # fmt: skip
-            run.notify(f"start refinement skipped: {why}")
-            done("start", None)
-        else:
-            start = run.design_start(
-                max_iter=plan.max_iter_start, progress=lambda it: progress("start", it)
-            )
-            done("start", start)
+        _controller_refinement(run, "start", lambda: run.design_start(
+            max_iter=plan.max_iter_start, progress=lambda it: progress("start", it)
+        ), done)  # fmt: skip
     if plan.transient:
         rho = spectral_radius(run.lin.observer(run.gain(), sensitivities=False).A22)
         if rho > OBSERVER_TARGET:
@@ -813,6 +943,12 @@ def iteration_line(part: str, it) -> str:
     """One progress line per design iteration (``design`` and ``reproduce``)."""
     flag = "accepted" if it.accepted else "rejected"
     seconds = f"{sum(it.seconds.values()):.1f} s"
+    if part == "h2":
+        return (
+            f"h2         {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
+            f"predicted {it.kick_predicted:<11.6g} ρ(A11) {it.rho:.4g} r {it.radius:.3f} "
+            f"{flag}  {seconds} {it.note[:60]}"
+        )
     if part == "start":
         return (
             f"start      {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
@@ -835,6 +971,18 @@ def iteration_line(part: str, it) -> str:
 
 def part_line(part: str, record: dict) -> str:
     """One result line per finished design part."""
+    if part == "h2":
+        norms = record.get("norms", {})
+        extra = "".join(
+            f", {label} {norms[key]:.4g}" for key, label in
+            (("section", "section H2"), ("transient_growth", "max‖A11ᵏ‖")) if key in norms
+        )  # fmt: skip
+        return (
+            f"h2         κ (H2 of {','.join(record['inputs'])} → section and first reaction) "
+            f"{record['kick_initial']:.4g} → {record['kick_final']:.4g} in "
+            f"{len(record['iterations'])} iterations, ρ(A11) {record['rho_final']:.4g}{extra} "
+            f"({record['finished']})"
+        )
     if part == "start":
         return (
             f"start      κ (first-instant contact excess, {record.get('errors', START_ERRORS)} "

@@ -79,11 +79,15 @@ class Pass:
 @dataclass(frozen=True)
 class ControllerJacobian:
     """A11(ξ) restricted to T_x*S ((n−1)×(n−1)) and, when asked, the stack ``dA11[r]`` =
-    ∂A11/∂ξ_r. Times in seconds."""
+    ∂A11/∂ξ_r; with ``inputs`` V (n × c), also the input matrix ``B`` = liftᵀ Π Φ11 D V
+    ((n−1) × c, the next section's deviation per unit of each column of V added to the
+    pre-impact state) and ``dB[r]`` = ∂B/∂ξ_r. Times in seconds."""
 
     A11: np.ndarray
     dA11: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    B: np.ndarray | None = None
+    dB: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -318,18 +322,59 @@ class OrbitLinearization:
                     yield k, lo + half * (node + 1), half * wt
 
     # -- public API -------------------------------------------------------------------------
-    def controller(self, H: np.ndarray, sensitivities: bool = True) -> ControllerJacobian:
+    def ground_input(self) -> np.ndarray:
+        """v = F(x*) / (∂s/∂x F(x*)): the first-order shift of the pre-impact state per metre
+        the next foothold lies above the stance foot (the impact happens where s(x) = h, so
+        the flow reaches it h / ṡ earlier). F and ṡ are the orbit's, which do not move with
+        ξ. With ``inputs=v[:, None]``, :meth:`controller`'s B is the step-to-step map's
+        input column of the ground height, B h the next section's deviation."""
+        F = self._base.F(self.nominal.x_star)
+        return F / float(self._base.ds(self.nominal.x_star) @ F)
+
+    def first_reaction(
+        self, H: np.ndarray, sensitivities: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(R, ∂R/∂ξ) with δλ(0⁺)/(m g) = R δx⁻ to first order: the stance foot's reaction λ
+        at the first instant of a step (per the robot's weight) after a pre-impact
+        deviation δx⁻ of the closed loop at ξ = vec H; R is (3 × n), ∂R/∂ξ (m·nq, 3, n).
+        λ = λ(q, q̇, q̈(x)) at x = x0 + D δx⁻; only q̈'s Jacobian moves with ξ (on the orbit
+        ν = 0, see :meth:`NumericSystem.constraint_sensitivity`): ∂(∂q̈/∂x)/∂H_ij =
+        −G[:, i] ρ[j, :]. Why: the walks' falls are the contact check failing, mostly in
+        the first instants of a step, where the virtual constraints' correction of a
+        section deviation is largest."""
+        from ..control.start import reaction_jacobian
+
+        nq, m, n = self.nq, self.m, self.n
+        robot = self.nominal.robot
+        loop = self._loops(np.asarray(H, dtype=float))[0]
+        x0 = self.x0
+        w, w_x, *_ = loop.flow.w_jacobian(x0)
+        _, R_a, R_x = (np.array(v) for v in reaction_jacobian(robot)(x0[:nq], x0[nq:], w[:nq]))
+        weight = robot.desc.total_mass * robot.desc.gravity
+        R = (R_x + R_a @ w_x[:nq]) @ self.D / weight
+        if not sensitivities:
+            return R, None
+        G, rho = loop.constraint_sensitivity(x0)
+        left, right = R_a @ G, rho @ self.D / weight
+        return R, -np.einsum("ai,jb->jiab", left, right).reshape(m * nq, len(R), n)
+
+    def controller(
+        self, H: np.ndarray, sensitivities: bool = True, inputs: np.ndarray | None = None
+    ) -> ControllerJacobian:
         """A11(ξ) for ξ = vec H and, with ``sensitivities``, ∂A11/∂ξ_r for all r (54 for
-        the humanoid), each restricted to T_x*S."""
+        the humanoid), each restricted to T_x*S; with ``inputs`` V (n × c) also B and ∂B/∂ξ
+        (see :class:`ControllerJacobian`), from the same passes."""
         n, nq, m = self.n, self.nq, self.m
         H = np.asarray(H, dtype=float)
         fwd = self._forward(H, None)
         Pi = self._saltation(fwd)
         lift = self.lift
-        A11 = lift.T @ Pi @ self._final(fwd, "11") @ self.D @ lift
+        step = lift.T @ Pi @ self._final(fwd, "11")  # the full-state step map, liftᵀ Π Φ11
+        A11 = step @ self.D @ lift
+        B = None if inputs is None else step @ self.D @ inputs
         timings = {"forward": fwd.seconds}
         if not sensitivities:
-            return ControllerJacobian(A11, timings=timings)
+            return ControllerJacobian(A11, timings=timings, B=B)
         bwd = self._backward(fwd, "11", None)
         timings["adjoint"] = bwd.seconds
         start = time.perf_counter()
@@ -351,8 +396,12 @@ class OrbitLinearization:
         left, right = lift.T @ Pi, self.D @ lift
         dA = np.einsum("ap,ijpq,qb->jiab", left, S, right, optimize=True)
         dA = dA.reshape(m * nq, n - 1, n - 1)
+        dB = None
+        if inputs is not None:
+            dB = np.einsum("ap,ijpq,qb->jiab", left, S, self.D @ inputs, optimize=True)
+            dB = dB.reshape(m * nq, n - 1, inputs.shape[1])
         timings["quadrature"] = time.perf_counter() - start
-        return ControllerJacobian(A11, dA, timings)
+        return ControllerJacobian(A11, dA, timings, B, dB)
 
     def _gain_derivative(self, fwd: Pass, bwd: Pass, gain: ObserverGain, block: str, *lefts):
         """∂Y/∂η_r, η = (vec L0, ε), for each Y = ∫-weighted left(Ψ) Φ22 of ``lefts``: the

@@ -365,3 +365,126 @@ def design_controller_start(
         target=target, max_iter=max_iter, radius=radius, step=RadiusStep(rho_max),
         admissible=admissible, **options,
     )  # fmt: skip
+
+
+#: The steps of A11 the H2 refinement follows each input through (ρ(A11) ≤ 0.76 leaves
+#: 0.76⁶⁰ ≈ 7e-8 of a unit input after them, times the transient growth).
+H2_HORIZON = 60
+#: The H2 refinement's inputs: the next foothold's height ("ground", per metre) and a
+#: pre-impact deviation in every tangent direction of the section ("state", scaled by
+#: ``STATE_SCALE``; its section outputs sum to Σₖ ‖A11ᵏ‖_F², which bounds max‖A11ᵏ‖²: a
+#: transient-growth certificate).
+H2Input = Literal["ground", "state"]
+H2_INPUTS: tuple[H2Input, ...] = ("ground", "state")
+#: The "state" input's scale: 0.01 of a unit deviation per tangent direction, the size of
+#: the ground input's response at the study's 0.01 m heights.
+STATE_SCALE = 0.01
+#: The weight of the first-instant reaction (per the robot's weight) beside the section
+#: deviation in the H2 refinement's output: a tangential force of ~0.3 weights leaves the
+#: friction cone at μ 0.6 where a section deviation of ~1 is still walked.
+REACTION_WEIGHT = 3.0
+#: κ at which the H2 refinement stops early: none, its iteration cap ends it.
+H2_TARGET = 0.0
+
+
+def h2_responses(A, B, first, C, horizon: int, dA=None, dB=None, dfirst=None, dC=None):
+    """k = vec(first, B, C B, A B, C A B, …, C Aᴺ⁻¹ B, Aᴺ B) (N = ``horizon``): for unit
+    inputs in the columns of B, the outputs of the step they act in (``first``), then per
+    step the section deviation Aʲ B and the output C Aʲ B of the next step's start, so ‖k‖
+    is the H2 norm of δx_{k+1} = A δx_k + B w_k with those outputs, truncated at N steps.
+    With dA (r, n, n), dB (r, n, c), dfirst (r, ·, c) and dC (r, ·, n) also ∂k (r, len k),
+    by the product rule along the recursion."""
+    derivative = dA is not None
+    P, dP = B, dB
+    blocks, dblocks = [first], [dfirst]
+    for j in range(horizon + 1):
+        blocks.append(P)
+        if derivative:
+            dblocks.append(dP)
+        if j == horizon:
+            break
+        blocks.append(C @ P)
+        if derivative:
+            dblocks.append(np.einsum("rab,bc->rac", dC, P) + np.einsum("ab,rbc->rac", C, dP))
+            dP = np.einsum("rab,bc->rac", dA, P) + np.einsum("ab,rbc->rac", A, dP)
+        P = A @ P
+    k = np.concatenate([b.reshape(-1) for b in blocks])
+    if not derivative:
+        return k, None
+    return k, np.concatenate([d.reshape(len(d), -1) for d in dblocks], axis=1)
+
+
+def h2_inputs(lin: OrbitLinearization, inputs: tuple[H2Input, ...]) -> np.ndarray:
+    """V (n × c): the pre-impact deviations of :data:`H2_INPUTS` ``inputs``, in that order
+    (ground: :meth:`OrbitLinearization.ground_input`; state: ``STATE_SCALE`` × the tangent
+    lift of the section)."""
+    if not inputs or any(i not in H2_INPUTS for i in inputs) or len(set(inputs)) < len(inputs):
+        raise ValueError(f"h2 inputs: expected distinct ones of {H2_INPUTS}, got {inputs!r}")
+    columns = {"ground": lambda: lin.ground_input()[:, None],
+               "state": lambda: STATE_SCALE * lin.lift}  # fmt: skip
+    return np.hstack([columns[i]() for i in inputs])
+
+
+def h2_norm(lin: OrbitLinearization, H: np.ndarray, inputs: tuple[H2Input, ...] = ("ground",),
+            horizon: int = H2_HORIZON, weight: float = REACTION_WEIGHT) -> float:  # fmt: skip
+    """The H2 refinement's κ at ξ = vec H (see :func:`design_controller_h2`)."""
+    V = h2_inputs(lin, inputs)
+    J = lin.controller(H, sensitivities=False, inputs=V)
+    R = weight * lin.first_reaction(H, sensitivities=False)[0]
+    return float(np.linalg.norm(h2_responses(J.A11, J.B, R @ V, R @ lin.lift, horizon)[0]))
+
+
+def design_controller_h2(
+    lin: OrbitLinearization,
+    H0: np.ndarray,
+    *,
+    inputs: tuple[H2Input, ...] = ("ground",),
+    weight: float = REACTION_WEIGHT,
+    rho_max: float = CONTROLLER_TARGET,
+    target: float = H2_TARGET,
+    horizon: int = H2_HORIZON,
+    max_iter: int = 8,
+    radius: float = 0.15,
+    decoupling_limit: float = 2e3,
+    **options,
+) -> DesignState[KickIteration]:
+    """The controller's H2 refinement (beyond the paper; its future work): from a stable
+    H0, shrink κ = the H2 norm (:func:`h2_responses`) of the step-to-step linearization
+    δx_{k+1} = A11 δx_k + B w_k from the ``inputs`` w (:func:`h2_inputs`) to the plant's
+    section deviation and the stance foot's first-instant reaction of every step (per
+    weight, × ``weight``: :meth:`OrbitLinearization.first_reaction`), while ρ(A11) stays
+    ≤ ``rho_max`` and the decoupling matrix admissible; the state's ``p`` is ξ = vec H and
+    its ``value`` κ. B, the reaction and their sensitivities come with A11's
+    (``OrbitLinearization.controller`` with ``inputs``). Why: ρ(A11) says how fast a
+    deviation dies, not how far a stream of disturbances (a foothold height every step)
+    drives the walk, nor how hard the constraints push the foot while they correct it:
+    shrinking the section deviations alone doubles the reactions on the humanoid and
+    fells its walks on 0.0125 m terrain. For i.i.d. inputs of variance σ², σ² κ² is the
+    steady-state mean of the squared outputs. Subproblem: :class:`~.kick.RadiusStep`."""
+    nominal: NominalOrbit = lin.nominal
+    m = nominal.m
+    V = h2_inputs(lin, inputs)
+    lift = lin.lift
+    admissible = decoupling_check(nominal, decoupling_limit)
+
+    def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        H = unvec(p, m)
+        J = lin.controller(H, sensitivities=False, inputs=V)
+        R = weight * lin.first_reaction(H, sensitivities=False)[0]
+        return J.A11, h2_responses(J.A11, J.B, R @ V, R @ lift, horizon)[0]
+
+    def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        H = unvec(p, m)
+        J = lin.controller(H, inputs=V)
+        R, dR = lin.first_reaction(H)
+        R, dR = weight * R, weight * computed(dR, "dR")
+        dA = computed(J.dA11, "dA11")
+        k, dk = h2_responses(J.A11, J.B, R @ V, R @ lift, horizon, dA,
+                             computed(J.dB, "dB"), dR @ V, dR @ lift)  # fmt: skip
+        return J.A11, dA, k, dk
+
+    return kick_design(
+        evaluate, sensitivity, vec(H0), lambda p: np.ones_like(p), rho_max=rho_max,
+        target=target, max_iter=max_iter, radius=radius, step=RadiusStep(rho_max),
+        admissible=admissible, **options,
+    )  # fmt: skip

@@ -177,7 +177,9 @@ class Outcome:
     Errors at the k-th pre-impact section: ``final_*`` at the last one completed.
     ``seconds``: the walk's wall time, ``cpu_seconds`` its process's CPU time (what a loaded
     machine does not inflate), ``load_seconds`` the folder's load where this task loaded
-    it."""
+    it. ``integrator``: ``"rk4"`` (the fixed step), ``"dop853"`` (the adaptive one), or
+    ``"dop853 after rk4"`` where the fixed-step walk's state stopped being finite and the
+    scenario was walked again adaptively (see :func:`run_scenario`)."""
 
     key: str
     family: str
@@ -205,6 +207,7 @@ class Outcome:
     load_seconds: float = 0.0
     error: str = ""
     worker: str = ""
+    integrator: str = ""
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -498,7 +501,10 @@ def run_scenario(
     ``saturation`` margin (0: not at all) in the first ``saturated_steps`` steps (None:
     every step), and return its :class:`Outcome` as a dict;
     never raises for the scenario's own failures (an exception is recorded as status
-    ``"error"`` with its message)."""
+    ``"error"`` with its message). With ``dt`` > 0 the walk takes compiled RK4 steps; one
+    whose state stops being finite (cause ``"integration"``) is walked again by the
+    adaptive DOP853 at ``tol``, whose outcome is recorded (noise walks excepted: their
+    sampled measurements need the fixed step)."""
     from ..control.walk import Noise, walk
 
     sc = Scenario.from_json(scenario)
@@ -544,6 +550,14 @@ def run_scenario(
             result = walk(
                 context.nominal, context.H, context.gain, steps=steps, mu=mu, keep=0, **options
             )
+            record.integrator = "rk4" if dt > 0 else "dop853"
+            if dt > 0 and result.fell and result.cause == "integration" and "noise" not in options:
+                # A fixed step that blows up is the integrator's failure, not the robot's
+                # (the fast observer is stiff): the adaptive walk decides.
+                del options["dt"]
+                result = walk(context.nominal, context.H, context.gain, steps=steps, mu=mu,
+                              keep=0, tol=tol, **options)  # fmt: skip
+                record.integrator = "dop853 after rk4"
         record.seconds = time.perf_counter() - begin
         record.cpu_seconds = time.process_time() - cpu
     except Exception as exc:  # noqa: BLE001 — a scenario's failure is its outcome

@@ -1,0 +1,175 @@
+"""The controller's H2 refinement: the step-to-step map's inputs and outputs, and its design.
+
+The ground-height column B of the step-to-step map and the first-instant reaction R are
+checked against the nonlinear loop (a walk onto a raised foothold; the reaction at a
+perturbed post-impact state), their ξ-sensitivities against central differences, the
+truncated H2 responses' derivative against differences of the recursion, and the CLI
+part end to end. RABBIT's controller family is degenerate (every H gives its loop the
+same flow), so all of it runs on the humanoid.
+"""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hybridstab.cli import main
+from hybridstab.control import NominalOrbit, default_gain, selector, unvec, vec
+from hybridstab.control.start import reaction_jacobian
+from hybridstab.control.walk import walk
+from hybridstab.design import OrbitLinearization
+from hybridstab.design.bmi import transient_growth
+from hybridstab.design.runs import DesignPlan
+from hybridstab.design.stabilize import h2_inputs, h2_norm, h2_responses
+from hybridstab.gait.files import REFERENCE_DIR, reference_gait
+
+
+@pytest.fixture(scope="module")
+def humanoid():
+    nominal = NominalOrbit.from_gait(reference_gait("humanoid3d"))
+    lin = OrbitLinearization(nominal)
+    rng = np.random.default_rng(7)
+    H = selector(nominal.robot) + 0.05 * rng.normal(size=selector(nominal.robot).shape)
+    return nominal, lin, H
+
+
+def test_the_ground_column_predicts_a_walk_onto_a_raised_foothold(humanoid):
+    """A first step onto a foothold ±h above the stance foot: the pre-impact state moves by
+    v h (v = F / ṡ) and the next section's deviation is B h, to O(h²): the central
+    difference of two walks matches v and B to 1e-5 relative."""
+    nominal, lin, _ = humanoid
+    H, gain = selector(nominal.robot), default_gain(nominal)
+    v = lin.ground_input()
+    B = lin.controller(H, sensitivities=False, inputs=v[:, None]).B[:, 0]
+    h = 1e-5
+    sections = []
+    for sign in (1, -1):
+        ground = np.array([sign * h, 0.0])
+        w = walk(nominal, H, gain, steps=2, velocity_error=0.0, ground=ground, keep=0)
+        sections.append(np.asarray(w.section_x))
+    first = (sections[0][0] - sections[1][0]) / (2 * h)
+    second = lin.lift.T @ (sections[0][1] - sections[1][1]) / (2 * h)
+    assert np.linalg.norm(first - v) <= 1e-5 * np.linalg.norm(v)
+    assert np.linalg.norm(second - B) <= 1e-5 * np.linalg.norm(B)
+
+
+def test_the_input_columns_have_exact_sensitivities(humanoid):
+    """∂B/∂ξ from the controller's passes against central differences of B in ξ."""
+    nominal, lin, H = humanoid
+    V = h2_inputs(lin, ("ground", "state"))
+    exact = lin.controller(H, inputs=V)
+    assert exact.B.shape == (17, 18) and exact.dB.shape == (54, 17, 18)
+    # The state columns are A11 itself, scaled: B = A11 · 0.01 there.
+    np.testing.assert_allclose(exact.B[:, 1:], 0.01 * exact.A11, rtol=1e-9, atol=1e-12)
+    fine = OrbitLinearization(nominal, tol=1e-12)
+    p = vec(H)
+    for r in (3, 40):
+        step = np.zeros(p.size)
+        step[r] = 1e-4
+        up, down = (fine.controller(unvec(p + s * step, nominal.m), False, V).B for s in (1, -1))
+        fd = (up - down) / 2e-4
+        assert np.abs(fd - exact.dB[r]).max() <= 1e-6 * np.abs(exact.dB[r]).max()
+
+
+def test_the_first_reaction_matches_the_nonlinear_loop(humanoid):
+    """R δx⁻ is the first-order change of the stance foot's reaction (per weight) at the
+    first instant after the impact Δ(x* + δx⁻) of the loop at ξ; ∂R/∂ξ matches central
+    differences."""
+    nominal, lin, H = humanoid
+    robot, nq = nominal.robot, nominal.robot.nq
+    loop = lin._loops(H)[0]
+    R, dR = lin.first_reaction(H)
+    weight = robot.desc.total_mass * robot.desc.gravity
+    d = np.random.default_rng(1).normal(size=robot.n)
+
+    def reaction(x_minus: np.ndarray) -> np.ndarray:
+        x = loop.Delta(x_minus)
+        qdd = loop.feedback(x)[0][nq:]
+        return np.asarray(reaction_jacobian(robot)(x[:nq], x[nq:], qdd)[0]).ravel() / weight
+
+    eps = 1e-6
+    fd = (reaction(nominal.x_star + eps * d) - reaction(nominal.x_star - eps * d)) / (2 * eps)
+    assert np.linalg.norm(fd - R @ d) <= 1e-6 * np.linalg.norm(R @ d)
+    p = vec(H)
+    for r in (5, 33):
+        step = np.zeros(p.size)
+        step[r] = 1e-6
+        up, down = (lin.first_reaction(unvec(p + s * step, nominal.m), False)[0] for s in (1, -1))
+        assert np.abs((up - down) / 2e-6 - dR[r]).max() <= 1e-6 * np.abs(dR[r]).max()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 6))
+def test_the_h2_responses_derivative_is_the_recursions(seed, horizon):
+    """k and ∂k of :func:`h2_responses` for a random affine family A + t dA, B + t dB, …:
+    ∂k/∂t by central differences of k, and ‖k‖² the truncated H2 sum itself."""
+    rng = np.random.default_rng(seed)
+    n, c, o = 4, 2, 3
+    A, dA = 0.5 * rng.normal(size=(n, n)), rng.normal(size=(1, n, n))
+    B, dB = rng.normal(size=(n, c)), rng.normal(size=(1, n, c))
+    F, dF = rng.normal(size=(o, c)), rng.normal(size=(1, o, c))
+    C, dC = rng.normal(size=(o, n)), rng.normal(size=(1, o, n))
+    k, dk = h2_responses(A, B, F, C, horizon, dA, dB, dF, dC)
+
+    def at(t: float) -> np.ndarray:
+        return h2_responses(A + t * dA[0], B + t * dB[0], F + t * dF[0], C + t * dC[0],
+                            horizon)[0]  # fmt: skip
+
+    fd = (at(1e-6) - at(-1e-6)) / 2e-6
+    np.testing.assert_allclose(dk[0], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    total = np.sum(F**2)
+    P = B
+    for j in range(horizon + 1):
+        total += np.sum(P**2) + (np.sum((C @ P) ** 2) if j < horizon else 0.0)
+        P = A @ P
+    assert k @ k == pytest.approx(total, rel=1e-12)
+
+
+def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, capsys):
+    """``hybridstab design --h2``: design.json's ``h2`` after the controller, κ below its
+    start, ρ(A11) ≤ 0.76 by the true Jacobian in design.npz, its norms those of the final
+    ξ; a bad --h2-inputs is one line; an unfinished refinement resumes only with its own
+    inputs; a fresh controller design drops it."""
+    folder = tmp_path / "humanoid3d"
+    shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
+    args = ["design", str(folder), "--no-observer", "--h2", "--max-iter", "4"]
+    assert main(args) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "h2         κ (H2 of ground → section and first reaction)" in out
+    record = json.loads((folder / "design.json").read_text())
+    h2 = record["h2"]
+    assert h2["method"] == "h2" and h2["inputs"] == ["ground"] and len(h2["iterations"]) == 4
+    assert h2["kick_final"] < 0.9 * h2["kick_initial"] and h2["rho_final"] <= 0.76
+    nominal = NominalOrbit.from_gait(reference_gait("humanoid3d"))
+    lin = OrbitLinearization(nominal)
+    H = unvec(np.array(h2["state"]["p"]), nominal.m)
+    assert h2_norm(lin, H) == pytest.approx(h2["kick_final"], rel=1e-8)
+    with np.load(folder / "design.npz") as d:
+        np.testing.assert_array_equal(d["xi"], h2["state"]["p"])
+        assert np.abs(np.linalg.eigvals(d["A11"])).max() == pytest.approx(h2["rho_final"])
+        assert transient_growth(d["A11"]) == pytest.approx(h2["norms"]["transient_growth"])
+    assert main(["design", str(folder), "--h2", "--h2-inputs", "ground,wind"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) <= 2 and "expected distinct ones of ground, state" in err[-1]
+    h2["finished"] = ""
+    (folder / "design.json").write_text(json.dumps(record))
+    resume = ["design", str(folder), "--no-observer", "--h2", "--resume"]
+    assert main([*resume, "--h2-inputs", "ground,state"]) != 0
+    assert "the unfinished refinement is of ground, asked ground,state" in capsys.readouterr().err
+    assert main(["design", str(folder), "--no-observer", "--no-h2", "--max-iter", "1"]) == 0
+    assert "dropping the finished h2 refinement" not in capsys.readouterr().err  # unfinished
+    assert "h2" not in json.loads((folder / "design.json").read_text())
+
+
+def test_the_h2_plan_keeps_the_other_plans_fingerprints():
+    """A plan without the H2 refinement has the key it had before the refinement existed;
+    with it, the key names its inputs; bad inputs are refused."""
+    assert not {"h2", "h2_inputs", "max_iter_h2"} & set(DesignPlan().key())
+    key = DesignPlan(h2=True, h2_inputs=("ground", "state")).key()
+    assert key["h2"] and key["h2_inputs"] == ["ground", "state"] and key["max_iter_h2"] == 8
+    for bad in ((), ("ground", "ground"), ("wind",)):
+        with pytest.raises(ValueError, match="h2_inputs"):
+            DesignPlan(h2_inputs=bad)  # type: ignore[arg-type]
