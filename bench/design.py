@@ -8,7 +8,8 @@ of ``hybridstab reproduce`` (``DesignPlan()``) on a fresh run folder in this pro
 ``hybridstab design`` does, and then the previous default: the paper's kind of observer
 start (``--omega 20``, an unstable η0 that the BMI must work on; the default ω = 200
 starts from an observer already past its targets) with the start and transient
-refinements (``--start --transient``). Per part it prints the iterations, the objective
+refinements (``--start --transient``), and the main job's plan with the controller's H2
+refinement (``--h2``). Per part it prints the iterations, the objective
 initial → final and the wall time, split into the exact sensitivities, the convex
 subproblems (SDP) and the true-value checks on the nonlinear model; then each total and
 its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare`` also designs the
@@ -58,12 +59,12 @@ def main_job_design(model: str, plan: DesignPlan) -> dict:
             part, time.perf_counter() - start))  # fmt: skip
         total = time.perf_counter() - start
         rows, previous = [], 0.0
-        for part in ("controller", "observer", "start", "transient"):
+        for part in ("controller", "observer", "h2", "start", "transient"):
             record = run.record.get(part)
             if record is None:
                 continue
             iterations = record["iterations"]
-            key = "kick" if part in ("start", "transient") else "rho"
+            key = "kick" if part in ("h2", "start", "transient") else "rho"
             rows.append({
                 "part": part,
                 "iterations": len(iterations),
@@ -124,10 +125,11 @@ def main() -> None:
     plans = {
         "main job": DesignPlan(),
         "previous default": DesignPlan(omega=PAPER_OMEGA, start=True, transient=True),
+        "main job --h2": DesignPlan(h2=True),
     }
     for name, plan in plans.items():
         result = main_job_design(args.model, plan)
-        parts = [p for p in ("start", "transient") if getattr(plan, p)]
+        parts = [p for p in ("h2", "start", "transient") if getattr(plan, p)]
         print(f"{name} (ω {plan.omega:g}: controller, observer{''.join(', ' + p for p in parts)})")
         for row in result["parts"]:
             print(line(row), flush=True)

@@ -173,3 +173,23 @@ def test_the_h2_plan_keeps_the_other_plans_fingerprints():
     for bad in ((), ("ground", "ground"), ("wind",)):
         with pytest.raises(ValueError, match="h2_inputs"):
             DesignPlan(h2_inputs=bad)  # type: ignore[arg-type]
+
+
+def test_the_radius_step_moves_from_just_below_the_bound():
+    """With ρ(A) above 0.97 ρ_max (a stable design next to its bound), the smooth-radius
+    step keeps A's own smooth radius as its bound: it still lowers κ's model, and the
+    model's smooth radius does not rise."""
+    from hybridstab.design.bmi import smooth_radius
+    from hybridstab.design.kick import KickModel, RadiusStep
+
+    rng = np.random.default_rng(0)
+    A = np.diag([0.755, 0.3, -0.2])
+    dA = 0.01 * rng.normal(size=(4, 3, 3))  # too small to reach 0.97 ρ_max in the region
+    k, dk = 1e3 * rng.normal(size=6), 1e3 * rng.normal(size=(4, 6))
+    model = KickModel(np.zeros(4), float(np.linalg.norm(k)), 0.755, A, dA, np.ones(4),
+                      np.eye(4), k, dk)  # fmt: skip
+    proposal = RadiusStep(0.76)(model, 0.2, [])
+    assert proposal.status == "optimal"  # SLSQP converged (κ² scaled to its start)
+    assert proposal.size > 0 and proposal.predicted < model.value
+    radius_of = smooth_radius(A, dA)
+    assert radius_of(proposal.dc)[0] <= radius_of(np.zeros(4))[0] + 1e-6

@@ -132,6 +132,12 @@ class DesignPlan:
     default: behind the saturated walk the unrefined design walks as often (humanoid) or at
     all (five_link_3d, which both refinements make fall; docs/method.md, "Input
     saturation").
+    ``h2`` adds the controller's H2 refinement after the controller design (beyond the
+    paper, ``stabilize.design_controller_h2``: the H2 norm from ``h2_inputs`` to the section
+    deviation and the first-instant reaction, ρ(A11) kept ≤ 0.76), before the start
+    refinement. It is off by default: it makes a design's walks on uneven ground
+    independent of which local design the controller's steps reach, but on the main job's
+    own design it walks less often (docs/method.md, "The controller's H2 refinement").
     ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
     paper's directions and the Frobenius norm, or the study's velocity errors
     (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick
