@@ -201,3 +201,31 @@ def test_the_walk_gif_renders_beside_the_other_figures(tmp_path, monkeypatch, po
     assert html.render_beside(frames, out, "test")() == 9
     with Image.open(out) as gif:
         assert gif.n_frames >= 2
+
+
+def test_the_report_of_a_walk_that_fails_in_its_first_step(run, tmp_path, capsys):
+    """A simulator error in the first step leaves no dense records (simulation.npz holds no
+    array): the report is still written, without the walk's figures, and says it fell; a
+    file with half of a group is refused in one line."""
+    from hybridstab.storage import write_results
+
+    folder = tmp_path / "fell"
+    shutil.copytree(run, folder)
+    meta = json.loads((folder / "simulation.json").read_text())
+    meta.pop("npz_sha256", None)
+    fall = "step 1, t = 0.2137 s: integrator DOP853 gave up"
+    meta["simulation"] = {k: ([] if isinstance(v, list) else v)
+                          for k, v in meta["simulation"].items()}  # fmt: skip
+    meta["simulation"].update(steps=0, fell=True, fall=fall, fall_time=0.2137)
+    write_results(folder, "simulation", meta, {})
+    for name in ("walk.gif", "estimation_errors.png", "phase_portraits.png"):
+        (folder / name).unlink(missing_ok=True)
+    assert main(["report", str(folder)]) == 0, capsys.readouterr().err
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["simulation"]["fell"] and summary["simulation"]["steps"] == 0
+    assert not (folder / "walk.gif").exists() and (folder / "report.html").is_file()
+    with np.load(run / "simulation.npz") as d:
+        write_results(folder, "simulation", meta, {"t": d["t"]})
+    assert main(["report", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "simulation.npz: x: missing array (the file has t)" in err and "\n" not in err

@@ -124,6 +124,9 @@ SIMULATION_ARRAYS = {
     "path_x": ArraySpec(("path", "n")),
     "path_step": ArraySpec(("path",), kind="i"),
 }
+#: simulation.npz's arrays by the record they come from: the kept steps' dense samples and
+#: every completed step's path (none of them for a walk that fails in its first step).
+SIMULATION_GROUPS = (("t", "x", "x_hat", "u"), ("path_t", "path_x", "path_step"))
 
 
 @dataclass
@@ -150,7 +153,7 @@ def load_stage(
     try:
         meta = read_json(path, schema)
         data = read_npz(npz, arrays or {}, dims, optional) if (arrays or npz.is_file()) else {}
-        if data:
+        if data or npz.is_file():
             check_pair(path, meta, npz)
     except FileFormatError as exc:
         raise ResultsError(str(exc)) from None
@@ -180,9 +183,12 @@ class Results:
             "design": load_stage(
                 folder, "design", DESIGN_SCHEMA, design_arrays(robot), optional=OPTIONAL_ARRAYS
             ),
+            # A walk that fails inside its first step has no dense records (the report
+            # then shows its figures without the walk's).
             "simulation": load_stage(
-                folder, "simulation", SIMULATION_SCHEMA, SIMULATION_ARRAYS, dims
-            ),
+                folder, "simulation", SIMULATION_SCHEMA, SIMULATION_ARRAYS, dims,
+                optional=tuple(SIMULATION_ARRAYS),
+            ),  # fmt: skip
         }
         for name, stage in stages.items():
             if stage is not None and stage.meta["model"] != robot.desc.name:
@@ -211,6 +217,13 @@ class Results:
                     raise ResultsError(
                         f"{folder / 'simulation.json'}: simulation.{key}: expected "
                         f"{record['steps']} entries (one per step), got {len(record[key])}"
+                    )
+            for group in SIMULATION_GROUPS:  # a walk writes each group whole or not at all
+                missing = [k for k in group if k not in sim.arrays]
+                if 0 < len(missing) < len(group):
+                    raise ResultsError(
+                        f"{folder / 'simulation.npz'}: {missing[0]}: missing array (the file "
+                        f"has {', '.join(k for k in group if k in sim.arrays)})"
                     )
         return cls(
             folder, gait, **stages, robustness=_robustness(folder),
