@@ -147,13 +147,32 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     lin = OrbitLinearization(nominal)
     H = unvec(np.array(h2["state"]["p"]), nominal.m)
     assert h2_norm(lin, H) == pytest.approx(h2["kick_final"], rel=1e-8)
+    assert h2["norms"]["h2"] == pytest.approx(h2["kick_final"], rel=1e-12)
+    assert 0 < h2["norms"]["section"] < h2["norms"]["h2"]
     with np.load(folder / "design.npz") as d:
         np.testing.assert_array_equal(d["xi"], h2["state"]["p"])
         assert np.abs(np.linalg.eigvals(d["A11"])).max() == pytest.approx(h2["rho_final"])
         assert transient_growth(d["A11"]) == pytest.approx(h2["norms"]["transient_growth"])
-    assert main(["design", str(folder), "--h2", "--h2-inputs", "ground,wind"]) != 0
+    # The start refinement after it refines its ξ, and the report shows both.
+    with_start = ["design", str(folder), "--no-observer", "--h2", "--start", "--resume",
+                  "--max-iter", "1"]  # fmt: skip
+    assert main(with_start) == 0, capsys.readouterr().err
+    both = json.loads((folder / "design.json").read_text())
+    assert both["h2"] == h2 and both["start"]["kick_final"] <= both["start"]["kick_initial"]
+    with np.load(folder / "design.npz") as d:
+        np.testing.assert_array_equal(d["xi"], both["start"]["state"]["p"])
+    nominal_start = unvec(np.array(both["start"]["state"]["p"]), nominal.m)
+    assert np.abs(nominal_start - H).max() <= 0.15 + 1e-12  # one step from h2's ξ (radius 0.15)
+    assert main(["report", str(folder)]) == 0, capsys.readouterr().err
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["h2"]["inputs"] == ["ground"] and summary["h2"]["iterations"] == 4
+    assert "Controller H2 refinement" in (folder / "report.html").read_text()
+    capsys.readouterr()
+    assert main(["design", str(folder), "--h2", "--h2-inputs", "ground,wind"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) <= 2 and "expected distinct ones of ground, state" in err[-1]
+    assert len(err) == 1 and "expected distinct ones of ground, state, got ground,wind" in err[0]
+    record = json.loads((folder / "design.json").read_text())
+    h2 = record["h2"]
     h2["finished"] = ""
     (folder / "design.json").write_text(json.dumps(record))
     resume = ["design", str(folder), "--no-observer", "--h2", "--resume"]
@@ -162,6 +181,8 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     assert main(["design", str(folder), "--no-observer", "--no-h2", "--max-iter", "1"]) == 0
     assert "dropping the finished h2 refinement" not in capsys.readouterr().err  # unfinished
     assert "h2" not in json.loads((folder / "design.json").read_text())
+    assert main(["design", str(folder), "--no-controller", "--no-observer", "--h2"]) == 2
+    assert "--h2 and --start refine the controller's design" in capsys.readouterr().err
 
 
 def test_the_h2_plan_keeps_the_other_plans_fingerprints():

@@ -229,7 +229,12 @@ def test_a_fixed_step_walk_that_blows_up_is_walked_again_adaptively(context, mon
     outcome = run_scenario(str(context.folder), context.digest, scenario, 2, TOL, dt=0.002)
     assert [("dt" in c, c.get("tol")) for c in calls] == [(True, None), (False, TOL)]
     assert outcome["status"] == "walked" and outcome["integrator"] == "dop853 after rk4"
-    calls.clear()
+    calls.clear()  # noise walks need the fixed step: their blow-up stands
+    noise = {"key": "n", "family": "noise", "magnitude": 0.01, "index": 0, "seed": 0,
+             "parameters": {"sigma_deg": 0.01, "rate": 1000.0, "draw": 3}}  # fmt: skip
+    outcome = run_scenario(str(context.folder), context.digest, noise, 2, TOL, dt=0.002)
+    assert len(calls) == 1 and outcome["cause"] == "integration"
+    assert outcome["integrator"] == "rk4"
     monkeypatch.setattr(walk_module, "walk", real)
     assert run_scenario(str(context.folder), context.digest, scenario, 2, TOL,
                         dt=0.002)["integrator"] == "rk4"  # fmt: skip

@@ -376,15 +376,14 @@ class H2Inputs(click.ParamType):
     def convert(
         self, value: object, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[str, ...]:
-        from .design.stabilize import H2_INPUTS
+        from .design.stabilize import check_h2_inputs
 
         if isinstance(value, tuple):
             return value
-        inputs = tuple(v.strip() for v in str(value).split(",") if v.strip())
-        if not inputs or any(v not in H2_INPUTS for v in inputs) or len(set(inputs)) < len(inputs):
-            self.fail(f"expected distinct ones of {', '.join(H2_INPUTS)} separated by commas, "
-                      f"got {value!r}", param, ctx)  # fmt: skip
-        return inputs
+        try:
+            return check_h2_inputs(tuple(v.strip() for v in str(value).split(",") if v.strip()))
+        except ValueError as exc:
+            self.fail(str(exc).removeprefix("h2_inputs: "), param, ctx)
 
 
 H2 = click.option(
@@ -469,8 +468,11 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
     from .gait.files import GaitFileError
 
     parts = tuple(p for p, on in (("controller", controller), ("observer", observer)) if on)
-    if not parts and not transient and not start and not h2:
-        raise InputError("design: nothing to do (--no-controller, --no-observer, --no-transient)")
+    if not parts and not transient:
+        raise InputError(
+            "design: nothing to do (--no-controller, --no-observer, --no-transient; --h2 and "
+            "--start refine the controller's design and run with it)"
+        )
     caps = {} if max_iter is None else dict.fromkeys(
         ("max_iter_controller", "max_iter_observer", "max_iter_transient", "max_iter_start",
          "max_iter_h2"),

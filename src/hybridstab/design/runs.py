@@ -86,6 +86,7 @@ from .stabilize import (
     START_TARGET,
     H2Input,
     KickDirections,
+    check_h2_inputs,
     design_controller,
     design_controller_h2,
     design_controller_start,
@@ -167,9 +168,7 @@ class DesignPlan:
             raise ValueError(
                 f"kick_directions: expected one of {KICK_DIRECTIONS}, got {self.kick_directions!r}"
             )
-        inputs = self.h2_inputs
-        if not inputs or any(i not in H2_INPUTS for i in inputs) or len(set(inputs)) < len(inputs):
-            raise ValueError(f"h2_inputs: expected distinct ones of {H2_INPUTS}, got {inputs!r}")
+        check_h2_inputs(self.h2_inputs)
         if self.kick_norm not in KICK_NORMS:
             raise ValueError(f"kick_norm: expected one of {KICK_NORMS}, got {self.kick_norm!r}")
         for name in ("controller_method", "observer_method"):
@@ -656,8 +655,9 @@ class DesignRun:
         """Run (or continue) the controller's H2 refinement of the designed ξ for the
         ``inputs`` (``stabilize.design_controller_h2``); returns its record. Resuming keeps a
         finished refinement; a fresh one replaces a finished one (named through
-        ``notify``) and drops the start and transient refinements, which followed the old
-        ξ. An unfinished one continues only with its own inputs."""
+        ``notify``). An unfinished one continues only with its own inputs. Whenever it runs,
+        it drops the start and transient refinements, which followed a ξ that was not its
+        final one."""
         saved = self.record.get("h2") if self.resume else None
         if saved is not None and saved["finished"]:
             return saved
@@ -672,13 +672,13 @@ class DesignRun:
                 old = self.record["h2"]
                 self.notify(f"replacing the finished h2 refinement (κ {old['kick_final']:.4g})")
             self.record.pop("h2", None)
-            for refinement in ("start", "transient"):
-                if _finished(self.record, refinement):
-                    self.notify(f"dropping the finished {refinement} refinement (it followed "
-                                "the old ξ)")  # fmt: skip
-            self.record.pop("start", None)
-            if self.record.pop("transient", None) is not None:
-                self._observer_arrays()
+        for refinement in ("start", "transient"):
+            if _finished(self.record, refinement):
+                self.notify(f"dropping the finished {refinement} refinement (it followed "
+                            "another ξ than the h2 refinement's)")  # fmt: skip
+        self.record.pop("start", None)
+        if self.record.pop("transient", None) is not None:
+            self._observer_arrays()
         H0 = unvec(np.array(self._refined_from("h2")["state"]["p"]), self.nominal.m)
 
         def run(
@@ -880,12 +880,14 @@ def run_plan(
     done: Callable[[str, dict], None] = lambda part, record: None,
 ) -> dict:
     """The design of ``plan`` on ``run``: the ``parts`` (controller, observer) in order;
-    where ``parts`` has the controller, the start refinement when ``plan.start`` and the
-    controller meets ``CONTROLLER_TARGET``; the transient refinement when
+    where ``parts`` has the controller and the controller meets ``CONTROLLER_TARGET``, the
+    H2 refinement when ``plan.h2`` and then the start refinement when ``plan.start``; the
+    transient refinement when
     ``plan.transient`` and the observer meets ``OBSERVER_TARGET``; then the separation
     check at the final (ξ, η).
     ``progress(part, iteration)`` follows every iteration and ``done(part, record)`` every
-    finished part (``done("start" or "transient", None)`` when a refinement is skipped).
+    finished part (``done("h2", "start" or "transient", None)`` when a refinement is
+    skipped).
     Returns design.json's
     record. When every part was already finished and the separation check is on record,
     nothing is recomputed or rewritten.
@@ -949,15 +951,9 @@ def iteration_line(part: str, it) -> str:
     """One progress line per design iteration (``design`` and ``reproduce``)."""
     flag = "accepted" if it.accepted else "rejected"
     seconds = f"{sum(it.seconds.values()):.1f} s"
-    if part == "h2":
+    if part in ("h2", "start"):
         return (
-            f"h2         {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
-            f"predicted {it.kick_predicted:<11.6g} ρ(A11) {it.rho:.4g} r {it.radius:.3f} "
-            f"{flag}  {seconds} {it.note[:60]}"
-        )
-    if part == "start":
-        return (
-            f"start      {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
+            f"{part:10} {it.index:3d}  κ {it.kick:<11.6g} trial {it.kick_trial:<11.6g} "
             f"predicted {it.kick_predicted:<11.6g} ρ(A11) {it.rho:.4g} r {it.radius:.3f} "
             f"{flag}  {seconds} {it.note[:60]}"
         )

@@ -325,7 +325,7 @@ class OrbitLinearization:
     def ground_input(self) -> np.ndarray:
         """v = F(x*) / (∂s/∂x F(x*)): the first-order shift of the pre-impact state per metre
         the next foothold lies above the stance foot (the impact happens where s(x) = h, so
-        the flow reaches it h / ṡ earlier). F and ṡ are the orbit's, which do not move with
+        the flow reaches it h / |ṡ| earlier, ṡ < 0). F and ṡ are the orbit's, which do not move with
         ξ. With ``inputs=v[:, None]``, :meth:`controller`'s B is the step-to-step map's
         input column of the ground height, B h the next section's deviation."""
         F = self._base.F(self.nominal.x_star)

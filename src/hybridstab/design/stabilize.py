@@ -372,8 +372,8 @@ def design_controller_start(
 H2_HORIZON = 60
 #: The H2 refinement's inputs: the next foothold's height ("ground", per metre) and a
 #: pre-impact deviation in every tangent direction of the section ("state", scaled by
-#: ``STATE_SCALE``; its section outputs sum to Σₖ ‖A11ᵏ‖_F², which bounds max‖A11ᵏ‖²: a
-#: transient-growth certificate).
+#: ``STATE_SCALE`` = s; its section outputs sum to s² Σₖ₌₁ᴺ⁺¹ ‖A11ᵏ‖_F², which bounds
+#: s² maxₖ ‖A11ᵏ‖²: a transient-growth certificate).
 H2Input = Literal["ground", "state"]
 H2_INPUTS: tuple[H2Input, ...] = ("ground", "state")
 #: The "state" input's scale: 0.01 of a unit deviation per tangent direction, the size of
@@ -414,24 +414,36 @@ def h2_responses(A, B, first, C, horizon: int, dA=None, dB=None, dfirst=None, dC
     return k, np.concatenate([d.reshape(len(d), -1) for d in dblocks], axis=1)
 
 
+def check_h2_inputs(inputs: tuple[str, ...]) -> tuple[H2Input, ...]:
+    """``inputs`` when they are distinct ones of :data:`H2_INPUTS`; else a ValueError."""
+    if not inputs or any(i not in H2_INPUTS for i in inputs) or len(set(inputs)) < len(inputs):
+        raise ValueError(f"h2_inputs: expected distinct ones of {', '.join(H2_INPUTS)}, "
+                         f"got {','.join(inputs) or 'none'}")  # fmt: skip
+    return inputs  # type: ignore[return-value]
+
+
 def h2_inputs(lin: OrbitLinearization, inputs: tuple[H2Input, ...]) -> np.ndarray:
     """V (n × c): the pre-impact deviations of :data:`H2_INPUTS` ``inputs``, in that order
     (ground: :meth:`OrbitLinearization.ground_input`; state: ``STATE_SCALE`` × the tangent
     lift of the section)."""
-    if not inputs or any(i not in H2_INPUTS for i in inputs) or len(set(inputs)) < len(inputs):
-        raise ValueError(f"h2 inputs: expected distinct ones of {H2_INPUTS}, got {inputs!r}")
+    check_h2_inputs(inputs)
     columns = {"ground": lambda: lin.ground_input()[:, None],
                "state": lambda: STATE_SCALE * lin.lift}  # fmt: skip
     return np.hstack([columns[i]() for i in inputs])
 
 
+def _h2_point(lin: OrbitLinearization, H: np.ndarray, V: np.ndarray, horizon: int,
+              weight: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(A11, k) of the H2 refinement at ξ = vec H for the inputs V."""
+    J = lin.controller(H, sensitivities=False, inputs=V)
+    R = weight * lin.first_reaction(H, sensitivities=False)[0]
+    return J.A11, h2_responses(J.A11, J.B, R @ V, R @ lin.lift, horizon)[0]
+
+
 def h2_norm(lin: OrbitLinearization, H: np.ndarray, inputs: tuple[H2Input, ...] = ("ground",),
             horizon: int = H2_HORIZON, weight: float = REACTION_WEIGHT) -> float:  # fmt: skip
     """The H2 refinement's κ at ξ = vec H (see :func:`design_controller_h2`)."""
-    V = h2_inputs(lin, inputs)
-    J = lin.controller(H, sensitivities=False, inputs=V)
-    R = weight * lin.first_reaction(H, sensitivities=False)[0]
-    return float(np.linalg.norm(h2_responses(J.A11, J.B, R @ V, R @ lin.lift, horizon)[0]))
+    return float(np.linalg.norm(_h2_point(lin, H, h2_inputs(lin, inputs), horizon, weight)[1]))
 
 
 def design_controller_h2(
@@ -468,10 +480,7 @@ def design_controller_h2(
     admissible = decoupling_check(nominal, decoupling_limit)
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        H = unvec(p, m)
-        J = lin.controller(H, sensitivities=False, inputs=V)
-        R = weight * lin.first_reaction(H, sensitivities=False)[0]
-        return J.A11, h2_responses(J.A11, J.B, R @ V, R @ lift, horizon)[0]
+        return _h2_point(lin, unvec(p, m), V, horizon, weight)
 
     def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         H = unvec(p, m)

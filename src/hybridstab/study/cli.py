@@ -144,7 +144,8 @@ def _results_options(stem: str):
 )  # fmt: skip
 @click.option(
     "--tol", type=float, default=STUDY_TOL, show_default=True,
-    help="With --dt 0: DOP853's rtol = atol (the walk's own default is 1e-12).",
+    help="DOP853's rtol = atol: of every walk with --dt 0, else of the walks whose RK4 "
+         "steps blew up, which are walked again adaptively (the walk's own default is 1e-12).",
 )  # fmt: skip
 @click.option(
     "--noise-rate", type=float, default=DEFAULT_NOISE_RATE, show_default=True,

@@ -847,6 +847,9 @@ def run_study(
             "velocity_error": PAPER_VELOCITY_ERROR,
             "saturation": float(saturation),
             "saturated_steps": None if saturated_steps is None else int(saturated_steps),
+            # A fixed-step blow-up is walked again adaptively (run_scenario): a study from
+            # before that rule, whose outcomes stand as RK4 gave them, is not resumed.
+            "fixed_step_blowup": "dop853" if dt > 0 else None,
         }
         out.mkdir(parents=True, exist_ok=True)
         path = out / RESULTS
