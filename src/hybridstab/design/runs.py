@@ -283,65 +283,49 @@ _PART = obj(
     },
     {"certificate_min_eig_final": nullable(NUMBER)},
 )
-_TRANSIENT = obj(
-    {
-        "method": {"const": "kick"},
+
+
+def _refinement(method: str, target: dict, required: dict, optional: dict) -> dict:
+    """The schema of a κ refinement's record (``_kick_header`` and the loop's fields) of
+    ``method``, its ``kick_target`` schema, and its own ``required`` and ``optional``
+    fields."""
+    common: dict[str, dict] = {
+        "method": {"const": method},
         "kick_initial": NUMBER,
         "kick_final": NUMBER,
-        "kick_target": POSITIVE,
+        "kick_target": target,
         "rho_max": POSITIVE,
-        "rho_final": nullable(NUMBER),
         "finished": STRING,
         "iterations": {"type": "array", "items": _KICK_ITERATION},
         "state": _state(_KICK_ITERATION),
-    },
+    }
+    extra = {"rho_final": nullable(NUMBER), "certificate_min_eig_final": nullable(NUMBER)}
+    return obj(common | required, extra | optional)
+
+
+_COUNT = {"type": "integer", "minimum": 0}
+_TRANSIENT = _refinement(
+    "kick", POSITIVE, {"rho_final": nullable(NUMBER)},
     {
-        "certificate_min_eig_final": nullable(NUMBER),
         "directions": {"enum": list(KICK_DIRECTIONS)},
         "norm": {"enum": list(KICK_NORMS)},
-        "horizon": {"type": "integer", "minimum": 0},
+        "horizon": _COUNT,
         "kicks": {"type": "object", "additionalProperties": NUMBER},
     },
 ) | {  # a finished refinement has its final ρ(A22)
     "if": {"properties": {"finished": {"minLength": 1}}},
     "then": {"properties": {"rho_final": NUMBER}},
-}
-_START = obj(
+}  # fmt: skip
+_START = _refinement("start", POSITIVE, {"errors": INTEGER, "seed": INTEGER, "mu": POSITIVE}, {})
+_H2 = _refinement(
+    "h2", {"type": "number", "minimum": 0},
     {
-        "method": {"const": "start"},
-        "kick_initial": NUMBER,
-        "kick_final": NUMBER,
-        "kick_target": POSITIVE,
-        "rho_max": POSITIVE,
-        "errors": INTEGER,
-        "seed": INTEGER,
-        "mu": POSITIVE,
-        "finished": STRING,
-        "iterations": {"type": "array", "items": _KICK_ITERATION},
-        "state": _state(_KICK_ITERATION),
-    },
-    {"rho_final": nullable(NUMBER), "certificate_min_eig_final": nullable(NUMBER)},
-)
-_H2 = obj(
-    {
-        "method": {"const": "h2"},
-        "kick_initial": NUMBER,
-        "kick_final": NUMBER,
-        "kick_target": {"type": "number", "minimum": 0},
-        "rho_max": POSITIVE,
         "inputs": {"type": "array", "items": {"enum": list(H2_INPUTS)}, "minItems": 1},
         "weight": {"type": "number", "minimum": 0},
-        "horizon": {"type": "integer", "minimum": 0},
-        "finished": STRING,
-        "iterations": {"type": "array", "items": _KICK_ITERATION},
-        "state": _state(_KICK_ITERATION),
+        "horizon": _COUNT,
     },
-    {
-        "rho_final": nullable(NUMBER),
-        "certificate_min_eig_final": nullable(NUMBER),
-        "norms": {"type": "object", "additionalProperties": NUMBER},
-    },
-)
+    {"norms": {"type": "object", "additionalProperties": NUMBER}},
+)  # fmt: skip
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
     {"format": {"const": FORMAT}, "model": STRING, "omega": POSITIVE},
