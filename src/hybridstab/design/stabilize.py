@@ -433,17 +433,25 @@ def h2_inputs(lin: OrbitLinearization, inputs: tuple[H2Input, ...]) -> np.ndarra
 
 
 def _h2_point(lin: OrbitLinearization, H: np.ndarray, V: np.ndarray, horizon: int,
-              weight: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """(A11, k) of the H2 refinement at ξ = vec H for the inputs V."""
-    J = lin.controller(H, sensitivities=False, inputs=V)
-    R = weight * lin.first_reaction(H, sensitivities=False)[0]
-    return J.A11, h2_responses(J.A11, J.B, R @ V, R @ lin.lift, horizon)[0]
+              weight: float, sensitivities: bool = False):  # fmt: skip
+    """(A11, ∂A11, k, ∂k) of the H2 refinement at ξ = vec H for the inputs V (the
+    derivatives None without ``sensitivities``)."""
+    J = lin.controller(H, sensitivities=sensitivities, inputs=V)
+    R, dR = lin.first_reaction(H, sensitivities=sensitivities)
+    C = weight * R @ lin.lift
+    if not sensitivities:
+        return J.A11, None, h2_responses(J.A11, J.B, weight * R @ V, C, horizon)[0], None
+    dR = weight * computed(dR, "dR")
+    dA = computed(J.dA11, "dA11")
+    k, dk = h2_responses(J.A11, J.B, weight * R @ V, C, horizon, dA, computed(J.dB, "dB"),
+                         dR @ V, dR @ lin.lift)  # fmt: skip
+    return J.A11, dA, k, dk
 
 
 def h2_norm(lin: OrbitLinearization, H: np.ndarray, inputs: tuple[H2Input, ...] = ("ground",),
             horizon: int = H2_HORIZON, weight: float = REACTION_WEIGHT) -> float:  # fmt: skip
     """The H2 refinement's κ at ξ = vec H (see :func:`design_controller_h2`)."""
-    return float(np.linalg.norm(_h2_point(lin, H, h2_inputs(lin, inputs), horizon, weight)[1]))
+    return float(np.linalg.norm(_h2_point(lin, H, h2_inputs(lin, inputs), horizon, weight)[2]))
 
 
 def design_controller_h2(
@@ -476,21 +484,14 @@ def design_controller_h2(
     nominal: NominalOrbit = lin.nominal
     m = nominal.m
     V = h2_inputs(lin, inputs)
-    lift = lin.lift
     admissible = decoupling_check(nominal, decoupling_limit)
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        return _h2_point(lin, unvec(p, m), V, horizon, weight)
+        A, _, k, _ = _h2_point(lin, unvec(p, m), V, horizon, weight)
+        return A, k
 
     def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        H = unvec(p, m)
-        J = lin.controller(H, inputs=V)
-        R, dR = lin.first_reaction(H)
-        R, dR = weight * R, weight * computed(dR, "dR")
-        dA = computed(J.dA11, "dA11")
-        k, dk = h2_responses(J.A11, J.B, R @ V, R @ lift, horizon, dA,
-                             computed(J.dB, "dB"), dR @ V, dR @ lift)  # fmt: skip
-        return J.A11, dA, k, dk
+        return _h2_point(lin, unvec(p, m), V, horizon, weight, sensitivities=True)
 
     return kick_design(
         evaluate, sensitivity, vec(H0), lambda p: np.ones_like(p), rho_max=rho_max,

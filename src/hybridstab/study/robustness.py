@@ -486,6 +486,24 @@ def _forget_compiled(forget: bool):
     return compiled_scope() if forget else contextlib.nullcontext()
 
 
+def walk_past_blowups(nominal, H, gain, rewalk_tol: float | None = None, **options):
+    """(``control.walk.walk(nominal, H, gain, **options)``, whether it was walked again): a
+    fixed-step walk (``dt`` in ``options``) whose state stops being finite (cause
+    "integration") is walked again by DOP853 at ``rewalk_tol`` (None: the walk's own), because a
+    fixed step that blows up is the integrator's failure, not the robot's (a fast observer
+    is stiff). Noise walks are not: their sampled measurements need the fixed step."""
+    from ..control.walk import walk
+
+    result = walk(nominal, H, gain, **options)
+    blew_up = "dt" in options and result.fell and result.cause == "integration"
+    if not blew_up or "noise" in options:
+        return result, False
+    options = {k: v for k, v in options.items() if k != "dt"}
+    if rewalk_tol is not None:
+        options["tol"] = rewalk_tol
+    return walk(nominal, H, gain, **options), True
+
+
 def run_scenario(
     folder: str,
     digest: str,
@@ -505,7 +523,7 @@ def run_scenario(
     whose state stops being finite (cause ``"integration"``) is walked again by the
     adaptive DOP853 at ``tol``, whose outcome is recorded (noise walks excepted: their
     sampled measurements need the fixed step)."""
-    from ..control.walk import Noise, walk
+    from ..control.walk import Noise
 
     sc = Scenario.from_json(scenario)
     record = Outcome(sc.key, sc.family, sc.magnitude, sc.index, sc.seed, sc.parameters, "error")
@@ -547,17 +565,11 @@ def run_scenario(
         else:
             options["tol"] = tol
         with _forget_compiled(sc.family == "mismatch"):
-            result = walk(
-                context.nominal, context.H, context.gain, steps=steps, mu=mu, keep=0, **options
-            )
-            record.integrator = "rk4" if dt > 0 else "dop853"
-            if dt > 0 and result.fell and result.cause == "integration" and "noise" not in options:
-                # A fixed step that blows up is the integrator's failure, not the robot's
-                # (the fast observer is stiff): the adaptive walk decides.
-                del options["dt"]
-                result = walk(context.nominal, context.H, context.gain, steps=steps, mu=mu,
-                              keep=0, tol=tol, **options)  # fmt: skip
-                record.integrator = "dop853 after rk4"
+            result, again = walk_past_blowups(
+                context.nominal, context.H, context.gain, rewalk_tol=tol,
+                steps=steps, mu=mu, keep=0, **options,
+            )  # fmt: skip
+            record.integrator = "dop853 after rk4" if again else ("rk4" if dt > 0 else "dop853")
         record.seconds = time.perf_counter() - begin
         record.cpu_seconds = time.process_time() - cpu
     except Exception as exc:  # noqa: BLE001 — a scenario's failure is its outcome

@@ -67,7 +67,7 @@ from .engine import (
     one_line,
     open_results,
 )
-from .robustness import PAPER_VELOCITY_ERROR, STUDY_DT, load_context
+from .robustness import PAPER_VELOCITY_ERROR, STUDY_DT, load_context, walk_past_blowups
 
 CANDIDATES = ("imu", "channels")
 FORMAT = "hybridstab-sensors/1"
@@ -184,7 +184,6 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
 
     from ..control import NominalOrbit
     from ..control.observer import default_gain
-    from ..control.walk import walk
     from ..design.sensitivity import OrbitLinearization
     from ..design.sensors import detectability
     from ..design.stabilize import (
@@ -263,15 +262,14 @@ def evaluate_candidate(folder: str, digest: str, candidate: Mapping, settings: M
             begin = time.perf_counter()
             gain = observer_gain(p, lin.n)
             options = {"dt": settings["dt"]} if settings["dt"] > 0 else {}
-            result = walk(nominal, context.H, gain, steps=settings["steps"],
-                          velocity_error=PAPER_VELOCITY_ERROR, keep=0, **options)  # fmt: skip
-            record["walk_integrator"] = f"RK4 {settings['dt']:g} s" if options else "DOP853"
-            if options and result.fell and result.cause == "integration":
-                # A high-gain observer can be too stiff for the fixed step: the exact walk
-                # decides (an integrator's failure is no outcome of the robot's).
-                result = walk(nominal, context.H, gain, steps=settings["steps"],
-                              velocity_error=PAPER_VELOCITY_ERROR, keep=0)  # fmt: skip
-                record["walk_integrator"] = "DOP853 (the RK4 walk's integration failed)"
+            result, again = walk_past_blowups(
+                nominal, context.H, gain, steps=settings["steps"],
+                velocity_error=PAPER_VELOCITY_ERROR, keep=0, **options,
+            )  # fmt: skip
+            record["walk_integrator"] = (
+                "DOP853 (the RK4 walk's integration failed)" if again
+                else f"RK4 {settings['dt']:g} s" if options else "DOP853"
+            )  # fmt: skip
             record |= _walk_record(result, settings["steps"])
             record["walk_seconds"] = time.perf_counter() - begin
     except Exception as exc:  # noqa: BLE001 — a candidate's failure is its record
