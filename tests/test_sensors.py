@@ -8,7 +8,8 @@ evaluated, the full set's already meets the target) and 25-step walks (enough fo
 ρ(A11)ᵏ to bring the section error below 1% of its start); the greedy elimination's first
 round runs the same way (none of RABBIT's 4-channel sets walks from its η0, which ends
 it). A folder's ``sensor_sets.toml`` is then used by ``reproduce --sensors`` and the stage
-commands alike. The slow test runs the greedy elimination with the real design settings.
+commands alike. The slow test runs the greedy elimination with the real design settings
+on a folder designed from the paper's ω 20 with the transient refinement.
 """
 
 import dataclasses
@@ -231,13 +232,24 @@ def test_a_folder_set_is_used_by_reproduce_and_by_the_stages_alike(folder, tmp_p
 
 
 @pytest.mark.slow
-def test_the_greedy_elimination_finds_rabbit_a_four_channel_set_that_walks(folder, tmp_path):
-    copy = _copy(folder, tmp_path / "greedy")
+def test_the_greedy_elimination_finds_rabbit_a_four_channel_set_that_walks(tmp_path):
+    # From the default fast observer's η0 (ω 200) the four-channel sets peak too hard to
+    # walk the paper's experiment (docs/sensors.md); from the paper's ω 20 one does.
+    copy = tmp_path / "greedy"
+    assert hybridstab_main(["reproduce", "--model", "rabbit", "--quick", "--omega", "20",
+                            "--transient", "--out", str(copy)]) == 0  # fmt: skip
     result = run_sensor_study(copy, candidates="channels", workers=2, show_progress=False,
                               steps=20)  # fmt: skip
     chain = result.summary["chain"]
-    assert chain and chain[0] == "-swing_femur.pitch"
+    walking = {r["name"]: r for r in result.records if r["size"] == 4 and r.get("walks")}
+    assert chain and chain[0] in walking  # the least-kick one of them (choose, tested above)
+    dropped = chain[0].removeprefix("-")
     sets = tomllib.loads((copy / SENSOR_SETS).read_text())["sensors"]
-    assert "greedy4" in sets and "swing_femur.pitch" not in sets["greedy4"]["channels"]
+    greedy4 = sets["greedy4"]["channels"]
+    assert set(greedy4) == set(walking[chain[0]]["channels"]) and dropped not in greedy4
+    # The main job with the set, designed as the folder was (RABBIT's ξ0 meets the target).
     assert hybridstab_main(["reproduce", "--model", "rabbit", "--out", str(copy),
-                            "--sensors", "greedy4", "--steps", "20"]) == 0  # fmt: skip
+                            "--sensors", "greedy4", "--steps", "20",
+                            "--omega", "20", "--transient"]) == 0  # fmt: skip
+    walk = json.loads((copy / "summary.json").read_text())["simulation"]
+    assert walk["steps"] == 20 and not walk["fell"] and walk["estimation_error_ratio"] < 1e-6

@@ -65,6 +65,12 @@ from .trust_region import (
 #: round's W is the Lyapunov matrix of the previous round's prediction.
 INNER_ITERATIONS = 3
 
+#: :class:`BMIStep` moves W jointly once an accepted step has kept more than this share of
+#: ρ: the alternation's fixed W crawls there (a RABBIT observer with four of its five
+#: channels fell 0.0094 → 0.0053 in 19 iterations, 4% each; with the joint move it
+#: reached 0.0043 in 11 in all).
+CRAWL = 0.9
+
 
 def transient_growth(A: np.ndarray, steps: int = 50) -> float:
     """max over k ≤ ``steps`` of ‖Aᵏ‖₂: how much a stable but non-normal A amplifies a
@@ -247,18 +253,36 @@ class BMIStep:
     ``weight0``/ρ(A)², each after the first with W from the previous prediction, keeping
     the step of smallest predicted ρ (ρ(A) itself when none solved). The rounds stop at
     the first one that does not lower the predicted ρ: a W that made the prediction worse
-    is one the alternation has moved away from, and each round is a whole SDP solve."""
+    is one the alternation has moved away from, and each round is a whole SDP solve.
+
+    ``joint``: W moves inside each LMI (``bmi_step(joint=True)``) from the first step;
+    otherwise from the first step after one that crawled (:data:`CRAWL`, read from the
+    trials ``seen``, so a resumed design switches where the uninterrupted one did)."""
 
     weight0: float = 1.0
     joint: bool = False
+
+    @staticmethod
+    def crawled(seen: list[Trial]) -> bool:
+        """Whether an accepted step among ``seen`` kept more than :data:`CRAWL` of ρ,
+        taking as accepted each trial whose true ρ is below every earlier one's (with
+        ``max_growth`` a trial rejected for its growth counts too)."""
+        best = np.inf
+        for trial in seen:
+            if trial.true < best:
+                if np.isfinite(best) and trial.true > CRAWL * best:
+                    return True
+                best = trial.true
+        return False
 
     def __call__(self, model: TaylorModel, radius: float, seen: list[Trial]) -> Proposal:
         weight = self.weight0 / model.rho**2
         dc, gamma, status, seconds = np.zeros(len(model.dA)), 0.0, "not run", 0.0
         rho_pred, metric, previous = np.inf, model.A, None
+        joint = self.joint or self.crawled(seen)
         for _ in range(INNER_ITERATIONS):
             dc_new, gamma_new, status_new, sdp = bmi_step(
-                model.A, model.dA, radius, weight, metric=metric, joint=self.joint
+                model.A, model.dA, radius, weight, metric=metric, joint=joint
             )
             seconds += sdp
             if status_new not in ("optimal", "optimal_inaccurate"):
