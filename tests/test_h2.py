@@ -22,8 +22,9 @@ from hybridstab.control.start import reaction_jacobian
 from hybridstab.control.walk import walk
 from hybridstab.design import OrbitLinearization
 from hybridstab.design.bmi import transient_growth
+from hybridstab.design.kick import PeakNorm
 from hybridstab.design.runs import DesignPlan
-from hybridstab.design.stabilize import h2_inputs, h2_norm, h2_responses
+from hybridstab.design.stabilize import h2_inputs, h2_norm, h2_responses, hinf_responses
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 
@@ -128,6 +129,50 @@ def test_the_h2_responses_derivative_is_the_recursions(seed, horizon):
     assert k @ k == pytest.approx(total, rel=1e-12)
 
 
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_the_hinf_responses_are_the_transfer_function_with_its_derivative(seed):
+    """hinf_responses of a random stable family: ∂k/∂t by central differences; by Parseval
+    the mean of ‖G‖² over the frequencies (trapezoid on [0, π]) is the H2 norm squared of
+    h2_responses at a long horizon; a cosine input at the peak's frequency drives steady
+    outputs of the peak's amplitude; PeakNorm's gradient is that of its peak row."""
+    rng = np.random.default_rng(seed)
+    n, o = 4, 3
+    A = rng.normal(size=(n, n))
+    A *= 0.7 / np.abs(np.linalg.eigvals(A)).max()
+    dA = rng.normal(size=(1, n, n))
+    B, dB = rng.normal(size=(n, 1)), rng.normal(size=(1, n, 1))
+    F, dF = rng.normal(size=(o, 1)), rng.normal(size=(1, o, 1))
+    C, dC = rng.normal(size=(o, n)), rng.normal(size=(1, o, n))
+    frequencies = 4097
+    k, dk = hinf_responses(A, B, F, C, frequencies, dA, dB, dF, dC)
+
+    def at(t: float) -> np.ndarray:
+        return hinf_responses(A + t * dA[0], B + t * dB[0], F + t * dF[0], C + t * dC[0],
+                              frequencies)[0]  # fmt: skip
+
+    fd = (at(1e-6) - at(-1e-6)) / 2e-6
+    np.testing.assert_allclose(dk[0], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    power = np.einsum("fa,fa->f", *(k.reshape(frequencies, -1),) * 2)
+    mean = (power.sum() - (power[0] + power[-1]) / 2) / (frequencies - 1)
+    h2 = h2_responses(A, B, F, C, 400)[0]
+    assert mean == pytest.approx(h2 @ h2, rel=1e-6)
+    norm = PeakNorm(frequencies)
+    peak = int(np.argmax(power))
+    theta = np.pi * peak / (frequencies - 1)
+    x, outputs = np.zeros(n), []
+    for step in range(600):  # w_k = cos(θ k): the steady outputs are Re(G e^{iθk})
+        w = np.cos(theta * step)
+        outputs.append(np.r_[x, C @ x + F[:, 0] * w])
+        x = A @ x + B[:, 0] * w
+    late = np.arange(400, 600)
+    basis = np.column_stack((np.cos(theta * late), -np.sin(theta * late)))
+    G = np.linalg.lstsq(basis, np.array(outputs[400:]), rcond=None)[0]  # rows Re G, Im G
+    assert np.linalg.norm(G) == pytest.approx(norm(k), rel=1e-4)  # lstsq near θ = 0, π
+    np.testing.assert_allclose(norm.gradient(k, dk), (norm(at(1e-6)) - norm(at(-1e-6))) / 2e-6,
+                               rtol=1e-4)  # fmt: skip
+
+
 def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, capsys):
     """``hybridstab design --h2``: design.json's ``h2`` after the controller, κ below its
     start, ρ(A11) ≤ 0.76 by the true Jacobian in design.npz, its norms those of the final
@@ -183,6 +228,36 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     assert "h2" not in json.loads((folder / "design.json").read_text())
     assert main(["design", str(folder), "--no-controller", "--no-observer", "--h2"]) == 2
     assert "--h2 and --start refine the controller's design" in capsys.readouterr().err
+
+
+def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, capsys):
+    """``design --h2 --h2-norm hinf``: κ is the H∞ norm of the final ξ (its norms carry the
+    H2 one beside it), the line says H∞; hinf with the state input is one line; an
+    unfinished H∞ refinement resumes only as one."""
+    folder = tmp_path / "humanoid3d"
+    shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
+    args = ["design", str(folder), "--no-observer", "--h2", "--h2-norm", "hinf", "--max-iter", "4"]
+    assert main(args) == 0, capsys.readouterr().err
+    assert "h2         κ (H∞ of ground → section and first reaction)" in capsys.readouterr().out
+    record = json.loads((folder / "design.json").read_text())
+    h2 = record["h2"]
+    assert h2["norm"] == "hinf" and len(h2["iterations"]) == 4
+    assert h2["kick_final"] < h2["kick_initial"] and h2["rho_final"] <= 0.76
+    lin = OrbitLinearization(NominalOrbit.from_gait(reference_gait("humanoid3d")))
+    H = unvec(np.array(h2["state"]["p"]), lin.nominal.m)
+    assert h2_norm(lin, H, norm="hinf") == pytest.approx(h2["kick_final"], rel=1e-8)
+    assert h2["norms"]["hinf"] == pytest.approx(h2["kick_final"], rel=1e-12)
+    assert h2["norms"]["h2"] == pytest.approx(h2_norm(lin, H), rel=1e-8)
+    bad = ["design", str(folder), "--h2", "--h2-norm", "hinf", "--h2-inputs", "ground,state"]
+    assert main(bad) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--h2-norm: hinf takes the one input ground" in err[0]
+    h2["finished"] = ""
+    (folder / "design.json").write_text(json.dumps(record))
+    assert main(["design", str(folder), "--no-observer", "--h2", "--resume"]) != 0
+    assert "the unfinished refinement is of hinf, asked h2" in capsys.readouterr().err
+    assert DesignPlan(h2=True, h2_norm="hinf").key()["h2_norm"] == "hinf"
+    assert "h2_norm" not in DesignPlan(h2=True).key()
 
 
 def test_the_h2_plan_keeps_the_other_plans_fingerprints():

@@ -398,6 +398,11 @@ H2_INPUT_OPTION = click.option(
     help="The H2 refinement's inputs: ground (the next foothold's height) and/or state (a "
          "deviation in every direction of the section: bounds the transient growth).",
 )  # fmt: skip
+H2_NORM_OPTION = click.option(
+    "--h2-norm", type=click.Choice(["h2", "hinf"]), default=_PLAN.h2_norm, show_default=True,
+    help="The H2 refinement's norm: h2 (the mean response to random inputs) or hinf (the "
+         "peak over frequencies: the worst periodic ground; --h2-inputs ground only).",
+)  # fmt: skip
 SATURATED_STEPS = saturated_steps_option(
     "Clip in the walk's first N steps only (the observer's start-up, where its peaking is; "
     "all: every step)."
@@ -423,6 +428,7 @@ SATURATED_STEPS = saturated_steps_option(
                    "≤ 0.76 (beyond the paper; before the transient refinement).")  # fmt: skip
 @H2
 @H2_INPUT_OPTION
+@H2_NORM_OPTION
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖ of the transient refinement.")  # fmt: skip
 @click.option("--kick-directions", type=click.Choice(["paper", "velocity"]),
@@ -454,7 +460,8 @@ SATURATED_STEPS = saturated_steps_option(
                    "first].")  # fmt: skip
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
            observer_method: str | None, transient: bool, start: bool, h2: bool,
-           h2_inputs: tuple, kick_target: float, kick_directions: KickDirections,
+           h2_inputs: tuple, h2_norm: str, kick_target: float,
+           kick_directions: KickDirections,
            kick_norm: KickNormName, kick_horizon: int, resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float | None,
            sensors: str | None) -> None:  # fmt: skip
@@ -495,13 +502,17 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
             if record is not None:
                 click.echo(part_line(part, record))
 
-        plan = DesignPlan(
-            controller_method=controller_method or saved_method("controller"),
-            observer_method=observer_method or saved_method("observer"),
-            omega=run.record["omega"], transient=transient, kick_target=kick_target,
-            kick_directions=kick_directions, kick_norm=kick_norm, kick_horizon=kick_horizon,
-            max_growth=max_growth, start=start, h2=h2, h2_inputs=h2_inputs, **caps,
-        )  # fmt: skip
+        try:
+            plan = DesignPlan(
+                controller_method=controller_method or saved_method("controller"),
+                observer_method=observer_method or saved_method("observer"),
+                omega=run.record["omega"], transient=transient, kick_target=kick_target,
+                kick_directions=kick_directions, kick_norm=kick_norm,
+                kick_horizon=kick_horizon, max_growth=max_growth, start=start, h2=h2,
+                h2_inputs=h2_inputs, h2_norm=h2_norm, **caps,  # type: ignore[arg-type]
+            )  # fmt: skip
+        except ValueError as exc:
+            raise InputError(f"design: --{str(exc).replace('_', '-', 1)}") from None
         run_plan(
             run, plan, parts,
             progress=lambda part, it: click.echo(iteration_line(part, it), err=True),
@@ -627,6 +638,7 @@ def report(folder: Path) -> None:
                    "≤ 0.76 (beyond the paper; before the transient refinement).")  # fmt: skip
 @H2
 @H2_INPUT_OPTION
+@H2_NORM_OPTION
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
@@ -643,7 +655,7 @@ def report(folder: Path) -> None:
                    "model's first].")  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, start: bool,
-              h2: bool, h2_inputs: tuple, kick_target: float,
+              h2: bool, h2_inputs: tuple, h2_norm: str, kick_target: float,
               steps: int, velocity_error: float, saturation: float,
               saturated_steps: int | None, robustness: bool,
               sensors: str | None) -> None:  # fmt: skip
@@ -657,9 +669,12 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     from .report.stages import StageComputationError, StageError
 
     folder = out if out is not None else Path("results") / Path(model_name).stem
-    plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
-                      omega=omega, transient=transient, kick_target=kick_target,
-                      start=start, h2=h2, h2_inputs=h2_inputs)  # fmt: skip
+    try:
+        plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
+                          omega=omega, transient=transient, kick_target=kick_target, start=start,
+                          h2=h2, h2_inputs=h2_inputs, h2_norm=h2_norm)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise InputError(f"reproduce: --{str(exc).replace('_', '-', 1)}") from None
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
                       velocity_error=velocity_error, saturation=saturation,
                       saturated_steps=saturated_steps, robustness=robustness,
@@ -691,7 +706,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
         click.echo(
             f"h2         κ {h2_part['kick_initial']:.4g} → {h2_part['kick_final']:.4g} in "
             f"{h2_part['iterations']} iterations, ρ(A11) {h2_part['rho_final']:.4g}, max‖A11ᵏ‖ "
-            f"{norms.get('transient_growth', float('nan')):.4g} (H2 of "
+            f"{norms.get('transient_growth', float('nan')):.4g} "
+            f"({'H∞' if h2_part.get('norm') == 'hinf' else 'H2'} of "
             f"{','.join(h2_part['inputs'])} → section and first reaction; "
             f"{h2_part['finished']})"
         )

@@ -104,6 +104,34 @@ class KickNorm:
         return cp.sigma_max(K)
 
 
+@dataclass(frozen=True)
+class PeakNorm:
+    """κ(k) = the largest row norm of k as a matrix of ``rows`` rows (row-major): the peak
+    of a transfer function over a frequency grid, one row [Re G, Im G] per frequency
+    (``stabilize.hinf_responses``). Not smooth where two rows tie: :class:`RadiusStep`
+    minimizes it in epigraph form, :func:`kick_step` as a max of norms."""
+
+    rows: int
+
+    def matrix(self, k: np.ndarray) -> np.ndarray:
+        return np.asarray(k).reshape(self.rows, -1)
+
+    def __call__(self, k: np.ndarray) -> float:
+        return float(np.linalg.norm(self.matrix(k), axis=1).max())
+
+    def gradient(self, k: np.ndarray, dk: np.ndarray) -> np.ndarray:
+        """∂κ/∂c_j of the peak row i: rowᵢᵀ ∂rowᵢ/∂c_j / ‖rowᵢ‖ (one subgradient at a
+        tie)."""
+        M = self.matrix(k)
+        i = int(np.argmax(np.linalg.norm(M, axis=1)))
+        dM = dk.reshape(len(dk), self.rows, -1)
+        return dM[:, i] @ M[i] / max(float(np.linalg.norm(M[i])), 1e-300)
+
+    def model_expression(self, k: np.ndarray, dk: np.ndarray, dc: cp.Variable) -> cp.Expression:
+        M = cp.reshape(k + dk.T @ dc, (self.rows, len(k) // self.rows), order="C")
+        return cp.max(cp.norm(M, 2, axis=1))
+
+
 @dataclass
 class KickIteration(Record):
     """One iteration of :func:`kick_design` (a record of design.json's transient
@@ -145,7 +173,7 @@ def kick_step(
     radius: float,
     bound: float,
     solvers: tuple[str, ...] = SOLVERS,
-    norm: KickNorm = KickNorm(),
+    norm: KickNorm | PeakNorm = KickNorm(),
 ) -> tuple[np.ndarray, str, float]:
     """min κ(k + Σ Δc_j dk_j) (κ = ``norm``) over ‖Δc‖ ≤ ``radius`` while the Taylor model
     of A keeps ‖R⁻¹ Â R‖₂ ≤ b (so ρ(Â) ≤ b), W = R Rᵀ the Lyapunov matrix of A at β =
@@ -201,7 +229,7 @@ class KickStep:
     so far; it predicts κ (in ``norm``) and the model's ρ after the step."""
 
     rho_max: float
-    norm: KickNorm = KickNorm()
+    norm: KickNorm | PeakNorm = KickNorm()
 
     def __call__(self, model: KickModel, radius: float, seen: list[Trial]) -> Proposal:
         bound = model_bound(self.rho_max, seen)
@@ -225,7 +253,7 @@ class RadiusStep:
     radius: the step may not raise it, and the zero step stays feasible."""
 
     rho_max: float
-    norm: KickNorm = KickNorm()
+    norm: KickNorm | PeakNorm = KickNorm()
     margin: float = 0.97
 
     def __call__(self, model: KickModel, radius: float, seen: list[Trial]) -> Proposal:
@@ -233,24 +261,47 @@ class RadiusStep:
         radius_of = smooth_radius(model.A, model.dA)
         bound = max(self.margin * self.rho_max, radius_of(np.zeros(len(model.dA)))[0])
 
-        scale = 1.0 / max(float(model.k @ model.k), 1e-300)  # κ² relative to its start
+        r = len(model.dA)
+        # x = Δc, or (Δc, t) for a peak norm: min t² subject to every row's ‖·‖² ≤ t²
+        # (the epigraph form; the max of rows is not smooth where two tie).
+        peak = isinstance(self.norm, PeakNorm)
+        rows0 = self.norm.matrix(model.k)
+        kick2 = self.norm(model.k) ** 2 if peak else float(model.k @ model.k)
+        scale = 1.0 / max(kick2, 1e-300)  # κ² relative to its start
 
-        def objective(dc: np.ndarray) -> tuple[float, np.ndarray]:
-            k = model.k_model(dc)
+        def objective(x: np.ndarray) -> tuple[float, np.ndarray]:
+            if peak:
+                return float(x[r] ** 2), np.r_[np.zeros(r), 2 * x[r]]
+            k = model.k_model(x)
             return float(k @ k) * scale, 2 * scale * (model.dk @ k)
 
-        def room(dc: np.ndarray) -> float:
-            return bound - radius_of(dc)[0]
+        def under_peak(x: np.ndarray) -> np.ndarray:  # t² − ‖row_f‖² (scaled), per row
+            rows = rows0 + (x[:r] @ model.dk).reshape(rows0.shape)
+            return x[r] ** 2 - scale * np.einsum("fa,fa->f", rows, rows)
 
+        def under_peak_jac(x: np.ndarray) -> np.ndarray:
+            rows = rows0 + (x[:r] @ model.dk).reshape(rows0.shape)
+            dM = model.dk.reshape(r, *rows0.shape)
+            jac = -2 * scale * np.einsum("jfa,fa->fj", dM, rows)
+            return np.hstack((jac, np.full((len(rows), 1), 2 * x[r])))
+
+        def pad(g: np.ndarray) -> np.ndarray:
+            return np.r_[g, 0.0] if peak else g
+
+        constraints = [
+            {"type": "ineq", "fun": lambda x: bound - radius_of(x[:r])[0],
+             "jac": lambda x: pad(-radius_of(x[:r])[1])},
+            {"type": "ineq", "fun": lambda x: radius**2 - x[:r] @ x[:r],
+             "jac": lambda x: pad(-2 * x[:r])},
+        ]  # fmt: skip
+        if peak:
+            constraints.append({"type": "ineq", "fun": under_peak, "jac": under_peak_jac})
+        x0 = np.r_[np.zeros(r), 1.0] if peak else np.zeros(r)
         result = scipy.optimize.minimize(
-            objective, np.zeros(len(model.dA)), jac=True, method="SLSQP",
-            constraints=[
-                {"type": "ineq", "fun": room, "jac": lambda dc: -radius_of(dc)[1]},
-                {"type": "ineq", "fun": lambda dc: radius**2 - dc @ dc, "jac": lambda dc: -2 * dc},
-            ],
+            objective, x0, jac=True, method="SLSQP", constraints=constraints,
             options={"maxiter": 200, "ftol": 1e-12},
         )  # fmt: skip
-        dc = result.x
+        dc = result.x[:r]
         if dc @ dc > radius**2:
             dc *= radius / np.linalg.norm(dc)
         status = "optimal" if result.success else f"slsqp: {result.message}"
@@ -270,7 +321,7 @@ class Kick:
     sensitivity: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
     scale: Callable[[np.ndarray], np.ndarray]
     rho_max: float
-    norm: KickNorm = KickNorm()
+    norm: KickNorm | PeakNorm = KickNorm()
     admissible: Callable[[np.ndarray], str] | None = None
     name = "κ"
     seconds_key = "true"
@@ -352,7 +403,7 @@ def kick_design(
     checkpoint: Callable[[DesignState[KickIteration]], None] = lambda state: None,
     progress: Callable[[KickIteration], None] = lambda it: None,
     min_radius: float = 1e-3,
-    norm: KickNorm = KickNorm(),
+    norm: KickNorm | PeakNorm = KickNorm(),
     step: KickStep | RadiusStep | None = None,
     admissible: Callable[[np.ndarray], str] | None = None,
 ) -> DesignState[KickIteration]:

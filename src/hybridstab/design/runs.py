@@ -24,8 +24,10 @@ the final (ξ, η)), ``finished``,
 ``state`` (its ``rho`` is κ); when present, its η is the design's. The optional ``h2``
 part refines the controller's ξ (``stabilize.design_controller_h2``) with the same fields
 as ``start`` less ``errors``, ``seed`` and ``mu``, plus ``inputs``, ``weight`` (of the
-first-instant reaction), ``horizon`` and ``norms`` at its final ξ (``h2``: κ, ``section``:
-the H2 norm to the section deviation alone, ``transient_growth``: max‖A11ᵏ‖); the ``start``
+first-instant reaction), ``horizon``, ``norm`` ("hinf" where κ is the H∞ norm; absent:
+"h2") and ``norms`` at its final ξ (``h2``: the H2 norm, ``hinf``: the H∞ norm for the
+ground input alone, ``section``: the H2 norm to the section deviation alone,
+``transient_growth``: max‖A11ᵏ‖); the ``start``
 part, when present, refines the ξ before it (the ``h2`` part's, else the controller's),
 and the last of them is the design's. After the parts,
 ``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
@@ -75,6 +77,7 @@ from .stabilize import (
     CONTROLLER_TARGET,
     H2_HORIZON,
     H2_INPUTS,
+    H2_NORMS,
     H2_TARGET,
     KICK_DIRECTIONS,
     KICK_HORIZON,
@@ -85,8 +88,10 @@ from .stabilize import (
     START_SEED,
     START_TARGET,
     H2Input,
+    H2Norm,
     KickDirections,
     check_h2_inputs,
+    check_h2_norm,
     design_controller,
     design_controller_h2,
     design_controller_start,
@@ -134,11 +139,12 @@ class DesignPlan:
     all (five_link_3d, which both refinements make fall; docs/method.md, "Input
     saturation").
     ``h2`` adds the controller's H2 refinement after the controller design (beyond the
-    paper, ``stabilize.design_controller_h2``: the H2 norm from ``h2_inputs`` to the section
-    deviation and the first-instant reaction, ρ(A11) kept ≤ 0.76), before the start
-    refinement. It is off by default: it makes a design's walks on uneven ground
-    independent of which local design the controller's steps reach, but on the main job's
-    own design it walks less often (docs/method.md, "The controller's H2 refinement").
+    paper, ``stabilize.design_controller_h2``: the H2 norm, or with ``h2_norm`` "hinf" the
+    H∞ norm, from ``h2_inputs`` to the section deviation and the first-instant reaction,
+    ρ(A11) kept ≤ 0.76), before the start refinement. It is off by default: it makes a
+    design's walks on uneven ground independent of which local design the controller's
+    steps reach, but on the main job's own design it walks less often (docs/method.md,
+    "The controller's H2 refinement").
     ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
     paper's directions and the Frobenius norm, or the study's velocity errors
     (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick
@@ -161,6 +167,7 @@ class DesignPlan:
     max_iter_start: int = 6
     h2: bool = False
     h2_inputs: tuple[H2Input, ...] = ("ground",)
+    h2_norm: H2Norm = "h2"
     max_iter_h2: int = 8
 
     def __post_init__(self) -> None:
@@ -169,6 +176,7 @@ class DesignPlan:
                 f"kick_directions: expected one of {KICK_DIRECTIONS}, got {self.kick_directions!r}"
             )
         check_h2_inputs(self.h2_inputs)
+        check_h2_norm(self.h2_norm, self.h2_inputs)
         if self.kick_norm not in KICK_NORMS:
             raise ValueError(f"kick_norm: expected one of {KICK_NORMS}, got {self.kick_norm!r}")
         for name in ("controller_method", "observer_method"):
@@ -207,6 +215,8 @@ class DesignPlan:
         data = asdict(self)
         if not data["start"]:
             del data["start"], data["max_iter_start"]
+        if not data["h2"] or data["h2_norm"] == "h2":
+            del data["h2_norm"]
         if not data["h2"]:
             del data["h2"], data["h2_inputs"], data["max_iter_h2"]
         else:
@@ -324,7 +334,8 @@ _H2 = _refinement(
         "weight": {"type": "number", "minimum": 0},
         "horizon": _COUNT,
     },
-    {"norms": {"type": "object", "additionalProperties": NUMBER}},
+    {"norms": {"type": "object", "additionalProperties": NUMBER},
+     "norm": {"enum": list(H2_NORMS)}},
 )  # fmt: skip
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
@@ -635,13 +646,14 @@ class DesignRun:
         inputs: tuple[H2Input, ...] = ("ground",),
         max_iter: int = 8,
         progress: Callable[[KickIteration], None] = lambda it: None,
+        norm: H2Norm = "h2",
     ) -> dict:
         """Run (or continue) the controller's H2 refinement of the designed ξ for the
-        ``inputs`` (``stabilize.design_controller_h2``); returns its record. Resuming keeps a
-        finished refinement; a fresh one replaces a finished one (named through
-        ``notify``). An unfinished one continues only with its own inputs. Whenever it runs,
-        it drops the start and transient refinements, which followed a ξ that was not its
-        final one."""
+        ``inputs`` in ``norm`` (``stabilize.design_controller_h2``); returns its record.
+        Resuming keeps a finished refinement; a fresh one replaces a finished one (named
+        through ``notify``). An unfinished one continues only with its own inputs and norm.
+        Whenever it runs, it drops the start and transient refinements, which followed a ξ
+        that was not its final one."""
         saved = self.record.get("h2") if self.resume else None
         if saved is not None and saved["finished"]:
             return saved
@@ -650,6 +662,12 @@ class DesignRun:
                 f"{self.folder / 'design.json'}: h2.inputs: the unfinished refinement is of "
                 f"{','.join(saved['inputs'])}, asked {','.join(inputs)} (resume with its own, "
                 "or start afresh without --resume)"
+            )
+        if saved is not None and saved.get("norm", "h2") != norm:
+            raise DesignFileError(
+                f"{self.folder / 'design.json'}: h2.norm: the unfinished refinement is of "
+                f"{saved.get('norm', 'h2')}, asked {norm} (resume with its own, or start "
+                "afresh without --resume)"
             )
         if saved is None:
             if _finished(self.record, "h2"):
@@ -670,7 +688,7 @@ class DesignRun:
             checkpoint: Callable[[DesignState[KickIteration]], None],
         ) -> DesignState[KickIteration]:
             return design_controller_h2(
-                self.lin, H0, inputs=inputs, max_iter=max_iter, resume=resume,
+                self.lin, H0, inputs=inputs, norm=norm, max_iter=max_iter, resume=resume,
                 checkpoint=checkpoint, progress=progress,
             )  # fmt: skip
 
@@ -678,6 +696,7 @@ class DesignRun:
             return _kick_header(
                 "h2", state, H2_TARGET, CONTROLLER_TARGET, inputs=list(inputs),
                 weight=REACTION_WEIGHT, horizon=H2_HORIZON,
+                **({"norm": norm} if norm != "h2" else {}),
             )  # fmt: skip
 
         self._arrays.pop("A11", None)
@@ -777,6 +796,8 @@ class DesignRun:
                 "section": h2_norm(self.lin, self.H(), inputs, weight=0.0),
                 "transient_growth": transient_growth(A),
             }
+            if inputs == ("ground",):
+                record["norms"]["hinf"] = h2_norm(self.lin, self.H(), inputs, norm="hinf")
         if part == "transient":
             record["kicks"] = kick_measures(
                 self.lin, self.H(), self.gain(), max(_kick_kind(record)[2], KICK_HORIZON)
@@ -907,6 +928,7 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
     if plan.h2 and "controller" in parts:
         _controller_refinement(run, "h2", lambda: run.design_h2(
             plan.h2_inputs, max_iter=plan.max_iter_h2, progress=lambda it: progress("h2", it),
+            norm=plan.h2_norm,
         ), done)  # fmt: skip
     if plan.start and "controller" in parts:
         _controller_refinement(run, "start", lambda: run.design_start(
@@ -963,8 +985,9 @@ def part_line(part: str, record: dict) -> str:
             f", {label} {norms[key]:.4g}" for key, label in
             (("section", "section H2"), ("transient_growth", "max‖A11ᵏ‖")) if key in norms
         )  # fmt: skip
+        name = "H∞" if record.get("norm") == "hinf" else "H2"
         return (
-            f"h2         κ (H2 of {','.join(record['inputs'])} → section and first reaction) "
+            f"h2         κ ({name} of {','.join(record['inputs'])} → section and first reaction) "
             f"{record['kick_initial']:.4g} → {record['kick_final']:.4g} in "
             f"{len(record['iterations'])} iterations, ρ(A11) {record['rho_final']:.4g}{extra} "
             f"({record['finished']})"

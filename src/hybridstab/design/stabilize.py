@@ -45,7 +45,7 @@ from ..control.observer import ObserverGain
 from ..control.start import contact_excess
 from ..hybrid import numeric
 from .bmi import Iteration, bmi_design
-from .kick import KickIteration, KickNorm, KickNormName, RadiusStep, kick_design
+from .kick import KickIteration, KickNorm, KickNormName, PeakNorm, RadiusStep, kick_design
 from .sensitivity import OrbitLinearization, computed, spectral_radius
 from .trust_region import DesignState
 
@@ -385,6 +385,14 @@ STATE_SCALE = 0.01
 REACTION_WEIGHT = 3.0
 #: κ at which the H2 refinement stops early: none, its iteration cap ends it.
 H2_TARGET = 0.0
+#: The refinement's norm of its transfer function: "h2" (:func:`h2_responses`) or "hinf"
+#: (:func:`hinf_responses`, the peak over frequencies; the ground input only).
+H2Norm = Literal["h2", "hinf"]
+H2_NORMS: tuple[H2Norm, ...] = ("h2", "hinf")
+#: Frequencies θ_f = π f/(F − 1) on [0, π] the "hinf" norm peaks over: A11's poles sit at
+#: |z| ≥ 0.3 on the humanoid, so |G| varies over ≳ 0.3 rad and a step of π/128 misses its
+#: peak by well under 1%.
+HINF_FREQUENCIES = 129
 
 
 def h2_responses(A, B, first, C, horizon: int, dA=None, dB=None, dfirst=None, dC=None):
@@ -414,6 +422,43 @@ def h2_responses(A, B, first, C, horizon: int, dA=None, dB=None, dfirst=None, dC
     return k, np.concatenate([d.reshape(len(d), -1) for d in dblocks], axis=1)
 
 
+def hinf_responses(A, B, first, C, frequencies: int = HINF_FREQUENCIES, dA=None, dB=None,
+                   dfirst=None, dC=None):  # fmt: skip
+    """k = the rows [Re G(z_f), Im G(z_f)], z_f = exp(iπ f/(F − 1)), f = 0 … F − 1
+    (F = ``frequencies``), of the transfer function of :func:`h2_responses`' system and
+    outputs for one input (B: n × 1): G(z) = [X(z); C X(z) + first], X(z) = (zI − A)⁻¹ B.
+    The largest row norm is its H∞ norm on the grid (the worst gain over sinusoidal
+    inputs; θ = π is a ground that alternates up and down); by Parseval, (1/π)∫₀^π ‖G‖² dθ
+    is the untruncated H2 norm squared. With dA, dB, dfirst, dC (as for
+    :func:`h2_responses`) also ∂k (r, len k): ∂X = (zI − A)⁻¹ (∂A X + ∂B)."""
+    if B.shape[1] != 1:
+        raise ValueError(f"hinf_responses: expected one input column, got {B.shape[1]}")
+    n = len(A)
+    z = np.exp(1j * np.pi * np.arange(frequencies) / (frequencies - 1))
+    Z = z[:, None, None] * np.eye(n) - A  # (F, n, n)
+    X = np.linalg.solve(Z, np.broadcast_to(B, (frequencies, *B.shape)))[..., 0]  # (F, n)
+    G = np.concatenate((X, X @ C.T + first[:, 0]), axis=1)  # (F, p)
+    k = np.concatenate((G.real, G.imag), axis=1).reshape(-1)
+    if dA is None:
+        return k, None
+    rhs = np.einsum("rab,fb->fra", dA, X) + dB[:, :, 0]  # (F, r, n)
+    dX = np.linalg.solve(Z[:, None], rhs[..., None])[..., 0]  # (F, r, n)
+    dR = (np.einsum("rqb,fb->frq", dC, X) + np.einsum("qb,frb->frq", C, dX)
+          + dfirst[:, :, 0][None])  # fmt: skip
+    dG = np.concatenate((dX, dR), axis=2)  # (F, r, p)
+    dk = np.concatenate((dG.real, dG.imag), axis=2).transpose(1, 0, 2)
+    return k, dk.reshape(len(dA), -1)
+
+
+def check_h2_norm(norm: str, inputs: tuple[str, ...]) -> H2Norm:
+    """``norm`` when it is one of :data:`H2_NORMS` and fits ``inputs``; else a ValueError."""
+    if norm not in H2_NORMS:
+        raise ValueError(f"h2_norm: expected one of {', '.join(H2_NORMS)}, got {norm!r}")
+    if norm == "hinf" and tuple(inputs) != ("ground",):
+        raise ValueError(f"h2_norm: hinf takes the one input ground, got {','.join(inputs)}")
+    return norm
+
+
 def check_h2_inputs(inputs: tuple[str, ...]) -> tuple[H2Input, ...]:
     """``inputs`` when they are distinct ones of :data:`H2_INPUTS`; else a ValueError."""
     if not inputs or any(i not in H2_INPUTS for i in inputs) or len(set(inputs)) < len(inputs):
@@ -433,25 +478,40 @@ def h2_inputs(lin: OrbitLinearization, inputs: tuple[H2Input, ...]) -> np.ndarra
 
 
 def _h2_point(lin: OrbitLinearization, H: np.ndarray, V: np.ndarray, horizon: int,
-              weight: float, sensitivities: bool = False):  # fmt: skip
+              weight: float, sensitivities: bool = False, norm: H2Norm = "h2"):  # fmt: skip
     """(A11, ∂A11, k, ∂k) of the H2 refinement at ξ = vec H for the inputs V (the
-    derivatives None without ``sensitivities``)."""
+    derivatives None without ``sensitivities``); k as ``norm`` takes it
+    (:func:`h2_responses` or :func:`hinf_responses`)."""
     J = lin.controller(H, sensitivities=sensitivities, inputs=V)
     R, dR = lin.first_reaction(H, sensitivities=sensitivities)
     C = weight * R @ lin.lift
+
+    def responses(*derivatives):
+        if norm == "hinf":
+            return hinf_responses(J.A11, J.B, weight * R @ V, C, HINF_FREQUENCIES, *derivatives)
+        return h2_responses(J.A11, J.B, weight * R @ V, C, horizon, *derivatives)
+
     if not sensitivities:
-        return J.A11, None, h2_responses(J.A11, J.B, weight * R @ V, C, horizon)[0], None
+        return J.A11, None, responses()[0], None
     dR = weight * computed(dR, "dR")
     dA = computed(J.dA11, "dA11")
-    k, dk = h2_responses(J.A11, J.B, weight * R @ V, C, horizon, dA, computed(J.dB, "dB"),
-                         dR @ V, dR @ lin.lift)  # fmt: skip
+    k, dk = responses(dA, computed(J.dB, "dB"), dR @ V, dR @ lin.lift)
     return J.A11, dA, k, dk
 
 
+def _norm_of(norm: H2Norm) -> KickNorm | PeakNorm:
+    """The refinement's κ of its k: ‖k‖, or for "hinf" the largest of the
+    :data:`HINF_FREQUENCIES` rows of :func:`hinf_responses`."""
+    return KickNorm() if norm == "h2" else PeakNorm(HINF_FREQUENCIES)
+
+
 def h2_norm(lin: OrbitLinearization, H: np.ndarray, inputs: tuple[H2Input, ...] = ("ground",),
-            horizon: int = H2_HORIZON, weight: float = REACTION_WEIGHT) -> float:  # fmt: skip
-    """The H2 refinement's κ at ξ = vec H (see :func:`design_controller_h2`)."""
-    return float(np.linalg.norm(_h2_point(lin, H, h2_inputs(lin, inputs), horizon, weight)[2]))
+            horizon: int = H2_HORIZON, weight: float = REACTION_WEIGHT,
+            norm: H2Norm = "h2") -> float:  # fmt: skip
+    """The H2 refinement's κ at ξ = vec H in ``norm`` (see :func:`design_controller_h2`)."""
+    check_h2_norm(norm, inputs)
+    k = _h2_point(lin, H, h2_inputs(lin, inputs), horizon, weight, norm=norm)[2]
+    return _norm_of(norm)(k)
 
 
 def design_controller_h2(
@@ -459,6 +519,7 @@ def design_controller_h2(
     H0: np.ndarray,
     *,
     inputs: tuple[H2Input, ...] = ("ground",),
+    norm: H2Norm = "h2",
     weight: float = REACTION_WEIGHT,
     rho_max: float = CONTROLLER_TARGET,
     target: float = H2_TARGET,
@@ -480,21 +541,26 @@ def design_controller_h2(
     drives the walk, nor how hard the constraints push the foot while they correct it:
     shrinking the section deviations alone doubles the reactions on the humanoid and
     fells its walks on 0.0125 m terrain. For i.i.d. inputs of variance σ², σ² κ² is the
-    steady-state mean of the squared outputs. Subproblem: :class:`~.kick.RadiusStep`."""
+    steady-state mean of the squared outputs. ``norm`` "hinf" takes instead the peak over
+    frequencies of the same transfer function (:func:`hinf_responses`; the ground input
+    only): the worst gain over periodic grounds rather than the mean over random ones.
+    Subproblem: :class:`~.kick.RadiusStep`."""
     nominal: NominalOrbit = lin.nominal
     m = nominal.m
+    check_h2_norm(norm, inputs)
     V = h2_inputs(lin, inputs)
     admissible = decoupling_check(nominal, decoupling_limit)
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        A, _, k, _ = _h2_point(lin, unvec(p, m), V, horizon, weight)
+        A, _, k, _ = _h2_point(lin, unvec(p, m), V, horizon, weight, norm=norm)
         return A, k
 
     def sensitivity(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return _h2_point(lin, unvec(p, m), V, horizon, weight, sensitivities=True)
+        return _h2_point(lin, unvec(p, m), V, horizon, weight, sensitivities=True, norm=norm)
 
+    kick = _norm_of(norm)
     return kick_design(
         evaluate, sensitivity, vec(H0), lambda p: np.ones_like(p), rho_max=rho_max,
-        target=target, max_iter=max_iter, radius=radius, step=RadiusStep(rho_max),
-        admissible=admissible, **options,
+        target=target, max_iter=max_iter, radius=radius, step=RadiusStep(rho_max, kick),
+        admissible=admissible, norm=kick, **options,
     )  # fmt: skip

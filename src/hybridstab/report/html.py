@@ -7,8 +7,8 @@ orbit); ``analysis`` (ρ(A11), ρ(A22) at (ξ0, η0), the separation check); ``c
 kick refinement: ``kick_initial``, ``kick_final``, ``kick_target``, ``met``,
 ``rho_final``, ``rho_max``, ``iterations``, ``finished``; null when not run); ``start``
 (the controller's start refinement, the same fields and ``errors``; absent when not run);
-``h2`` (the controller's H2 refinement, the same fields and ``inputs``, ``norms``; absent
-when not run);
+``h2`` (the controller's H2 refinement, the same fields and ``inputs``, ``norm``,
+``norms``; absent when not run);
 ``separation`` at the final (ξ, η);
 ``simulation`` (``steps``, ``fell``, ``fall``, ``section_error`` and ``estimation_error``
 per step, ``initial_estimation_error`` ‖x(0) − x̂(0)‖, ``section_error_ratio`` (last over
@@ -168,7 +168,8 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
             summary["start"] = start | {"errors": d["start"]["errors"]}
         h2 = _transient(d.get("h2"))
         if h2 is not None:
-            summary["h2"] = h2 | {"inputs": d["h2"]["inputs"], "norms": d["h2"].get("norms", {})}
+            summary["h2"] = h2 | {"inputs": d["h2"]["inputs"], "norms": d["h2"].get("norms", {}),
+                                  "norm": d["h2"].get("norm", "h2")}  # fmt: skip
         summary["separation"] = d.get("separation")
     summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
     if res.robustness is not None and res.robustness.get("stale"):
@@ -406,8 +407,9 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
         if h2:
             norms = h2["norms"]
             parts += [
-                "<p>Controller H2 refinement (beyond the paper; its future work): κ = the H2 "
-                "norm of the step-to-step linearization from "
+                "<p>Controller H2 refinement (beyond the paper; its future work): κ = the "
+                f"{'H∞' if h2.get('norm') == 'hinf' else 'H2'} norm of the step-to-step "
+                "linearization from "
                 f"{html.escape(', '.join(h2['inputs']))} to the section deviation and the "
                 "stance foot's first-instant reaction of every step, shrunk with ρ(A11) kept "
                 "≤ its target.</p>",
@@ -417,6 +419,8 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                         ("κ final", h2["kick_final"]),
                         ("iterations", h2["iterations"]),
                         ("ρ(A11) final", h2["rho_final"]),
+                        ("H2 final", norms.get("h2")),
+                        ("H∞ final (ground)", norms.get("hinf")),
                         ("section H2 final", norms.get("section")),
                         ("max‖A11ᵏ‖ final", norms.get("transient_growth")),
                         ("seconds", h2["seconds"]),
