@@ -319,6 +319,31 @@ def test_a_busy_folder_fails_at_once_naming_the_holder(run, tmp_path):
     assert proc.returncode == 0, proc.stderr  # usable once the holder is gone
 
 
+def test_studies_writing_elsewhere_share_the_design_folder_and_writers_still_wait(run, tmp_path):
+    """``robustness DIR --out OTHER`` only reads DIR: it runs beside another reader of DIR
+    (a shared lock held here, as a second study holds it) and leaves DIR as it was, while
+    a command writing DIR fails at once; a writer's lock on DIR stops the study too."""
+    folder = tmp_path / "shared"
+    shutil.copytree(run, folder)
+    before = _snapshot(folder)
+    study = [EXE, "robustness", str(folder), "--family", "estimation", "--magnitudes", "0.5",
+             "--scenarios", "1", "--steps", "1", "--workers", "1", "--quiet"]  # fmt: skip
+    with FolderLock(folder, "test-reader", shared=True):
+        proc = subprocess.run([*study, "--out", str(tmp_path / "other")], capture_output=True,
+                              text=True, timeout=300)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        assert (tmp_path / "other" / "robustness.json").exists()
+        proc = subprocess.run([EXE, "simulate", str(folder), "--steps", "1"],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert proc.returncode == 2 and "in use by another hybridstab command" in proc.stderr
+    assert _snapshot(folder) == before
+    with FolderLock(folder, "test-writer"):
+        proc = subprocess.run([*study, "--out", str(tmp_path / "third")], capture_output=True,
+                              text=True, timeout=120)  # fmt: skip
+        assert proc.returncode == 2 and "(PID " in proc.stderr and "test-writer" in proc.stderr
+    assert not (tmp_path / "third" / "robustness.json").exists()
+
+
 def _default_sigint() -> None:
     """In the child before exec: SIGINT's default action, whatever the test runner's (a
     runner started in the background inherits SIGINT ignored, and so would the command)."""

@@ -137,12 +137,15 @@ class FolderLock:
     """An exclusive ``flock`` on ``folder/.lock`` for one command's whole run.
 
     A second command on the same folder fails at once with the holder's PID and command
-    instead of interleaving its files with the first's. The lock is released when the
-    process ends, however it ends; the file itself stays (removing it would race)."""
+    instead of interleaving its files with the first's. ``shared``: a reader's lock, which
+    other readers share and every writer's excludes (a study reading a design folder while
+    it writes its results elsewhere). The lock is released when the process ends, however
+    it ends; the file itself stays (removing it would race)."""
 
-    def __init__(self, folder: Path, command: str) -> None:
+    def __init__(self, folder: Path, command: str, shared: bool = False) -> None:
         self.folder = Path(folder)
         self.command = command
+        self.shared = shared
         self._fd: int | None = None
 
     def __enter__(self) -> FolderLock:
@@ -154,7 +157,7 @@ class FolderLock:
             reason = exc.strerror or exc
             raise FolderError(f"{path}: cannot open the lock file ({reason})") from None
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, (fcntl.LOCK_SH if self.shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except OSError as exc:
             holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "unknown"
             os.close(fd)

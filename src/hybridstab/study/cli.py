@@ -7,6 +7,7 @@ runner). Errors are one line: bad input exits with status 2.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -186,8 +187,12 @@ def robustness(
         raise StudyInputError(f"robustness: {folder}: no such folder")
     chosen = tuple(dict.fromkeys(families)) or FAMILIES
     parsed = parse_magnitudes(magnitudes, chosen)
+    # With --out elsewhere DIR is only read: other readers (studies) may share it.
+    elsewhere = out is not None and out.resolve() != folder.resolve()
+    results = FolderLock(out, "robustness") if out is not None and elsewhere else None
+    design = FolderLock(folder, "robustness", shared=elsewhere)
     try:
-        with FolderLock(folder, "robustness"):
+        with design, results or contextlib.nullcontext():
             result = run_study(
                 folder, families=chosen, scenarios=scenarios, magnitudes=parsed,
                 steps=steps, seed=seed, workers=workers, scheduler=scheduler, dt=dt, tol=tol,
@@ -198,8 +203,8 @@ def robustness(
             )  # fmt: skip
     except StudyError as exc:
         raise StudyInputError(f"robustness: {exc}") from None
-    except FolderError as exc:
-        raise click.ClickException(" ".join(str(exc).split())) from None
+    except FolderError as exc:  # busy or unwritable, as the stage commands: status 2
+        raise StudyInputError(" ".join(str(exc).split())) from None
     summary = result.summary
     if as_json:
         click.echo(json.dumps(summary, indent=2))
@@ -261,8 +266,8 @@ def sensors(
             )  # fmt: skip
     except StudyError as exc:
         raise StudyInputError(f"sensors: {exc}") from None
-    except FolderError as exc:
-        raise click.ClickException(" ".join(str(exc).split())) from None
+    except FolderError as exc:  # busy or unwritable, as the stage commands: status 2
+        raise StudyInputError(" ".join(str(exc).split())) from None
     summary = result.summary
     if as_json:
         click.echo(json.dumps(summary, indent=2))
