@@ -9,7 +9,7 @@ of ``hybridstab reproduce`` (``DesignPlan()``) on a fresh run folder in this pro
 start (``--omega 20``, an unstable η0 that the BMI must work on; the default ω = 200
 starts from an observer already past its targets) with the start and transient
 refinements (``--start --transient``), and the main job's plan with the controller's H2
-refinement (``--h2``). Per part it prints the iterations, the objective
+refinement (``--h2``, and ``--h2-norm hinf``). Per part it prints the iterations, the objective
 initial → final and the wall time, split into the exact sensitivities, the convex
 subproblems (SDP) and the true-value checks on the nonlinear model; then each total and
 its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare`` also designs the
@@ -126,6 +126,7 @@ def main() -> None:
         "main job": DesignPlan(),
         "previous default": DesignPlan(omega=PAPER_OMEGA, start=True, transient=True),
         "main job --h2": DesignPlan(h2=True),
+        "main job --h2 --h2-norm hinf": DesignPlan(h2=True, h2_norm="hinf"),
     }
     for name, plan in plans.items():
         result = main_job_design(args.model, plan)

@@ -16,6 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hybridstab.design.bmi import (
+    CRAWL,
+    BMIStep,
     Iteration,
     bmi_design,
     bmi_step,
@@ -27,7 +29,10 @@ from hybridstab.design.bmi import (
 from hybridstab.design.kick import (
     KICK_MARGIN,
     KickIteration,
+    KickModel,
     KickNorm,
+    PeakNorm,
+    RadiusStep,
     kick_design,
     model_bound,
 )
@@ -413,3 +418,39 @@ def test_bmi_rounds_stop_at_the_first_that_predicts_no_better(monkeypatch):
     assert len(calls) == 2
     np.testing.assert_array_equal(proposal.dc, [-0.4, 0.0])
     assert proposal.predicted == pytest.approx(0.5)
+
+
+def test_the_bmi_step_moves_w_jointly_once_an_accepted_step_crawled():
+    """The accepted trials are those below the design's initial ρ and every earlier one;
+    rejected ones, however they compare with each other, do not count."""
+    step = BMIStep(rho0=1.0)
+    trial = lambda true: Trial(0.1, 0.0, true)  # noqa: E731
+    assert not step.crawled([trial(1.2), trial(1.1)])  # two rejected trials
+    assert step.crawled([trial(0.99)])  # accepted, and kept 99% of ρ0
+    assert not step.crawled([trial(0.5), trial(0.7), trial(0.4)])  # 0.7 rejected
+    assert step.crawled([trial(0.5), trial(0.7), trial(0.5 * CRAWL + 1e-9)])
+    assert not BMIStep().crawled([trial(0.99)])  # no ρ0: the first accepted sets the base
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_the_radius_step_minimizes_the_peak_norm_as_the_convex_model_does(seed):
+    """For a peak norm the radius step's epigraph form (SLSQP) reaches the optimum of
+    PeakNorm.model_expression (cvxpy) over the trust region, where the spectral-radius
+    bound does not bind, and the model expression is the norm at any step."""
+    rng = np.random.default_rng(seed)
+    rows, width, r, n = 6, 4, 5, 3
+    norm = PeakNorm(rows)
+    k, dk = rng.normal(size=rows * width), 0.3 * rng.normal(size=(r, rows * width))
+    A = 0.1 * rng.normal(size=(n, n))
+    model = KickModel(np.zeros(r), norm(k), spectral_radius(A), A,
+                      1e-3 * rng.normal(size=(r, n, n)), np.ones(r), np.eye(r), k, dk)  # fmt: skip
+    radius = 0.5
+    proposal = RadiusStep(0.76, norm)(model, radius, [])
+    dc = cp.Variable(r)
+    expression = norm.model_expression(k, dk, dc)
+    best = cp.Problem(cp.Minimize(expression), [cp.norm(dc) <= radius]).solve()
+    assert proposal.predicted == pytest.approx(best, rel=1e-5)
+    assert np.linalg.norm(proposal.dc) <= radius * (1 + 1e-9)
+    dc.value = proposal.dc
+    assert expression.value == pytest.approx(norm(k + dk.T @ proposal.dc), rel=1e-10)

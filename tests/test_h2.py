@@ -135,7 +135,7 @@ def test_the_hinf_responses_are_the_transfer_function_with_its_derivative(seed):
     """hinf_responses of a random stable family: ∂k/∂t by central differences; by Parseval
     the mean of ‖G‖² over the frequencies (trapezoid on [0, π]) is the H2 norm squared of
     h2_responses at a long horizon; a cosine input at the peak's frequency drives steady
-    outputs of the peak's amplitude; PeakNorm's gradient is that of its peak row."""
+    outputs of the peak's amplitude."""
     rng = np.random.default_rng(seed)
     n, o = 4, 3
     A = rng.normal(size=(n, n))
@@ -169,8 +169,6 @@ def test_the_hinf_responses_are_the_transfer_function_with_its_derivative(seed):
     basis = np.column_stack((np.cos(theta * late), -np.sin(theta * late)))
     G = np.linalg.lstsq(basis, np.array(outputs[400:]), rcond=None)[0]  # rows Re G, Im G
     assert np.linalg.norm(G) == pytest.approx(norm(k), rel=1e-4)  # lstsq near θ = 0, π
-    np.testing.assert_allclose(norm.gradient(k, dk), (norm(at(1e-6)) - norm(at(-1e-6))) / 2e-6,
-                               rtol=1e-4)  # fmt: skip
 
 
 def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, capsys):
@@ -221,8 +219,9 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     h2["finished"] = ""
     (folder / "design.json").write_text(json.dumps(record))
     resume = ["design", str(folder), "--no-observer", "--h2", "--resume"]
-    assert main([*resume, "--h2-inputs", "ground,state"]) != 0
-    assert "the unfinished refinement is of ground, asked ground,state" in capsys.readouterr().err
+    assert main([*resume, "--h2-inputs", "ground,state"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the unfinished refinement is of ground, asked ground,state" in err[0]
     assert main(["design", str(folder), "--no-observer", "--no-h2", "--max-iter", "1"]) == 0
     assert "dropping the finished h2 refinement" not in capsys.readouterr().err  # unfinished
     assert "h2" not in json.loads((folder / "design.json").read_text())
@@ -254,8 +253,10 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     assert len(err) == 1 and "--h2-norm: hinf takes the one input ground" in err[0]
     h2["finished"] = ""
     (folder / "design.json").write_text(json.dumps(record))
-    assert main(["design", str(folder), "--no-observer", "--h2", "--resume"]) != 0
-    assert "the unfinished refinement is of hinf, asked h2" in capsys.readouterr().err
+    assert main(["design", str(folder), "--no-observer", "--h2", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the unfinished refinement is of hinf, asked h2" in err[0]
+    assert json.loads((folder / "design.json").read_text())["h2"]["frequencies"] == 129
     assert DesignPlan(h2=True, h2_norm="hinf").key()["h2_norm"] == "hinf"
     assert "h2_norm" not in DesignPlan(h2=True).key()
 

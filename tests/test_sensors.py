@@ -242,7 +242,7 @@ def test_the_greedy_elimination_finds_rabbit_a_four_channel_set_that_walks(tmp_p
                               steps=20)  # fmt: skip
     chain = result.summary["chain"]
     walking = {r["name"]: r for r in result.records if r["size"] == 4 and r.get("walks")}
-    assert chain and chain[0] in walking  # the least-kick one of them (choose, tested above)
+    assert chain and chain[0] == min(walking, key=lambda name: walking[name]["kick_final"])
     dropped = chain[0].removeprefix("-")
     sets = tomllib.loads((copy / SENSOR_SETS).read_text())["sensors"]
     greedy4 = sets["greedy4"]["channels"]

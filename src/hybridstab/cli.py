@@ -42,7 +42,7 @@ from .control.constraints import ControlError
 from .control.saturation import DEFAULT_MARGIN
 from .design.kick import KickNormName
 from .design.runs import MAX_HORIZON, DesignPlan
-from .design.stabilize import KickDirections
+from .design.stabilize import H2_NORMS, KickDirections
 from .gait.collocation import (
     COSTS,
     Cost,
@@ -368,6 +368,12 @@ SATURATION = click.option(
 )  # fmt: skip
 
 
+def _option_error(exc: ValueError) -> str:
+    """A DesignPlan field's error ("h2_norm: …") as its option's ("--h2-norm: …")."""
+    field, _, why = str(exc).partition(": ")
+    return f"--{field.replace('_', '-')}: {why}"
+
+
 class H2Inputs(click.ParamType):
     """A comma-separated list of the H2 refinement's inputs (``stabilize.H2_INPUTS``)."""
 
@@ -399,7 +405,7 @@ H2_INPUT_OPTION = click.option(
          "deviation in every direction of the section: bounds the transient growth).",
 )  # fmt: skip
 H2_NORM_OPTION = click.option(
-    "--h2-norm", type=click.Choice(["h2", "hinf"]), default=_PLAN.h2_norm, show_default=True,
+    "--h2-norm", type=click.Choice(list(H2_NORMS)), default=_PLAN.h2_norm, show_default=True,
     help="The H2 refinement's norm: h2 (the mean response to random inputs) or hinf (the "
          "peak over frequencies: the worst periodic ground; --h2-inputs ground only).",
 )  # fmt: skip
@@ -512,7 +518,7 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
                 h2_inputs=h2_inputs, h2_norm=h2_norm, **caps,  # type: ignore[arg-type]
             )  # fmt: skip
         except ValueError as exc:
-            raise InputError(f"design: --{str(exc).replace('_', '-', 1)}") from None
+            raise InputError(f"design: {_option_error(exc)}") from None
         run_plan(
             run, plan, parts,
             progress=lambda part, it: click.echo(iteration_line(part, it), err=True),
@@ -674,7 +680,7 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
                           omega=omega, transient=transient, kick_target=kick_target, start=start,
                           h2=h2, h2_inputs=h2_inputs, h2_norm=h2_norm)  # type: ignore[arg-type]
     except ValueError as exc:
-        raise InputError(f"reproduce: --{str(exc).replace('_', '-', 1)}") from None
+        raise InputError(f"reproduce: {_option_error(exc)}") from None
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
                       velocity_error=velocity_error, saturation=saturation,
                       saturated_steps=saturated_steps, robustness=robustness,

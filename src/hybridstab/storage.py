@@ -133,14 +133,33 @@ def ensure_writable(folder: Path) -> Path:
     return folder
 
 
-class FolderLock:
-    """An exclusive ``flock`` on ``folder/.lock`` for one command's whole run.
+def _open_lock(path: Path, *modes: int) -> int | None:
+    """The lock file opened in the first of ``modes`` that the folder allows; with more
+    than one mode (a reader's), None where none does because the folder is read-only."""
+    for mode in modes:
+        try:
+            return os.open(path, mode | os.O_NOFOLLOW, 0o666)
+        except OSError as exc:
+            last = exc
+            if exc.errno not in (errno.EACCES, errno.EROFS, errno.EPERM, errno.ENOENT):
+                break
+    else:
+        if len(modes) > 1:
+            return None
+    raise FolderError(f"{path}: cannot open the lock file ({last.strerror or last})") from None
 
-    A second command on the same folder fails at once with the holder's PID and command
-    instead of interleaving its files with the first's. ``shared``: a reader's lock, which
-    other readers share and every writer's excludes (a study reading a design folder while
-    it writes its results elsewhere). The lock is released when the process ends, however
-    it ends; the file itself stays (removing it would race)."""
+
+class FolderLock:
+    """A ``flock`` on ``folder/.lock`` for one command's whole run: exclusive for a command
+    that writes the folder, ``shared`` for one that only reads it (a study writing its
+    results elsewhere), which other readers share and every writer excludes.
+
+    A second command that cannot have the lock fails at once with the holder's PID and
+    command (a reader names itself only where it can write the lock file) instead of
+    interleaving its files with the first's. A reader neither probes nor needs a writable
+    folder: in a read-only one without a lock file no writer can run, and it goes unlocked.
+    The lock is released when the process ends, however it ends; the file itself stays
+    (removing it would race)."""
 
     def __init__(self, folder: Path, command: str, shared: bool = False) -> None:
         self.folder = Path(folder)
@@ -149,13 +168,16 @@ class FolderLock:
         self._fd: int | None = None
 
     def __enter__(self) -> FolderLock:
-        ensure_writable(self.folder)
         path = self.folder / LOCK_NAME
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
-        except OSError as exc:
-            reason = exc.strerror or exc
-            raise FolderError(f"{path}: cannot open the lock file ({reason})") from None
+        if not self.shared:
+            ensure_writable(self.folder)
+        elif not self.folder.is_dir():
+            raise FolderError(f"{self.folder}: no such folder")
+        modes = (os.O_RDWR | os.O_CREAT, os.O_RDONLY) if self.shared else (os.O_RDWR | os.O_CREAT,)
+        opened = _open_lock(path, *modes)
+        if opened is None:  # a reader in a read-only folder: no writer can run there
+            return self
+        fd = opened
         try:
             fcntl.flock(fd, (fcntl.LOCK_SH if self.shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except OSError as exc:
@@ -167,8 +189,9 @@ class FolderLock:
                     "wait for it to finish or use another folder"
                 ) from None
             raise FolderError(f"{path}: cannot lock ({exc.strerror or exc})") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()} {self.command}\n".encode(), 0)
+        if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDWR:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()} {self.command}\n".encode(), 0)
         self._fd = fd
         return self
 

@@ -66,9 +66,9 @@ from .trust_region import (
 INNER_ITERATIONS = 3
 
 #: :class:`BMIStep` moves W jointly once an accepted step has kept more than this share of
-#: ρ: the alternation's fixed W crawls there (a RABBIT observer with four of its five
-#: channels fell 0.0094 → 0.0053 in 19 iterations, 4% each; with the joint move it
-#: reached 0.0043 in 11 in all).
+#: ρ: the alternation's fixed W crawls there (RABBIT's observer without the swing femur's
+#: pitch fell 0.00944 → 0.00534 in iterations 6–25, 3% each; with the switch it reached
+#: 0.00524 in 11 iterations in all).
 CRAWL = 0.9
 
 
@@ -257,17 +257,18 @@ class BMIStep:
 
     ``joint``: W moves inside each LMI (``bmi_step(joint=True)``) from the first step;
     otherwise from the first step after one that crawled (:data:`CRAWL`, read from the
-    trials ``seen``, so a resumed design switches where the uninterrupted one did)."""
+    design's initial ρ ``rho0`` and the trials ``seen``, so a resumed design switches where
+    the uninterrupted one did)."""
 
     weight0: float = 1.0
     joint: bool = False
+    rho0: float = float("inf")
 
-    @staticmethod
-    def crawled(seen: list[Trial]) -> bool:
+    def crawled(self, seen: list[Trial]) -> bool:
         """Whether an accepted step among ``seen`` kept more than :data:`CRAWL` of ρ,
-        taking as accepted each trial whose true ρ is below every earlier one's (with
-        ``max_growth`` a trial rejected for its growth counts too)."""
-        best = np.inf
+        taking as accepted each trial whose true ρ is below ``rho0`` and every earlier
+        one's (with ``max_growth`` a trial rejected for its growth counts too)."""
+        best = self.rho0
         for trial in seen:
             if trial.true < best:
                 if np.isfinite(best) and trial.true > CRAWL * best:
@@ -419,16 +420,16 @@ def bmi_design(
     iterations, or a trust region below ``min_radius`` (first trust radius ``radius``);
     the arguments as for :class:`SpectralRadius` and
     :func:`~hybridstab.design.trust_region.trust_region_design`."""
-    steps: dict[str, Subproblem[TaylorModel]] = {
-        "bmi": BMIStep(weight0, joint),
-        "spectral": SpectralStep(),
-    }
-    if method not in steps:
+    if method not in ("bmi", "spectral"):
         raise ValueError(f"method: expected 'bmi' or 'spectral', got {method!r}")
     objective = SpectralRadius(evaluate, sensitivity, scale, admissible, max_growth)
     if resume is None:
         p0 = np.asarray(p0, dtype=float)
         resume = DesignState(p0, spectral_radius(evaluate(p0)), radius)
+    steps: dict[str, Subproblem[TaylorModel]] = {
+        "bmi": BMIStep(weight0, joint, rho0=resume.value_initial),
+        "spectral": SpectralStep(),
+    }
     return trust_region_design(
         objective, steps[method], resume, target=target, max_iter=max_iter,
         min_radius=min_radius, checkpoint=checkpoint, progress=progress,

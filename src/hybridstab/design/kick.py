@@ -11,7 +11,9 @@ A22 move faster than its Taylor model says.
 The norm (:class:`KickNorm`) is the Frobenius norm ‖K E‖_F (the RMS kick over the columns
 of E, an H2-like objective) or the spectral norm ‖K E‖₂ (the worst kick over the unit ball
 of combinations E a, ‖a‖ ≤ 1). Either is convex in the Taylor model of K E, so the
-subproblem stays one SDP.
+subproblem stays one SDP. The controller's refinements (``stabilize``) run on the same
+objective with :class:`RadiusStep`, where :class:`PeakNorm` (the H∞ refinement's peak over
+frequencies) is minimized in epigraph form.
 """
 
 from __future__ import annotations
@@ -113,22 +115,23 @@ class PeakNorm:
 
     rows: int
 
+    def __post_init__(self) -> None:
+        if self.rows < 1:
+            raise ValueError(f"peak norm: expected ≥ 1 rows, got {self.rows}")
+
     def matrix(self, k: np.ndarray) -> np.ndarray:
+        """k as its ``rows`` rows; a ValueError where its length is not a multiple."""
+        if np.size(k) % self.rows:
+            raise ValueError(f"peak norm: {np.size(k)} entries do not make {self.rows} rows")
         return np.asarray(k).reshape(self.rows, -1)
 
     def __call__(self, k: np.ndarray) -> float:
         return float(np.linalg.norm(self.matrix(k), axis=1).max())
 
-    def gradient(self, k: np.ndarray, dk: np.ndarray) -> np.ndarray:
-        """∂κ/∂c_j of the peak row i: rowᵢᵀ ∂rowᵢ/∂c_j / ‖rowᵢ‖ (one subgradient at a
-        tie)."""
-        M = self.matrix(k)
-        i = int(np.argmax(np.linalg.norm(M, axis=1)))
-        dM = dk.reshape(len(dk), self.rows, -1)
-        return dM[:, i] @ M[i] / max(float(np.linalg.norm(M[i])), 1e-300)
-
     def model_expression(self, k: np.ndarray, dk: np.ndarray, dc: cp.Variable) -> cp.Expression:
-        M = cp.reshape(k + dk.T @ dc, (self.rows, len(k) // self.rows), order="C")
+        """κ(k + dkᵀ Δc) as a convex cvxpy expression of Δc: the largest of the rows'
+        Euclidean norms (one second-order cone per row)."""
+        M = cp.reshape(k + dk.T @ dc, self.matrix(k).shape, order="C")
         return cp.max(cp.norm(M, 2, axis=1))
 
 
@@ -250,7 +253,10 @@ class RadiusStep:
     below ``rho_max``, :class:`KickStep`'s fixed-rate LMI leaves almost no room to move;
     here the true ρ of every trial is still checked by the loop. Where A's own smooth
     radius is above the bound already (ρ(A) just below ``rho_max``), the bound is that
-    radius: the step may not raise it, and the zero step stays feasible."""
+    radius: the step may not raise it, and the zero step stays feasible. It minimizes ‖k‖²
+    (the Frobenius κ², the H2 refinement's) or, for a :class:`PeakNorm`, t² subject to
+    every row's ‖·‖² ≤ t² (the epigraph form of the peak, smooth where rows tie); both
+    scaled to their start."""
 
     rho_max: float
     norm: KickNorm | PeakNorm = KickNorm()
@@ -275,15 +281,18 @@ class RadiusStep:
             k = model.k_model(x)
             return float(k @ k) * scale, 2 * scale * (model.dk @ k)
 
+        d_rows = model.dk.reshape(r, *rows0.shape)
+
+        def rows_at(x: np.ndarray) -> np.ndarray:
+            return rows0 + np.tensordot(x[:r], d_rows, axes=1)
+
         def under_peak(x: np.ndarray) -> np.ndarray:  # t² − ‖row_f‖² (scaled), per row
-            rows = rows0 + (x[:r] @ model.dk).reshape(rows0.shape)
+            rows = rows_at(x)
             return x[r] ** 2 - scale * np.einsum("fa,fa->f", rows, rows)
 
         def under_peak_jac(x: np.ndarray) -> np.ndarray:
-            rows = rows0 + (x[:r] @ model.dk).reshape(rows0.shape)
-            dM = model.dk.reshape(r, *rows0.shape)
-            jac = -2 * scale * np.einsum("jfa,fa->fj", dM, rows)
-            return np.hstack((jac, np.full((len(rows), 1), 2 * x[r])))
+            jac = -2 * scale * np.einsum("jfa,fa->fj", d_rows, rows_at(x))
+            return np.hstack((jac, np.full((len(jac), 1), 2 * x[r])))
 
         def pad(g: np.ndarray) -> np.ndarray:
             return np.r_[g, 0.0] if peak else g

@@ -24,10 +24,10 @@ the final (ξ, η)), ``finished``,
 ``state`` (its ``rho`` is κ); when present, its η is the design's. The optional ``h2``
 part refines the controller's ξ (``stabilize.design_controller_h2``) with the same fields
 as ``start`` less ``errors``, ``seed`` and ``mu``, plus ``inputs``, ``weight`` (of the
-first-instant reaction), ``horizon``, ``norm`` ("hinf" where κ is the H∞ norm; absent:
-"h2") and ``norms`` at its final ξ (``h2``: the H2 norm, ``hinf``: the H∞ norm for the
-ground input alone, ``section``: the H2 norm to the section deviation alone,
-``transient_growth``: max‖A11ᵏ‖); the ``start``
+first-instant reaction), ``horizon`` (of the H2 norm), ``norm`` ("hinf" where κ is the H∞
+norm, on ``frequencies`` points; absent: "h2") and ``norms`` at its final ξ (``h2``: the
+H2 norm, ``hinf``: the H∞ norm for the ground input alone, ``section``: the H2 norm to
+the section deviation alone, ``transient_growth``: max‖A11ᵏ‖); the ``start``
 part, when present, refines the ξ before it (the ``h2`` part's, else the controller's),
 and the last of them is the design's. After the parts,
 ``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
@@ -79,6 +79,7 @@ from .stabilize import (
     H2_INPUTS,
     H2_NORMS,
     H2_TARGET,
+    HINF_FREQUENCIES,
     KICK_DIRECTIONS,
     KICK_HORIZON,
     OBSERVER_TARGET,
@@ -176,7 +177,7 @@ class DesignPlan:
                 f"kick_directions: expected one of {KICK_DIRECTIONS}, got {self.kick_directions!r}"
             )
         check_h2_inputs(self.h2_inputs)
-        check_h2_norm(self.h2_norm, self.h2_inputs)
+        check_h2_norm(self.h2_norm, self.h2_inputs if self.h2 else ("ground",))
         if self.kick_norm not in KICK_NORMS:
             raise ValueError(f"kick_norm: expected one of {KICK_NORMS}, got {self.kick_norm!r}")
         for name in ("controller_method", "observer_method"):
@@ -335,7 +336,7 @@ _H2 = _refinement(
         "horizon": _COUNT,
     },
     {"norms": {"type": "object", "additionalProperties": NUMBER},
-     "norm": {"enum": list(H2_NORMS)}},
+     "norm": {"enum": list(H2_NORMS)}, "frequencies": _COUNT},
 )  # fmt: skip
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
@@ -696,7 +697,7 @@ class DesignRun:
             return _kick_header(
                 "h2", state, H2_TARGET, CONTROLLER_TARGET, inputs=list(inputs),
                 weight=REACTION_WEIGHT, horizon=H2_HORIZON,
-                **({"norm": norm} if norm != "h2" else {}),
+                **({"norm": norm, "frequencies": HINF_FREQUENCIES} if norm == "hinf" else {}),
             )  # fmt: skip
 
         self._arrays.pop("A11", None)

@@ -389,9 +389,10 @@ H2_TARGET = 0.0
 #: (:func:`hinf_responses`, the peak over frequencies; the ground input only).
 H2Norm = Literal["h2", "hinf"]
 H2_NORMS: tuple[H2Norm, ...] = ("h2", "hinf")
-#: Frequencies θ_f = π f/(F − 1) on [0, π] the "hinf" norm peaks over: A11's poles sit at
-#: |z| ≥ 0.3 on the humanoid, so |G| varies over ≳ 0.3 rad and a step of π/128 misses its
-#: peak by well under 1%.
+#: Frequencies θ_f = π f/(F − 1) on [0, π] the "hinf" norm peaks over ([0, π] is enough:
+#: G has real coefficients, G(z̄) = conj G(z)). A11's poles sit at |z| ≤ ρ(A11) ≤ 0.76, at
+#: least 0.24 inside the unit circle, so |G| varies over ≳ 0.24 rad: on the humanoid's
+#: designs the 129 points find the peak of 4097 to 2e-5.
 HINF_FREQUENCIES = 129
 
 

@@ -188,9 +188,10 @@ def robustness(
     chosen = tuple(dict.fromkeys(families)) or FAMILIES
     parsed = parse_magnitudes(magnitudes, chosen)
     # With --out elsewhere DIR is only read: other readers (studies) may share it.
-    elsewhere = out is not None and out.resolve() != folder.resolve()
-    results = FolderLock(out, "robustness") if out is not None and elsewhere else None
-    design = FolderLock(folder, "robustness", shared=elsewhere)
+    results = None
+    if out is not None and out.resolve() != folder.resolve():
+        results = FolderLock(out, "robustness")
+    design = FolderLock(folder, "robustness", shared=results is not None)
     try:
         with design, results or contextlib.nullcontext():
             result = run_study(
