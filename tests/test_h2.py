@@ -102,25 +102,36 @@ def test_the_first_reaction_matches_the_nonlinear_loop(humanoid):
         assert np.abs((up - down) / 2e-6 - dR[r]).max() <= 1e-6 * np.abs(dR[r]).max()
 
 
+def _family(rng, inputs: int, rho: float | None = None):
+    """A random system (A, B, F, C) of 4 states and 3 outputs (A scaled to ρ(A) = ``rho``
+    where given) and one direction of each, (dA, dB, dF, dC), each with a leading axis 1."""
+    n, o = 4, 3
+    A = rng.normal(size=(n, n))
+    A *= 0.5 if rho is None else rho / np.abs(np.linalg.eigvals(A)).max()
+    system = (A, rng.normal(size=(n, inputs)), rng.normal(size=(o, inputs)),
+              rng.normal(size=(o, n)))  # fmt: skip
+    return system, tuple(rng.normal(size=(1, *m.shape)) for m in system)
+
+
+def _check_derivative(responses, system, directions, *args) -> np.ndarray:
+    """k of ``responses(*system, *args)``, its ∂k along ``directions`` checked against
+    central differences of k."""
+    k, dk = responses(*system, *args, *directions)
+    up, down = (responses(*(m + t * d[0] for m, d in zip(system, directions, strict=True)),
+                          *args)[0] for t in (1e-6, -1e-6))  # fmt: skip
+    fd = (up - down) / 2e-6
+    np.testing.assert_allclose(dk[0], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    return k
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(0, 6))
 def test_the_h2_responses_derivative_is_the_recursions(seed, horizon):
     """k and ∂k of :func:`h2_responses` for a random affine family A + t dA, B + t dB, …:
     ∂k/∂t by central differences of k, and ‖k‖² the truncated H2 sum itself."""
-    rng = np.random.default_rng(seed)
-    n, c, o = 4, 2, 3
-    A, dA = 0.5 * rng.normal(size=(n, n)), rng.normal(size=(1, n, n))
-    B, dB = rng.normal(size=(n, c)), rng.normal(size=(1, n, c))
-    F, dF = rng.normal(size=(o, c)), rng.normal(size=(1, o, c))
-    C, dC = rng.normal(size=(o, n)), rng.normal(size=(1, o, n))
-    k, dk = h2_responses(A, B, F, C, horizon, dA, dB, dF, dC)
-
-    def at(t: float) -> np.ndarray:
-        return h2_responses(A + t * dA[0], B + t * dB[0], F + t * dF[0], C + t * dC[0],
-                            horizon)[0]  # fmt: skip
-
-    fd = (at(1e-6) - at(-1e-6)) / 2e-6
-    np.testing.assert_allclose(dk[0], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    system, directions = _family(np.random.default_rng(seed), inputs=2)
+    k = _check_derivative(h2_responses, system, directions, horizon)
+    A, B, F, C = system
     total = np.sum(F**2)
     P = B
     for j in range(horizon + 1):
@@ -136,23 +147,11 @@ def test_the_hinf_responses_are_the_transfer_function_with_its_derivative(seed):
     the mean of ‖G‖² over the frequencies (trapezoid on [0, π]) is the H2 norm squared of
     h2_responses at a long horizon; a cosine input at the peak's frequency drives steady
     outputs of the peak's amplitude."""
-    rng = np.random.default_rng(seed)
-    n, o = 4, 3
-    A = rng.normal(size=(n, n))
-    A *= 0.7 / np.abs(np.linalg.eigvals(A)).max()
-    dA = rng.normal(size=(1, n, n))
-    B, dB = rng.normal(size=(n, 1)), rng.normal(size=(1, n, 1))
-    F, dF = rng.normal(size=(o, 1)), rng.normal(size=(1, o, 1))
-    C, dC = rng.normal(size=(o, n)), rng.normal(size=(1, o, n))
+    system, directions = _family(np.random.default_rng(seed), inputs=1, rho=0.7)
     frequencies = 4097
-    k, dk = hinf_responses(A, B, F, C, frequencies, dA, dB, dF, dC)
-
-    def at(t: float) -> np.ndarray:
-        return hinf_responses(A + t * dA[0], B + t * dB[0], F + t * dF[0], C + t * dC[0],
-                              frequencies)[0]  # fmt: skip
-
-    fd = (at(1e-6) - at(-1e-6)) / 2e-6
-    np.testing.assert_allclose(dk[0], fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    k = _check_derivative(hinf_responses, system, directions, frequencies)
+    A, B, F, C = system
+    n = len(A)
     power = np.einsum("fa,fa->f", *(k.reshape(frequencies, -1),) * 2)
     mean = (power.sum() - (power[0] + power[-1]) / 2) / (frequencies - 1)
     h2 = h2_responses(A, B, F, C, 400)[0]
