@@ -394,10 +394,10 @@ class H2Inputs(click.ParamType):
 
 H2 = click.option(
     "--h2/--no-h2", default=_PLAN.h2, show_default=True,
-    help="Refine the designed controller: shrink the H2 norm of the step-to-step "
-         "linearization from --h2-inputs to the section deviation and the stance foot's "
-         "first-instant reaction, ρ(A11) kept ≤ 0.76 (beyond the paper; before the start "
-         "refinement).",
+    help="Refine the designed controller: shrink the H2 (or, --h2-norm hinf, H∞) norm of "
+         "the step-to-step linearization from --h2-inputs to the section deviation and the "
+         "stance foot's first-instant reaction, ρ(A11) kept ≤ 0.76 (beyond the paper; "
+         "before the start refinement).",
 )  # fmt: skip
 H2_INPUT_OPTION = click.option(
     "--h2-inputs", type=H2Inputs(), default=",".join(_PLAN.h2_inputs), show_default=True,
