@@ -20,11 +20,19 @@ from hybridstab.cli import main
 from hybridstab.control import NominalOrbit, default_gain, selector, unvec, vec
 from hybridstab.control.start import reaction_jacobian
 from hybridstab.control.walk import walk
-from hybridstab.design import OrbitLinearization
+from hybridstab.design import OrbitLinearization, stabilize
 from hybridstab.design.bmi import transient_growth
 from hybridstab.design.kick import PeakNorm
 from hybridstab.design.runs import DesignPlan
-from hybridstab.design.stabilize import h2_inputs, h2_norm, h2_responses, hinf_responses
+from hybridstab.design.stabilize import (
+    DECOUPLING_GROWTH,
+    design_controller,
+    design_controller_h2,
+    h2_inputs,
+    h2_norm,
+    h2_responses,
+    hinf_responses,
+)
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 
@@ -246,6 +254,9 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     assert h2_norm(lin, H, norm="hinf") == pytest.approx(h2["kick_final"], rel=1e-8)
     assert h2["norms"]["hinf"] == pytest.approx(h2["kick_final"], rel=1e-12)
     assert h2["norms"]["h2"] == pytest.approx(h2_norm(lin, H), rel=1e-8)
+    H0 = unvec(np.array(record["controller"]["state"]["p"]), lin.nominal.m)
+    start = lin.nominal.check_decoupling(H0, count=51)
+    assert lin.nominal.check_decoupling(H, count=51) <= DECOUPLING_GROWTH * start
     bad = ["design", str(folder), "--h2", "--h2-norm", "hinf", "--h2-inputs", "ground,state"]
     assert main(bad) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -258,6 +269,22 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     assert json.loads((folder / "design.json").read_text())["h2"]["frequencies"] == 129
     assert DesignPlan(h2=True, h2_norm="hinf").key()["h2_norm"] == "hinf"
     assert "h2_norm" not in DesignPlan(h2=True).key()
+
+
+def test_the_refinement_holds_the_decoupling_matrix_near_its_start(humanoid, monkeypatch):
+    """The refinement's admissible ξ are those whose decoupling matrix's condition number
+    along the orbit stays within DECOUPLING_GROWTH of its start's (and the absolute limit)."""
+    nominal, lin, _ = humanoid
+    H0 = unvec(design_controller(lin, selector(nominal.robot), method="spectral").p, nominal.m)
+    start = nominal.check_decoupling(H0, count=51)
+    limits = []
+    real = stabilize.decoupling_check
+    monkeypatch.setattr(stabilize, "decoupling_check",
+                        lambda nom, limit: limits.append(limit) or real(nom, limit))  # fmt: skip
+    for absolute in (2e3, 1.05 * start):
+        design_controller_h2(lin, H0, norm="hinf", max_iter=0, decoupling_limit=absolute)
+    assert limits == [pytest.approx(DECOUPLING_GROWTH * start), 1.05 * start]
+    assert real(nominal, limits[0])(vec(H0)) == ""  # the start itself stays admissible
 
 
 def test_the_h2_plan_keeps_the_other_plans_fingerprints():

@@ -144,8 +144,9 @@ class DesignPlan:
     H∞ norm, from ``h2_inputs`` to the section deviation and the first-instant reaction,
     ρ(A11) kept ≤ 0.76), before the start refinement. It is off by default: the H∞ form
     makes a design's walks on uneven ground independent of which local design the
-    controller's steps reach and walks higher steps than the main job's own design, but it
-    fells five_link_3d's paper walk (docs/method.md, "The controller's H2 refinement").
+    controller's steps reach and walks higher steps than the main job's own design; making
+    it the default moves the main job's figures (docs/method.md, "The controller's H2
+    refinement").
     ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
     paper's directions and the Frobenius norm, or the study's velocity errors
     (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick

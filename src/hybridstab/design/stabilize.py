@@ -389,6 +389,11 @@ H2_TARGET = 0.0
 #: (:func:`hinf_responses`, the peak over frequencies; the ground input only).
 H2Norm = Literal["h2", "hinf"]
 H2_NORMS: tuple[H2Norm, ...] = ("h2", "hinf")
+#: The H2 refinement keeps the decoupling matrix's largest condition number along the orbit
+#: within this factor of its start's: five_link_3d's refinement drove it from 1126 to 1854
+#: under the absolute limit 2e3, and off the orbit the paper's walk then met a near-singular
+#: one (joint speeds of 3.8e6 rad/s in step 3); held at 1200 it walks from the paper's error.
+DECOUPLING_GROWTH = 1.1
 #: Frequencies θ_f = π f/(F − 1) on [0, π] the "hinf" norm peaks over ([0, π] is enough:
 #: G has real coefficients, G(z̄) = conj G(z)). A11's poles sit at |z| ≤ ρ(A11) ≤ 0.76, at
 #: least 0.24 inside the unit circle, so |G| varies over ≳ 0.24 rad: on the humanoid's
@@ -535,8 +540,9 @@ def design_controller_h2(
     δx_{k+1} = A11 δx_k + B w_k from the ``inputs`` w (:func:`h2_inputs`) to the plant's
     section deviation and the stance foot's first-instant reaction of every step (per
     weight, × ``weight``: :meth:`OrbitLinearization.first_reaction`), while ρ(A11) stays
-    ≤ ``rho_max`` and the decoupling matrix admissible; the state's ``p`` is ξ = vec H and
-    its ``value`` κ. B, the reaction and their sensitivities come with A11's
+    ≤ ``rho_max`` and the decoupling matrix admissible (its condition number ≤
+    ``decoupling_limit`` and within :data:`DECOUPLING_GROWTH` of H0's); the state's ``p``
+    is ξ = vec H and its ``value`` κ. B, the reaction and their sensitivities come with A11's
     (``OrbitLinearization.controller`` with ``inputs``). Why: ρ(A11) says how fast a
     deviation dies, not how far a stream of disturbances (a foothold height every step)
     drives the walk, nor how hard the constraints push the foot while they correct it:
@@ -550,7 +556,8 @@ def design_controller_h2(
     m = nominal.m
     check_h2_norm(norm, inputs)
     V = h2_inputs(lin, inputs)
-    admissible = decoupling_check(nominal, decoupling_limit)
+    start = nominal.check_decoupling(H0, count=51, limit=decoupling_limit)
+    admissible = decoupling_check(nominal, min(decoupling_limit, DECOUPLING_GROWTH * start))
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         A, _, k, _ = _h2_point(lin, unvec(p, m), V, horizon, weight, norm=norm)
