@@ -98,7 +98,7 @@ from .stabilize import (
     design_controller_start,
     design_observer,
     design_observer_transient,
-    h2_norm,
+    h2_norms,
     kick_measures,
     observer_gain,
 )
@@ -793,13 +793,9 @@ class DesignRun:
             record["rho_final"] = spectral_radius(A)
         if part == "h2":
             inputs = tuple(record["inputs"])
-            record["norms"] = {
-                "h2": h2_norm(self.lin, self.H(), inputs),
-                "section": h2_norm(self.lin, self.H(), inputs, weight=0.0),
-                "transient_growth": transient_growth(A),
-            }
-            if inputs == ("ground",):
-                record["norms"]["hinf"] = h2_norm(self.lin, self.H(), inputs, norm="hinf")
+            norms = h2_norms(self.lin, self.H(), inputs)
+            record["norms"] = {"h2": norms.pop("h2"), "section": norms.pop("section"),
+                               "transient_growth": transient_growth(A), **norms}  # fmt: skip
         if part == "transient":
             record["kicks"] = kick_measures(
                 self.lin, self.H(), self.gain(), max(_kick_kind(record)[2], KICK_HORIZON)

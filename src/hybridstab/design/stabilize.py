@@ -483,6 +483,16 @@ def h2_inputs(lin: OrbitLinearization, inputs: tuple[H2Input, ...]) -> np.ndarra
     return np.hstack([columns[i]() for i in inputs])
 
 
+def _responses(J, R: np.ndarray, lin: OrbitLinearization, V: np.ndarray, weight: float,
+               norm: H2Norm, horizon: int, *derivatives):  # fmt: skip
+    """k (and ∂k with ``derivatives``) of the linearization J (``lin.controller`` with
+    ``inputs=V``) and first reaction R, as ``norm`` takes it."""
+    first, C = weight * R @ V, weight * R @ lin.lift
+    if norm == "hinf":
+        return hinf_responses(J.A11, J.B, first, C, HINF_FREQUENCIES, *derivatives)
+    return h2_responses(J.A11, J.B, first, C, horizon, *derivatives)
+
+
 def _h2_point(lin: OrbitLinearization, H: np.ndarray, V: np.ndarray, horizon: int,
               weight: float, sensitivities: bool = False, norm: H2Norm = "h2"):  # fmt: skip
     """(A11, ∂A11, k, ∂k) of the H2 refinement at ξ = vec H for the inputs V (the
@@ -490,18 +500,12 @@ def _h2_point(lin: OrbitLinearization, H: np.ndarray, V: np.ndarray, horizon: in
     (:func:`h2_responses` or :func:`hinf_responses`)."""
     J = lin.controller(H, sensitivities=sensitivities, inputs=V)
     R, dR = lin.first_reaction(H, sensitivities=sensitivities)
-    C = weight * R @ lin.lift
-
-    def responses(*derivatives):
-        if norm == "hinf":
-            return hinf_responses(J.A11, J.B, weight * R @ V, C, HINF_FREQUENCIES, *derivatives)
-        return h2_responses(J.A11, J.B, weight * R @ V, C, horizon, *derivatives)
-
     if not sensitivities:
-        return J.A11, None, responses()[0], None
+        return J.A11, None, _responses(J, R, lin, V, weight, norm, horizon)[0], None
     dR = weight * computed(dR, "dR")
     dA = computed(J.dA11, "dA11")
-    k, dk = responses(dA, computed(J.dB, "dB"), dR @ V, dR @ lin.lift)
+    k, dk = _responses(J, R, lin, V, weight, norm, horizon,
+                       dA, computed(J.dB, "dB"), dR @ V, dR @ lin.lift)  # fmt: skip
     return J.A11, dA, k, dk
 
 
@@ -518,6 +522,22 @@ def h2_norm(lin: OrbitLinearization, H: np.ndarray, inputs: tuple[H2Input, ...] 
     check_h2_norm(norm, inputs)
     k = _h2_point(lin, H, h2_inputs(lin, inputs), horizon, weight, norm=norm)[2]
     return _norm_of(norm)(k)
+
+
+def h2_norms(lin: OrbitLinearization, H: np.ndarray,
+             inputs: tuple[H2Input, ...] = ("ground",)) -> dict[str, float]:  # fmt: skip
+    """From one pass at ξ = vec H, the refinement's norms as :func:`h2_norm` gives them:
+    ``h2`` (κ of the H2 form), ``section`` (its H2 norm to the section deviation alone, the
+    reaction's weight 0) and, for the ground input alone, ``hinf`` (κ of the H∞ form)."""
+    V = h2_inputs(lin, inputs)
+    J = lin.controller(H, sensitivities=False, inputs=V)
+    R = lin.first_reaction(H, sensitivities=False)[0]
+    kinds: list[tuple[str, float, H2Norm]] = [("h2", REACTION_WEIGHT, "h2"),
+                                             ("section", 0.0, "h2")]  # fmt: skip
+    if tuple(inputs) == ("ground",):
+        kinds.append(("hinf", REACTION_WEIGHT, "hinf"))
+    return {name: _norm_of(norm)(_responses(J, R, lin, V, weight, norm, H2_HORIZON)[0])
+            for name, weight, norm in kinds}  # fmt: skip
 
 
 def design_controller_h2(
