@@ -41,7 +41,7 @@ from . import __version__, models
 from .control.constraints import ControlError
 from .control.saturation import DEFAULT_MARGIN
 from .design.kick import KickNormName
-from .design.runs import MAX_HORIZON, DesignPlan
+from .design.runs import MAX_H2_STARTS, MAX_HORIZON, DesignPlan
 from .design.stabilize import H2_NORMS, KickDirections
 from .gait.collocation import (
     COSTS,
@@ -409,6 +409,12 @@ H2_NORM_OPTION = click.option(
     help="The H2 refinement's norm: h2 (the mean response to random inputs) or hinf (the "
          "peak over frequencies: the worst periodic ground; --h2-inputs ground only).",
 )  # fmt: skip
+H2_STARTS_OPTION = click.option(
+    "--h2-starts", type=click.IntRange(1, MAX_H2_STARTS), default=_PLAN.h2_starts,
+    show_default=True,
+    help="The H2 refinement's starts: the designed controller and spectral designs from ξ0 "
+         "+ 0.05 N(0, 1) (seeds 1, 2, …); the least κ is kept (1: the designed one alone).",
+)  # fmt: skip
 SATURATED_STEPS = saturated_steps_option(
     "Clip in the walk's first N steps only (the observer's start-up, where its peaking is; "
     "all: every step)."
@@ -435,6 +441,7 @@ SATURATED_STEPS = saturated_steps_option(
 @H2
 @H2_INPUT_OPTION
 @H2_NORM_OPTION
+@H2_STARTS_OPTION
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖ of the transient refinement.")  # fmt: skip
 @click.option("--kick-directions", type=click.Choice(["paper", "velocity"]),
@@ -466,7 +473,7 @@ SATURATED_STEPS = saturated_steps_option(
                    "first].")  # fmt: skip
 def design(folder: Path, controller: bool, observer: bool, controller_method: str | None,
            observer_method: str | None, transient: bool, start: bool, h2: bool,
-           h2_inputs: tuple, h2_norm: str, kick_target: float,
+           h2_inputs: tuple, h2_norm: str, h2_starts: int, kick_target: float,
            kick_directions: KickDirections,
            kick_norm: KickNormName, kick_horizon: int, resume: bool,
            max_iter: int | None, max_growth: float | None, omega: float | None,
@@ -515,7 +522,8 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
                 omega=run.record["omega"], transient=transient, kick_target=kick_target,
                 kick_directions=kick_directions, kick_norm=kick_norm,
                 kick_horizon=kick_horizon, max_growth=max_growth, start=start, h2=h2,
-                h2_inputs=h2_inputs, h2_norm=h2_norm, **caps,  # type: ignore[arg-type]
+                h2_inputs=h2_inputs, h2_norm=h2_norm,  # type: ignore[arg-type]
+                h2_starts=h2_starts, **caps,
             )  # fmt: skip
         except ValueError as exc:
             raise InputError(f"design: {_option_error(exc)}") from None
@@ -645,6 +653,7 @@ def report(folder: Path) -> None:
 @H2
 @H2_INPUT_OPTION
 @H2_NORM_OPTION
+@H2_STARTS_OPTION
 @click.option("--kick-target", type=KICK, default=_PLAN.kick_target, show_default=True,
               help="Target κ = ‖K E‖_F of the transient refinement.")  # fmt: skip
 @click.option("--steps", type=click.IntRange(1, MAX_STEPS), default=100, show_default=True)
@@ -661,7 +670,7 @@ def report(folder: Path) -> None:
                    "model's first].")  # fmt: skip
 def reproduce(out: Path | None, model_name: str, quick: bool, controller_method: str,
               observer_method: str, omega: float, transient: bool, start: bool,
-              h2: bool, h2_inputs: tuple, h2_norm: str, kick_target: float,
+              h2: bool, h2_inputs: tuple, h2_norm: str, h2_starts: int, kick_target: float,
               steps: int, velocity_error: float, saturation: float,
               saturated_steps: int | None, robustness: bool,
               sensors: str | None) -> None:  # fmt: skip
@@ -678,7 +687,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
     try:
         plan = DesignPlan(controller_method=controller_method, observer_method=observer_method,
                           omega=omega, transient=transient, kick_target=kick_target, start=start,
-                          h2=h2, h2_inputs=h2_inputs, h2_norm=h2_norm)  # type: ignore[arg-type]
+                          h2=h2, h2_inputs=h2_inputs, h2_norm=h2_norm,  # type: ignore[arg-type]
+                          h2_starts=h2_starts)
     except ValueError as exc:
         raise InputError(f"reproduce: {_option_error(exc)}") from None
     options = Options(model=model_name, quick=quick, design=plan, steps=steps,
@@ -711,7 +721,10 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
         norms = h2_part["norms"]
         click.echo(
             f"h2         κ {h2_part['kick_initial']:.4g} → {h2_part['kick_final']:.4g} in "
-            f"{h2_part['iterations']} iterations, ρ(A11) {h2_part['rho_final']:.4g}, max‖A11ᵏ‖ "
+            f"{h2_part['iterations']} iterations"
+            + (f" from start {h2_part['candidate']} of {len(h2_part['candidates'])}"
+               if h2_part.get("candidates") else "")
+            + f", ρ(A11) {h2_part['rho_final']:.4g}, max‖A11ᵏ‖ "
             f"{norms.get('transient_growth', float('nan')):.4g} "
             f"({'H∞' if h2_part.get('norm') == 'hinf' else 'H2'} of "
             f"{','.join(h2_part['inputs'])} → section and first reaction; "

@@ -78,6 +78,7 @@ from .stabilize import (
     H2_HORIZON,
     H2_INPUTS,
     H2_NORMS,
+    H2_START_SCALE,
     H2_TARGET,
     HINF_FREQUENCIES,
     KICK_DIRECTIONS,
@@ -101,6 +102,7 @@ from .stabilize import (
     h2_norms,
     kick_measures,
     observer_gain,
+    perturbed_selector,
 )
 from .trust_region import DesignState, Record
 
@@ -109,6 +111,8 @@ R = TypeVar("R", bound=Record)
 FORMAT = "hybridstab-design/1"
 #: The longest kick horizon a plan may ask (κ's stack grows by n − 1 rows a step).
 MAX_HORIZON = 200
+#: The most starts an H2 refinement may take (each a controller design and a refinement).
+MAX_H2_STARTS = 32
 PARTS = ("controller", "observer")
 #: The refinements after the parts, in their order: the controller's H2 and start
 #: refinements (each refines the ξ before it), the observer's transient one.
@@ -139,14 +143,14 @@ class DesignPlan:
     default: behind the saturated walk the unrefined design walks as often (humanoid) or at
     all (five_link_3d, which both refinements make fall; docs/method.md, "Input
     saturation").
-    ``h2`` adds the controller's H2 refinement after the controller design (beyond the
-    paper, ``stabilize.design_controller_h2``: the H2 norm, or with ``h2_norm`` "hinf" the
-    H∞ norm, from ``h2_inputs`` to the section deviation and the first-instant reaction,
-    ρ(A11) kept ≤ 0.76), before the start refinement. It is off by default: the H∞ form
-    makes a design's walks on uneven ground independent of which local design the
-    controller's steps reach and walks higher steps than the main job's own design; making
-    it the default moves the main job's figures (docs/method.md, "The controller's H2
-    refinement").
+    ``h2`` (on by default) adds the controller's H2 refinement after the controller design
+    (beyond the paper, ``stabilize.design_controller_h2``: with ``h2_norm`` "hinf", the
+    default, the H∞ norm, with "h2" the H2 norm, from ``h2_inputs`` to the section deviation
+    and the first-instant reaction, ρ(A11) kept ≤ 0.76), before the start refinement. Its
+    H∞ form is the default because it makes the design's walks on uneven ground independent
+    of which local design the controller's steps reach, walks higher steps than the
+    unrefined design and makes five_link_3d's walk converge (docs/method.md, "The
+    controller's H2 refinement"); ``h2`` False is the paper's design.
     ``kick_directions`` and ``kick_norm`` choose κ = ‖G K E‖ (see ``stabilize``): the
     paper's directions and the Frobenius norm, or the study's velocity errors
     (``"velocity"``) and the worst case (``"spectral"``); ``kick_horizon`` N follows the kick
@@ -167,9 +171,10 @@ class DesignPlan:
     kick_horizon: int = KICK_HORIZON
     start: bool = False
     max_iter_start: int = 6
-    h2: bool = False
+    h2: bool = True
     h2_inputs: tuple[H2Input, ...] = ("ground",)
-    h2_norm: H2Norm = "h2"
+    h2_norm: H2Norm = "hinf"
+    h2_starts: int = 4
     max_iter_h2: int = 8
 
     def __post_init__(self) -> None:
@@ -188,6 +193,10 @@ class DesignPlan:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite positive number, got {value}")
+        if not 1 <= self.h2_starts <= MAX_H2_STARTS:
+            raise ValueError(
+                f"h2_starts: expected a count in [1, {MAX_H2_STARTS}], got {self.h2_starts}"
+            )
         if not 0 <= self.kick_horizon <= MAX_HORIZON:
             raise ValueError(
                 f"kick_horizon: expected a count in [0, {MAX_HORIZON}], got {self.kick_horizon}"
@@ -219,6 +228,8 @@ class DesignPlan:
             del data["start"], data["max_iter_start"]
         if not data["h2"] or data["h2_norm"] == "h2":
             del data["h2_norm"]
+        if not data["h2"] or data["h2_starts"] == 1:
+            del data["h2_starts"]
         if not data["h2"]:
             del data["h2"], data["h2_inputs"], data["max_iter_h2"]
         else:
@@ -329,6 +340,13 @@ _TRANSIENT = _refinement(
     "then": {"properties": {"rho_final": NUMBER}},
 }  # fmt: skip
 _START = _refinement("start", POSITIVE, {"errors": INTEGER, "seed": INTEGER, "mu": POSITIVE}, {})
+#: One start of the H2 refinement (design.json's ``h2.candidates``; while it runs, each
+#: finished start also keeps its ``state``).
+_H2_START = obj(
+    {"seed": _COUNT, "controller_rho": NUMBER},
+    {"controller_iterations": _COUNT, "skipped": STRING, "kick_initial": NUMBER,
+     "kick_final": NUMBER, "finished": STRING},
+)  # fmt: skip
 _H2 = _refinement(
     "h2", {"type": "number", "minimum": 0},
     {
@@ -337,7 +355,12 @@ _H2 = _refinement(
         "horizon": _COUNT,
     },
     {"norms": {"type": "object", "additionalProperties": NUMBER},
-     "norm": {"enum": list(H2_NORMS)}, "frequencies": _COUNT},
+     "norm": {"enum": list(H2_NORMS)}, "frequencies": _COUNT,
+     "starts": {"type": "integer", "minimum": 2}, "candidate": _COUNT,
+     "candidates": {"type": "array", "items": _H2_START | {"properties": _H2_START[
+         "properties"] | {"state": _state(_KICK_ITERATION)}}},
+     "current": obj({"seed": _COUNT, "controller_rho": NUMBER, "p": numbers()},
+                    {"controller_iterations": _COUNT})},
 )  # fmt: skip
 #: design.json: every field that resuming, the walk and the report read.
 SCHEMA = obj(
@@ -649,28 +672,37 @@ class DesignRun:
         max_iter: int = 8,
         progress: Callable[[KickIteration], None] = lambda it: None,
         norm: H2Norm = "h2",
+        starts: int = 1,
+        max_iter_controller: int = 10,
     ) -> dict:
-        """Run (or continue) the controller's H2 refinement of the designed ξ for the
-        ``inputs`` in ``norm`` (``stabilize.design_controller_h2``); returns its record.
-        Resuming keeps a finished refinement; a fresh one replaces a finished one (named
-        through ``notify``). An unfinished one continues only with its own inputs and norm.
-        Whenever it runs, it drops the start and transient refinements, which followed a ξ
-        that was not its final one."""
+        """Run (or continue) the controller's H2 refinement for the ``inputs`` in ``norm``
+        (``stabilize.design_controller_h2``) from ``starts`` controllers, and keep the one of
+        least verified κ; returns its record. Start 0 is the designed ξ; start s ≥ 1 is a
+        spectral controller design of up to ``max_iter_controller`` iterations from
+        ``stabilize.perturbed_selector(H0, s)``, skipped where it does not reach
+        ``CONTROLLER_TARGET``. The record holds the kept start's refinement (its
+        ``candidate``, ``state`` and ``iterations``) and every start's figures
+        (``candidates``). A checkpoint follows every iteration of every start; resuming
+        continues the unfinished start (a controller design of a start in progress is
+        redone). Resuming keeps a finished refinement; a fresh one replaces a finished one
+        (named through ``notify``). An unfinished one continues only with its own inputs,
+        norm and starts. Whenever it runs, it drops the start and transient refinements,
+        which followed a ξ that was not its final one."""
+        path = self.folder / "design.json"
         saved = self.record.get("h2") if self.resume else None
         if saved is not None and saved["finished"]:
             return saved
-        if saved is not None and tuple(saved["inputs"]) != tuple(inputs):
-            raise DesignFileError(
-                f"{self.folder / 'design.json'}: h2.inputs: the unfinished refinement is of "
-                f"{','.join(saved['inputs'])}, asked {','.join(inputs)} (resume with its own, "
-                "or start afresh without --resume)"
-            )
-        if saved is not None and saved.get("norm", "h2") != norm:
-            raise DesignFileError(
-                f"{self.folder / 'design.json'}: h2.norm: the unfinished refinement is of "
-                f"{saved.get('norm', 'h2')}, asked {norm} (resume with its own, or start "
-                "afresh without --resume)"
-            )
+        if saved is not None:
+            for name, theirs, ours in (
+                ("inputs", ",".join(saved["inputs"]), ",".join(inputs)),
+                ("norm", saved.get("norm", "h2"), norm),
+                ("starts", str(saved.get("starts", 1)), str(starts)),
+            ):
+                if theirs != ours:
+                    raise DesignFileError(
+                        f"{path}: h2.{name}: the unfinished refinement is of {theirs}, asked "
+                        f"{ours} (resume with its own, or start afresh without --resume)"
+                    )
         if saved is None:
             if _finished(self.record, "h2"):
                 old = self.record["h2"]
@@ -683,27 +715,76 @@ class DesignRun:
         self.record.pop("start", None)
         if self.record.pop("transient", None) is not None:
             self._observer_arrays()
-        H0 = unvec(np.array(self._refined_from("h2")["state"]["p"]), self.nominal.m)
+        self._arrays.pop("A11", None)
+        self._arrays.pop("W_controller", None)
+        m = self.nominal.m
+        extra = {"inputs": list(inputs), "weight": REACTION_WEIGHT, "horizon": H2_HORIZON,
+                 **({"norm": norm, "frequencies": HINF_FREQUENCIES} if norm == "hinf" else {}),
+                 **({"starts": starts} if starts > 1 else {})}  # fmt: skip
+        # Finished starts keep their state until the last one is done; "current" is the
+        # start in progress (its seed, start ξ and controller figures).
+        candidates: list[dict] = list(saved.get("candidates", [])) if saved else []
+        current = saved.get("current") if saved else None
+        if saved is not None and current is None and not candidates:  # one start's record
+            current = {"seed": 0, "controller_rho": self._refined_from("h2")["rho_final"],
+                       "p": self._refined_from("h2")["state"]["p"]}  # fmt: skip
+        for index in range(len(candidates), starts):
+            resume = None
+            if current is not None and current["seed"] == index:
+                entry = {k: v for k, v in current.items() if k != "p"}
+                H0 = unvec(np.array(current["p"]), m)
+                resume = DesignState.from_json(saved["state"], KickIteration.from_json)  # type: ignore[index]
+            elif index == 0:
+                entry = {"seed": 0, "controller_rho": self._refined_from("h2")["rho_final"]}
+                H0 = unvec(np.array(self._refined_from("h2")["state"]["p"]), m)
+                if starts > 1:
+                    self.notify(f"h2 start 0 of {starts}: the designed controller")
+            else:
+                designed = design_controller(
+                    self.lin, perturbed_selector(selector(self.nominal.robot), index),
+                    max_iter=max_iter_controller, method="spectral",
+                )  # fmt: skip
+                entry = {"seed": index, "controller_rho": designed.value,
+                         "controller_iterations": len(designed.iterations)}  # fmt: skip
+                self.notify(
+                    f"h2 start {index} of {starts}: controller from ξ0 + {H2_START_SCALE} "
+                    f"N(0, 1) (seed {index}): ρ(A11) {designed.value:.4g} in "
+                    f"{len(designed.iterations)} iterations"
+                )
+                if designed.value > CONTROLLER_TARGET:
+                    candidates.append(entry | {"skipped": f"ρ(A11) above {CONTROLLER_TARGET}"})
+                    continue
+                H0 = unvec(designed.p, m)
 
-        def run(
-            resume: DesignState[KickIteration] | None,
-            checkpoint: Callable[[DesignState[KickIteration]], None],
-        ) -> DesignState[KickIteration]:
-            return design_controller_h2(
+            at = entry | {"p": vec(H0).tolist()}
+
+            def checkpoint(state: DesignState[KickIteration], at: dict = at) -> None:
+                data = state.to_json()
+                self.record["h2"] = _kick_header(
+                    "h2", state, H2_TARGET, CONTROLLER_TARGET, **extra
+                ) | {"finished": "", "iterations": data["iterations"], "state": data,
+                     "current": at, "candidates": candidates}  # fmt: skip
+                self.save()
+
+            state = design_controller_h2(
                 self.lin, H0, inputs=inputs, norm=norm, max_iter=max_iter, resume=resume,
                 checkpoint=checkpoint, progress=progress,
             )  # fmt: skip
-
-        def header(state: DesignState[KickIteration]) -> dict:
-            return _kick_header(
-                "h2", state, H2_TARGET, CONTROLLER_TARGET, inputs=list(inputs),
-                weight=REACTION_WEIGHT, horizon=H2_HORIZON,
-                **({"norm": norm, "frequencies": HINF_FREQUENCIES} if norm == "hinf" else {}),
-            )  # fmt: skip
-
-        self._arrays.pop("A11", None)
-        self._arrays.pop("W_controller", None)
-        return self._run_part("h2", saved, KickIteration.from_json, header, run)
+            candidates.append(entry | {"kick_initial": state.value_initial,
+                                       "kick_final": state.value, "finished": state.finished,
+                                       "state": state.to_json()})  # fmt: skip
+        kept = [c for c in candidates if "state" in c]
+        best = min(kept, key=lambda c: c["kick_final"])
+        state = DesignState.from_json(best["state"], KickIteration.from_json)
+        data = state.to_json()
+        self.record["h2"] = _kick_header("h2", state, H2_TARGET, CONTROLLER_TARGET, **extra) | {
+            "finished": state.finished, "iterations": data["iterations"], "state": data,
+            **({"candidate": best["seed"], "candidates": [
+                {k: v for k, v in c.items() if k != "state"} for c in candidates
+            ]} if starts > 1 else {}),
+        }  # fmt: skip
+        self.save()
+        return self._finish("h2")
 
     def design_transient(
         self,
@@ -926,7 +1007,7 @@ def _run_plan(run, plan, parts, progress, done) -> dict:
     if plan.h2 and "controller" in parts:
         _controller_refinement(run, "h2", lambda: run.design_h2(
             plan.h2_inputs, max_iter=plan.max_iter_h2, progress=lambda it: progress("h2", it),
-            norm=plan.h2_norm,
+            norm=plan.h2_norm, starts=plan.h2_starts, max_iter_controller=plan.max_iter_controller,
         ), done)  # fmt: skip
     if plan.start and "controller" in parts:
         _controller_refinement(run, "start", lambda: run.design_start(
@@ -975,6 +1056,13 @@ def iteration_line(part: str, it) -> str:
     )
 
 
+def _kept_start(record: dict) -> str:
+    """", start S of N" for an H2 refinement of several starts (empty for one)."""
+    if "candidates" not in record:
+        return ""
+    return f" from start {record['candidate']} of {len(record['candidates'])}"
+
+
 def part_line(part: str, record: dict) -> str:
     """One result line per finished design part."""
     if part == "h2":
@@ -987,8 +1075,8 @@ def part_line(part: str, record: dict) -> str:
         return (
             f"h2         κ ({name} of {','.join(record['inputs'])} → section and first reaction) "
             f"{record['kick_initial']:.4g} → {record['kick_final']:.4g} in "
-            f"{len(record['iterations'])} iterations, ρ(A11) {record['rho_final']:.4g}{extra} "
-            f"({record['finished']})"
+            f"{len(record['iterations'])} iterations{_kept_start(record)}, ρ(A11) "
+            f"{record['rho_final']:.4g}{extra} ({record['finished']})"
         )
     if part == "start":
         return (

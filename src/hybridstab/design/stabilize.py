@@ -399,6 +399,18 @@ DECOUPLING_GROWTH = 1.1
 #: least 0.24 inside the unit circle, so |G| varies over ≳ 0.24 rad: on the humanoid's
 #: designs the 129 points find the peak of 4097 to 2e-5.
 HINF_FREQUENCIES = 129
+#: The entries' scale of the H2 refinement's further starts (:func:`perturbed_selector`).
+H2_START_SCALE = 0.05
+
+
+def perturbed_selector(H0: np.ndarray, seed: int, scale: float = H2_START_SCALE) -> np.ndarray:
+    """H0 plus ``scale`` × N(0, 1) entries from NumPy's default generator seeded ``seed``:
+    the start of one of the H2 refinement's further controller designs. Why: which local
+    design the controller's steps reach from H0 is decided by rounding (a reassociated
+    product, another CPU), and the refinement from some of them stalls with ρ(A11) at its
+    bound far above the κ the others reach; starting over from a few nearby H0 and keeping
+    the least verified κ takes that lottery out (docs/method.md, "Several starts")."""
+    return H0 + scale * np.random.default_rng(seed).standard_normal(H0.shape)
 
 
 def h2_responses(A, B, first, C, horizon: int, dA=None, dB=None, dfirst=None, dC=None):
@@ -461,7 +473,8 @@ def check_h2_norm(norm: str, inputs: tuple[str, ...]) -> H2Norm:
     if norm not in H2_NORMS:
         raise ValueError(f"h2_norm: expected one of {', '.join(H2_NORMS)}, got {norm!r}")
     if norm == "hinf" and tuple(inputs) != ("ground",):
-        raise ValueError(f"h2_norm: hinf takes the one input ground, got {','.join(inputs)}")
+        raise ValueError(f"h2_norm: hinf takes the one input ground, got "
+                         f"{','.join(inputs)} (the h2 norm takes any)")
     return norm
 
 

@@ -169,7 +169,9 @@ def build_summary(res: Results, timings: dict[str, float]) -> dict:
         h2 = _transient(d.get("h2"))
         if h2 is not None:
             summary["h2"] = h2 | {"inputs": d["h2"]["inputs"], "norms": d["h2"].get("norms", {}),
-                                  "norm": d["h2"].get("norm", "h2")}  # fmt: skip
+                                  "norm": d["h2"].get("norm", "h2"),
+                                  "candidate": d["h2"].get("candidate", 0),
+                                  "candidates": d["h2"].get("candidates", [])}  # fmt: skip
         summary["separation"] = d.get("separation")
     summary["simulation"] = _simulation(None if res.simulation is None else res.simulation.meta)
     if res.robustness is not None and res.robustness.get("stale"):
@@ -427,6 +429,17 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                     ]
                 ),
             ]
+            if h2["candidates"]:
+                starts = "; ".join(
+                    f"{c['seed']}: " + (c["skipped"] if "skipped" in c else
+                                        f"κ {c['kick_initial']:.4g} → {c['kick_final']:.4g}")
+                    for c in h2["candidates"]
+                )  # fmt: skip
+                parts.append(
+                    f"<p>Starts (0: the designed controller; s ≥ 1: a spectral design from ξ0 + "
+                    f"0.05 N(0, 1), seed s): {html.escape(starts)}; kept: start "
+                    f"{h2['candidate']}.</p>"
+                )
         st = summary.get("start")
         if st:
             parts += [
