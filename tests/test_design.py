@@ -203,10 +203,11 @@ def test_the_first_step_kick_keeps_the_design_plans_fingerprint():
     before its options existed (paper directions, Frobenius, the first step alone) adds
     nothing to it (such run folders stay valid); another κ, the default's horizon included,
     does."""
-    plan = DesignPlan(kick_horizon=0, start=True)
+    plan = DesignPlan(kick_horizon=0, start=True, h2=False)
     assert plan.key() == {k: v for k, v in asdict(plan).items()
                           if k not in ("kick_directions", "kick_norm", "kick_horizon", "h2",
-                                       "h2_inputs", "h2_norm", "max_iter_h2")}  # fmt: skip
+                                       "h2_inputs", "h2_norm", "h2_starts",
+                                       "max_iter_h2")}  # fmt: skip
     assert DesignPlan().key()["kick_horizon"] == 20
     robust = DesignPlan(kick_directions="velocity", kick_norm="spectral").key()
     assert (robust["kick_directions"], robust["kick_norm"]) == ("velocity", "spectral")

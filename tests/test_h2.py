@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from threadpoolctl import threadpool_limits
 
 from hybridstab.cli import main
 from hybridstab.control import NominalOrbit, default_gain, selector, unvec, vec
@@ -23,7 +24,7 @@ from hybridstab.control.walk import walk
 from hybridstab.design import OrbitLinearization, stabilize
 from hybridstab.design.bmi import transient_growth
 from hybridstab.design.kick import PeakNorm
-from hybridstab.design.runs import DesignPlan
+from hybridstab.design.runs import DesignPlan, DesignRun
 from hybridstab.design.stabilize import (
     DECOUPLING_GROWTH,
     design_controller,
@@ -185,7 +186,8 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     inputs; a fresh controller design drops it."""
     folder = tmp_path / "humanoid3d"
     shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
-    args = ["design", str(folder), "--no-observer", "--h2", "--max-iter", "4"]
+    one = ("--h2-norm", "h2", "--h2-starts", "1")
+    args = ["design", str(folder), "--no-observer", "--h2", *one, "--max-iter", "4"]
     assert main(args) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "h2         κ (H2 of ground → section and first reaction)" in out
@@ -204,7 +206,7 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
         assert np.abs(np.linalg.eigvals(d["A11"])).max() == pytest.approx(h2["rho_final"])
         assert transient_growth(d["A11"]) == pytest.approx(h2["norms"]["transient_growth"])
     # The start refinement after it refines its ξ, and the report shows both.
-    with_start = ["design", str(folder), "--no-observer", "--h2", "--start", "--resume",
+    with_start = ["design", str(folder), "--no-observer", "--h2", *one, "--start", "--resume",
                   "--max-iter", "1"]  # fmt: skip
     assert main(with_start) == 0, capsys.readouterr().err
     both = json.loads((folder / "design.json").read_text())
@@ -225,7 +227,7 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     h2 = record["h2"]
     h2["finished"] = ""
     (folder / "design.json").write_text(json.dumps(record))
-    resume = ["design", str(folder), "--no-observer", "--h2", "--resume"]
+    resume = ["design", str(folder), "--no-observer", "--h2", *one, "--resume"]
     assert main([*resume, "--h2-inputs", "ground,state"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "the unfinished refinement is of ground, asked ground,state" in err[0]
@@ -242,7 +244,8 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     unfinished H∞ refinement resumes only as one."""
     folder = tmp_path / "humanoid3d"
     shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
-    args = ["design", str(folder), "--no-observer", "--h2", "--h2-norm", "hinf", "--max-iter", "4"]
+    args = ["design", str(folder), "--no-observer", "--h2", "--h2-norm", "hinf", "--h2-starts",
+            "1", "--max-iter", "4"]  # fmt: skip
     assert main(args) == 0, capsys.readouterr().err
     assert "h2         κ (H∞ of ground → section and first reaction)" in capsys.readouterr().out
     record = json.loads((folder / "design.json").read_text())
@@ -263,12 +266,16 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     assert len(err) == 1 and "--h2-norm: hinf takes the one input ground" in err[0]
     h2["finished"] = ""
     (folder / "design.json").write_text(json.dumps(record))
-    assert main(["design", str(folder), "--no-observer", "--h2", "--resume"]) == 2
+    asked_h2 = ["design", str(folder), "--no-observer", "--h2", "--h2-norm", "h2", "--resume"]
+    assert main(asked_h2) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "the unfinished refinement is of hinf, asked h2" in err[0]
+    assert main(["design", str(folder), "--no-observer", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "h2.starts: the unfinished refinement has 1 starts, asked 4" in err[0]
     assert json.loads((folder / "design.json").read_text())["h2"]["frequencies"] == 129
-    assert DesignPlan(h2=True, h2_norm="hinf").key()["h2_norm"] == "hinf"
-    assert "h2_norm" not in DesignPlan(h2=True).key()
+    assert DesignPlan().key()["h2_norm"] == "hinf" and DesignPlan().key()["h2_starts"] == 4
+    assert not {"h2_norm", "h2_starts"} & set(DesignPlan(h2_norm="h2", h2_starts=1).key())
 
 
 def test_the_refinement_holds_the_decoupling_matrix_near_its_start(humanoid, monkeypatch):
@@ -289,13 +296,17 @@ def test_the_refinement_holds_the_decoupling_matrix_near_its_start(humanoid, mon
 
 def test_the_h2_plan_keeps_the_other_plans_fingerprints():
     """A plan without the H2 refinement has the key it had before the refinement existed;
-    with it, the key names its inputs; bad inputs are refused."""
-    assert not {"h2", "h2_inputs", "max_iter_h2"} & set(DesignPlan().key())
-    key = DesignPlan(h2=True, h2_inputs=("ground", "state")).key()
+    with it, the key names its inputs; bad inputs and starts are refused."""
+    fields = {"h2", "h2_inputs", "max_iter_h2", "h2_norm", "h2_starts"}
+    assert not fields & set(DesignPlan(h2=False).key())
+    key = DesignPlan(h2_inputs=("ground", "state"), h2_norm="h2").key()
     assert key["h2"] and key["h2_inputs"] == ["ground", "state"] and key["max_iter_h2"] == 8
     for bad in ((), ("ground", "ground"), ("wind",)):
         with pytest.raises(ValueError, match="h2_inputs"):
             DesignPlan(h2_inputs=bad)  # type: ignore[arg-type]
+    for starts in (0, 33):
+        with pytest.raises(ValueError, match="h2_starts"):
+            DesignPlan(h2_starts=starts)
 
 
 def test_the_radius_step_moves_from_just_below_the_bound():
@@ -316,3 +327,50 @@ def test_the_radius_step_moves_from_just_below_the_bound():
     assert proposal.size > 0 and proposal.predicted < model.value
     radius_of = smooth_radius(A, dA)
     assert radius_of(proposal.dc)[0] <= radius_of(np.zeros(4))[0] + 1e-6
+
+
+def test_several_starts_keep_the_least_kick_and_a_killed_run_resumes_to_the_same(tmp_path):
+    """``design_h2(starts=3)``: start 0 refines the designed controller, starts 1 and 2
+    spectral designs from perturbed ξ0 (one that misses ρ(A11) ≤ 0.76 is skipped); the
+    record keeps the least verified κ, and its ξ is design.npz's. A run killed inside
+    start 1 resumes to the uninterrupted run's record, without redoing start 0."""
+    folder = tmp_path / "whole"
+    shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
+    with threadpool_limits(limits=1):
+        run = DesignRun.open(folder)
+        run.design("controller")
+        shutil.copytree(folder, tmp_path / "killed")
+        options = {"norm": "hinf", "max_iter": 1, "starts": 3, "max_iter_controller": 5}
+        whole = run.design_h2(**options)
+        calls = []
+
+        def kill(it):
+            calls.append(it)
+            if len(calls) == 2:  # start 1's first iteration, checkpointed
+                raise KeyboardInterrupt
+
+        killed = DesignRun.open(tmp_path / "killed")
+        with pytest.raises(KeyboardInterrupt):
+            killed.design_h2(progress=kill, **options)
+        saved = json.loads((tmp_path / "killed" / "design.json").read_text())["h2"]
+        assert not saved["finished"] and saved["current"]["seed"] == 1
+        assert [c["seed"] for c in saved["candidates"]] == [0]
+        notes: list[str] = []
+        resumed = DesignRun.open(tmp_path / "killed", resume=True, notify=notes.append)
+        again = resumed.design_h2(progress=calls.append, **options)
+    assert not any("start 0" in n or "start 1" in n for n in notes)  # neither redone
+    assert [c["seed"] for c in whole["candidates"]] == [0, 1, 2]
+    kept = [c for c in whole["candidates"] if "skipped" not in c]
+    assert whole["kick_final"] == min(c["kick_final"] for c in kept)
+    assert whole["candidates"][whole["candidate"]]["kick_final"] == whole["kick_final"]
+    assert all("state" not in c for c in whole["candidates"]) and "current" not in whole
+    def timeless(record: dict) -> dict:  # the same but for the iterations' wall times
+        return json.loads(json.dumps(record).replace('"seconds"', '"_"'), object_hook=lambda d: {
+            k: v for k, v in d.items() if k != "_"})  # fmt: skip
+
+    assert timeless(again) == timeless(whole)
+    lin = OrbitLinearization(NominalOrbit.from_gait(reference_gait("humanoid3d")))
+    H = unvec(np.array(whole["state"]["p"]), lin.nominal.m)
+    assert h2_norm(lin, H, norm="hinf") == pytest.approx(whole["kick_final"], rel=1e-8)
+    with np.load(folder / "design.npz") as d:
+        np.testing.assert_array_equal(d["xi"], whole["state"]["p"])

@@ -693,15 +693,15 @@ class DesignRun:
         if saved is not None and saved["finished"]:
             return saved
         if saved is not None:
-            for name, theirs, ours in (
-                ("inputs", ",".join(saved["inputs"]), ",".join(inputs)),
-                ("norm", saved.get("norm", "h2"), norm),
-                ("starts", str(saved.get("starts", 1)), str(starts)),
+            for name, theirs, ours, says in (
+                ("inputs", ",".join(saved["inputs"]), ",".join(inputs), "is of {}"),
+                ("norm", saved.get("norm", "h2"), norm, "is of {}"),
+                ("starts", str(saved.get("starts", 1)), str(starts), "has {} starts"),
             ):
                 if theirs != ours:
                     raise DesignFileError(
-                        f"{path}: h2.{name}: the unfinished refinement is of {theirs}, asked "
-                        f"{ours} (resume with its own, or start afresh without --resume)"
+                        f"{path}: h2.{name}: the unfinished refinement {says.format(theirs)}, "
+                        f"asked {ours} (resume with its own, or start afresh without --resume)"
                     )
         if saved is None:
             if _finished(self.record, "h2"):
@@ -774,7 +774,10 @@ class DesignRun:
                                        "kick_final": state.value, "finished": state.finished,
                                        "state": state.to_json()})  # fmt: skip
         kept = [c for c in candidates if "state" in c]
-        best = min(kept, key=lambda c: c["kick_final"])
+        # The first start within rounding of the least κ: ties (RABBIT's κ does not depend
+        # on ξ) keep the designed controller.
+        least = min(c["kick_final"] for c in kept)
+        best = next(c for c in kept if c["kick_final"] <= least * (1 + 1e-9))
         state = DesignState.from_json(best["state"], KickIteration.from_json)
         data = state.to_json()
         self.record["h2"] = _kick_header("h2", state, H2_TARGET, CONTROLLER_TARGET, **extra) | {
