@@ -75,6 +75,7 @@ from .kick import KICK_NORMS, KickIteration, KickNormName
 from .sensitivity import OrbitLinearization, spectral_radius
 from .stabilize import (
     CONTROLLER_TARGET,
+    DECOUPLING_GROWTH,
     H2_HORIZON,
     H2_INPUTS,
     H2_NORMS,
@@ -725,6 +726,11 @@ class DesignRun:
         # start in progress (its seed, start ξ and controller figures).
         candidates: list[dict] = list(saved.get("candidates", [])) if saved else []
         current = saved.get("current") if saved else None
+        # Every start is held to the designed controller's decoupling conditioning: a
+        # further start's own may be worse (five_link_3d's seed 2: its refinement's walk
+        # met a near-singular decoupling matrix off the orbit).
+        designed_p = np.array(self._refined_from("h2")["state"]["p"])
+        reference = self.nominal.check_decoupling(unvec(designed_p, m), count=51, limit=np.inf)
         if saved is not None and current is None and not candidates:  # one start's record
             current = {"seed": 0, "controller_rho": self._refined_from("h2")["rho_final"],
                        "p": self._refined_from("h2")["state"]["p"]}  # fmt: skip
@@ -755,6 +761,12 @@ class DesignRun:
                     candidates.append(entry | {"skipped": f"ρ(A11) above {CONTROLLER_TARGET}"})
                     continue
                 H0 = unvec(designed.p, m)
+                cond = self.nominal.check_decoupling(H0, count=51, limit=np.inf)
+                if cond > DECOUPLING_GROWTH * reference:
+                    candidates.append(entry | {"skipped": (
+                        f"decoupling condition number {cond:.4g} above {DECOUPLING_GROWTH} × "
+                        f"the designed controller's {reference:.4g}")})  # fmt: skip
+                    continue
 
             at = entry | {"p": vec(H0).tolist()}
 
@@ -768,7 +780,7 @@ class DesignRun:
 
             state = design_controller_h2(
                 self.lin, H0, inputs=inputs, norm=norm, max_iter=max_iter, resume=resume,
-                checkpoint=checkpoint, progress=progress,
+                checkpoint=checkpoint, progress=progress, decoupling_reference=reference,
             )  # fmt: skip
             candidates.append(entry | {"kick_initial": state.value_initial,
                                        "kick_final": state.value, "finished": state.finished,

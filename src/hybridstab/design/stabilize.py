@@ -566,6 +566,7 @@ def design_controller_h2(
     max_iter: int = 8,
     radius: float = 0.15,
     decoupling_limit: float = 2e3,
+    decoupling_reference: float | None = None,
     **options,
 ) -> DesignState[KickIteration]:
     """The controller's H2 refinement (beyond the paper; its future work): from a stable
@@ -574,7 +575,9 @@ def design_controller_h2(
     section deviation and the stance foot's first-instant reaction of every step (per
     weight, × ``weight``: :meth:`OrbitLinearization.first_reaction`), while ρ(A11) stays
     ≤ ``rho_max`` and the decoupling matrix admissible (its condition number ≤
-    ``decoupling_limit`` and within :data:`DECOUPLING_GROWTH` of H0's); the state's ``p``
+    ``decoupling_limit`` and within :data:`DECOUPLING_GROWTH` of ``decoupling_reference``,
+    by default H0's; ``runs.DesignRun.design_h2`` holds a further start's refinement to
+    the designed controller's); the state's ``p``
     is ξ = vec H and its ``value`` κ. B, the reaction and their sensitivities come with A11's
     (``OrbitLinearization.controller`` with ``inputs``). Why: ρ(A11) says how fast a
     deviation dies, not how far a stream of disturbances (a foothold height every step)
@@ -590,7 +593,8 @@ def design_controller_h2(
     check_h2_norm(norm, inputs)
     V = h2_inputs(lin, inputs)
     start = nominal.check_decoupling(H0, count=51, limit=decoupling_limit)
-    admissible = decoupling_check(nominal, min(decoupling_limit, DECOUPLING_GROWTH * start))
+    reference = start if decoupling_reference is None else decoupling_reference
+    admissible = decoupling_check(nominal, min(decoupling_limit, DECOUPLING_GROWTH * reference))
 
     def evaluate(p: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         A, _, k, _ = _h2_point(lin, unvec(p, m), V, horizon, weight, norm=norm)
