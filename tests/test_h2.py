@@ -21,7 +21,7 @@ from hybridstab.cli import main
 from hybridstab.control import NominalOrbit, default_gain, selector, unvec, vec
 from hybridstab.control.start import reaction_jacobian
 from hybridstab.control.walk import walk
-from hybridstab.design import OrbitLinearization, stabilize
+from hybridstab.design import OrbitLinearization, runs, stabilize
 from hybridstab.design.bmi import transient_growth
 from hybridstab.design.kick import PeakNorm
 from hybridstab.design.runs import DesignPlan, DesignRun
@@ -290,7 +290,9 @@ def test_the_refinement_holds_the_decoupling_matrix_near_its_start(humanoid, mon
                         lambda nom, limit: limits.append(limit) or real(nom, limit))  # fmt: skip
     for absolute in (2e3, 1.05 * start):
         design_controller_h2(lin, H0, norm="hinf", max_iter=0, decoupling_limit=absolute)
-    assert limits == [pytest.approx(DECOUPLING_GROWTH * start), 1.05 * start]
+    design_controller_h2(lin, H0, norm="hinf", max_iter=0, decoupling_reference=0.5 * start)
+    assert limits == [pytest.approx(DECOUPLING_GROWTH * start), 1.05 * start,
+                      pytest.approx(DECOUPLING_GROWTH * 0.5 * start)]  # fmt: skip
     assert real(nominal, limits[0])(vec(H0)) == ""  # the start itself stays admissible
 
 
@@ -374,3 +376,20 @@ def test_several_starts_keep_the_least_kick_and_a_killed_run_resumes_to_the_same
     assert h2_norm(lin, H, norm="hinf") == pytest.approx(whole["kick_final"], rel=1e-8)
     with np.load(folder / "design.npz") as d:
         np.testing.assert_array_equal(d["xi"], whole["state"]["p"])
+
+
+def test_a_start_worse_conditioned_than_the_designed_controller_is_skipped(tmp_path, monkeypatch):
+    """A further start whose decoupling matrix is worse conditioned than DECOUPLING_GROWTH ×
+    the designed controller's is skipped, said so in the record; the designed one is kept."""
+    folder = tmp_path / "humanoid3d"
+    shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
+    with threadpool_limits(limits=1):
+        run = DesignRun.open(folder)
+        run.design("controller")
+        monkeypatch.setattr(runs, "DECOUPLING_GROWTH", 0.5)  # no other start passes
+        record = run.design_h2(norm="hinf", max_iter=0, starts=2, max_iter_controller=5)
+    skipped = record["candidates"][1]
+    assert skipped["seed"] == 1 and skipped["skipped"].startswith("decoupling condition number")
+    assert "0.5 × the designed controller's" in skipped["skipped"]
+    assert record["candidate"] == 0
+    assert record["state"]["p"] == run.record["controller"]["state"]["p"]
