@@ -4,12 +4,13 @@ Run: ``python bench/design.py [--model humanoid3d] [--compare]``.
 
 On the model's shipped reference gait, after one controller and one observer pass with
 sensitivities (which compile or load every function the design calls), it runs the design
-of ``hybridstab reproduce`` (``DesignPlan()``) on a fresh run folder in this process, as
-``hybridstab design`` does, and then the previous default: the paper's kind of observer
-start (``--omega 20``, an unstable η0 that the BMI must work on; the default ω = 200
-starts from an observer already past its targets) with the start and transient
-refinements (``--start --transient``), and the main job's plan with the controller's H2
-refinement (``--h2``, and ``--h2-norm hinf``). Per part it prints the iterations, the objective
+of ``hybridstab reproduce`` (``DesignPlan()``: the controller's H∞ refinement from four
+starts) on a fresh run folder in this process, as ``hybridstab design`` does, then the same
+from one start (``--h2-starts 1``), without the refinement (``--no-h2``, the paper's
+design), with its H2 form from one start, and an earlier default: the paper's kind of
+observer start (``--omega 20``, an unstable η0 that the BMI must work on; the default
+ω = 200 starts from an observer already past its targets) with the start and transient
+refinements. Per part it prints the iterations, the objective
 initial → final and the wall time, split into the exact sensitivities, the convex
 subproblems (SDP) and the true-value checks on the nonlinear model; then each total and
 its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare`` also designs the
@@ -124,9 +125,12 @@ def main() -> None:
     out: dict = {"model": args.model, "goal_seconds": GOAL_SECONDS}
     plans = {
         "main job": DesignPlan(),
-        "previous default": DesignPlan(omega=PAPER_OMEGA, start=True, transient=True),
-        "main job --h2": DesignPlan(h2=True),
-        "main job --h2 --h2-norm hinf": DesignPlan(h2=True, h2_norm="hinf"),
+        "main job --h2-starts 1": DesignPlan(h2_starts=1),
+        "main job --no-h2 (the paper's design)": DesignPlan(h2=False),
+        "main job --h2-norm h2 --h2-starts 1": DesignPlan(h2_norm="h2", h2_starts=1),
+        "--omega 20 --start --transient --no-h2": DesignPlan(
+            omega=PAPER_OMEGA, start=True, transient=True, h2=False
+        ),
     }
     for name, plan in plans.items():
         result = main_job_design(args.model, plan)
