@@ -187,7 +187,9 @@ def test_design_cli_refines_the_h2_norm_and_keeps_it_in_the_design(tmp_path, cap
     folder = tmp_path / "humanoid3d"
     shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
     one = ("--h2-norm", "h2", "--h2-starts", "1")
-    args = ["design", str(folder), "--no-observer", "--h2", *one, "--max-iter", "4"]
+    # The controller to its target first (how many iterations depends on the CPU's rounding).
+    assert main(["design", str(folder), "--no-observer", "--no-h2"]) == 0
+    args = ["design", str(folder), "--no-observer", "--h2", *one, "--resume", "--max-iter", "4"]
     assert main(args) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "h2         κ (H2 of ground → section and first reaction)" in out
@@ -244,8 +246,9 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     unfinished H∞ refinement resumes only as one."""
     folder = tmp_path / "humanoid3d"
     shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
+    assert main(["design", str(folder), "--no-observer", "--no-h2"]) == 0
     args = ["design", str(folder), "--no-observer", "--h2", "--h2-norm", "hinf", "--h2-starts",
-            "1", "--max-iter", "4"]  # fmt: skip
+            "1", "--resume", "--max-iter", "4"]  # fmt: skip
     assert main(args) == 0, capsys.readouterr().err
     assert "h2         κ (H∞ of ground → section and first reaction)" in capsys.readouterr().out
     record = json.loads((folder / "design.json").read_text())
