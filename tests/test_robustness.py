@@ -459,7 +459,7 @@ def test_reproduce_robustness_reports_a_small_study_and_marks_a_stale_one(tmp_pa
     assert "<h2>Robustness</h2>" in page and 'id="robustness"' in page
     assert "robustness" in summary["timings"]
     # A new design makes the study stale: the report says so instead of showing it.
-    assert main(["design", str(folder), "--no-observer", "--no-transient", "--max-iter", "1"]) == 0
+    assert main(["design", str(folder), "--no-controller", "--omega", "24", "--max-iter", "1"]) == 0
     assert main(["report", str(folder)]) == 2  # the walk, too, is the old design's
     assert main(["simulate", str(folder), "--steps", "2"]) == 0
     assert main(["report", str(folder)]) == 0

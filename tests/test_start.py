@@ -86,7 +86,10 @@ def test_design_cli_refines_the_start_and_keeps_it_in_the_design(tmp_path, capsy
     design.npz the refined one; a fresh controller design drops it."""
     folder = tmp_path / "humanoid3d"
     shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
-    args = ["design", str(folder), "--no-observer", "--no-transient", "--start", "--max-iter", "4"]
+    # The controller to its target first (how many iterations depends on the CPU's rounding).
+    assert main(["design", str(folder), "--no-observer", "--no-h2"]) == 0
+    args = ["design", str(folder), "--no-observer", "--no-h2", "--start", "--resume",
+            "--max-iter", "4"]  # fmt: skip
     assert main(args) == 0, capsys.readouterr().err
     out = capsys.readouterr().out
     assert "start      κ (first-instant contact excess, 300 velocity errors)" in out
@@ -103,6 +106,7 @@ def test_design_cli_refines_the_start_and_keeps_it_in_the_design(tmp_path, capsy
         "--no-observer",
         "--no-transient",
         "--no-start",
+        "--no-h2",
         "--max-iter",
         "1",
     ]
