@@ -13,7 +13,8 @@ observer start (``--omega 20``, an unstable η0 that the BMI must work on; the d
 refinements. Per part it prints the iterations, the objective
 initial → final and the wall time, split into the exact sensitivities, the convex
 subproblems (SDP) and the true-value checks on the nonlinear model; then each total and
-its ratio to issue 20's goal (≤ 20 s on 2 cores). ``--compare`` also designs the
+its ratios to issue 20's goal (≤ 20 s on 2 cores) and issue 21's bound on the whole
+robust design (≤ 45 s). ``--compare`` also designs the
 controller and the observer by each method (``bmi``, ``spectral``) from
 ξ0 and η0. The last line is the same as JSON.
 """
@@ -34,6 +35,7 @@ from hybridstab.design.stabilize import design_controller, design_observer
 from hybridstab.gait.files import REFERENCE_DIR, reference_gait
 
 GOAL_SECONDS = 20.0
+BOUND_SECONDS = 45.0
 PAPER_OMEGA = 20.0
 
 
@@ -122,7 +124,8 @@ def main() -> None:
     lin.controller(selector(nominal.robot))  # warm up: compile or load every function
     lin.observer(default_gain(nominal))
     print(f"warm-up (compile or load, one pass of each block) {time.perf_counter() - start:.1f} s")
-    out: dict = {"model": args.model, "goal_seconds": GOAL_SECONDS}
+    out: dict = {"model": args.model, "goal_seconds": GOAL_SECONDS,
+                 "bound_seconds": BOUND_SECONDS}
     plans = {
         "main job": DesignPlan(),
         "main job --h2-starts 1": DesignPlan(h2_starts=1),
@@ -139,8 +142,10 @@ def main() -> None:
         for row in result["parts"]:
             print(line(row), flush=True)
         total = result["total_seconds"]
-        print(f"total {total:.1f} s = {total / GOAL_SECONDS:.2f}× the goal ({GOAL_SECONDS:g} s)")
-        out[name] = {"omega": plan.omega, **result, "ratio_to_goal": total / GOAL_SECONDS}
+        print(f"total {total:.1f} s = {total / GOAL_SECONDS:.2f}× the goal ({GOAL_SECONDS:g} s), "
+              f"{total / BOUND_SECONDS:.2f}× the bound ({BOUND_SECONDS:g} s)")
+        out[name] = {"omega": plan.omega, **result, "ratio_to_goal": total / GOAL_SECONDS,
+                     "ratio_to_bound": total / BOUND_SECONDS}
     if args.compare:
         out["methods"] = compare(args.model)
         for row in out["methods"]:

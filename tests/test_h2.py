@@ -25,6 +25,7 @@ from hybridstab.design import OrbitLinearization, runs, stabilize
 from hybridstab.design.bmi import transient_growth
 from hybridstab.design.kick import PeakNorm
 from hybridstab.design.runs import DesignPlan, DesignRun
+from hybridstab.design.sensitivity import PassError
 from hybridstab.design.stabilize import (
     DECOUPLING_GROWTH,
     design_controller,
@@ -275,7 +276,7 @@ def test_design_cli_refines_the_hinf_norm_and_refuses_what_it_cannot(tmp_path, c
     assert len(err) == 1 and "the unfinished refinement is of hinf, asked h2" in err[0]
     assert main(["design", str(folder), "--no-observer", "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "h2.starts: the unfinished refinement has 1 starts, asked 4" in err[0]
+    assert len(err) == 1 and "h2.starts: the unfinished refinement has 1 start, asked 4" in err[0]
     assert json.loads((folder / "design.json").read_text())["h2"]["frequencies"] == 129
     assert DesignPlan().key()["h2_norm"] == "hinf" and DesignPlan().key()["h2_starts"] == 4
     assert not {"h2_norm", "h2_starts"} & set(DesignPlan(h2_norm="h2", h2_starts=1).key())
@@ -383,7 +384,8 @@ def test_several_starts_keep_the_least_kick_and_a_killed_run_resumes_to_the_same
 
 def test_a_start_worse_conditioned_than_the_designed_controller_is_skipped(tmp_path, monkeypatch):
     """A further start whose decoupling matrix is worse conditioned than DECOUPLING_GROWTH ×
-    the designed controller's is skipped, said so in the record; the designed one is kept."""
+    the designed controller's, or whose controller design fails, is skipped, said so in the
+    record; the designed one is kept."""
     folder = tmp_path / "humanoid3d"
     shutil.copytree(REFERENCE_DIR / "humanoid3d", folder)
     with threadpool_limits(limits=1):
@@ -392,7 +394,18 @@ def test_a_start_worse_conditioned_than_the_designed_controller_is_skipped(tmp_p
         monkeypatch.setattr(runs, "DECOUPLING_GROWTH", 0.5)  # no other start passes
         record = run.design_h2(norm="hinf", max_iter=0, starts=2, max_iter_controller=5)
     skipped = record["candidates"][1]
-    assert skipped["seed"] == 1 and skipped["skipped"].startswith("decoupling condition number")
-    assert "0.5 × the designed controller's" in skipped["skipped"]
+    assert skipped["seed"] == 1 and "the decoupling matrix" in skipped["skipped"]
+    assert "(0.5 × the designed controller's" in skipped["skipped"]
     assert record["candidate"] == 0
     assert record["state"]["p"] == run.record["controller"]["state"]["p"]
+    # A start whose controller design fails, or that is singular from the start, is skipped.
+    def failing(*args, **kwargs):
+        raise PassError("the adjoint pass failed")
+
+    monkeypatch.setattr(runs, "design_controller", failing)
+    monkeypatch.setattr(runs, "perturbed_selector", lambda H0, seed: H0 if seed == 1 else 0 * H0)
+    with threadpool_limits(limits=1):
+        record = run.design_h2(norm="hinf", max_iter=0, starts=3, max_iter_controller=5)
+    assert record["candidates"][1]["skipped"] == "controller design failed: the adjoint pass failed"
+    assert "decoupling matrix L_g L_f z is singular" in record["candidates"][2]["skipped"]
+    assert record["candidate"] == 0

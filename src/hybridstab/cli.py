@@ -8,8 +8,7 @@
 * ``hybridstab analyze DIR`` — A11, A22, the augmented Poincaré Jacobian and the
   separation check for a gait folder;
 * ``hybridstab design DIR`` — the iterative design of the controller ξ and the observer η
-  (the paper's §V–VI) and the observer's transient refinement, with ``reproduce``'s
-  defaults;
+  (the paper's §V–VI) and the controller's H∞ refinement, with ``reproduce``'s defaults;
 * ``hybridstab simulate DIR`` — the observer-based walk with the designed (ξ, η);
 * ``hybridstab report DIR`` — figures, summary.json and report.html of a folder;
 * ``hybridstab reproduce [--out DIR] [--model M] [--quick]`` — all of the above;
@@ -41,8 +40,8 @@ from . import __version__, models
 from .control.constraints import ControlError
 from .control.saturation import DEFAULT_MARGIN
 from .design.kick import KickNormName
-from .design.runs import MAX_H2_STARTS, MAX_HORIZON, DesignPlan
-from .design.stabilize import H2_NORMS, KickDirections
+from .design.runs import MAX_H2_STARTS, MAX_HORIZON, DesignPlan, kept_start
+from .design.stabilize import H2_NORMS, H2_START_SCALE, KickDirections
 from .gait.collocation import (
     COSTS,
     Cost,
@@ -394,7 +393,7 @@ class H2Inputs(click.ParamType):
 
 H2 = click.option(
     "--h2/--no-h2", default=_PLAN.h2, show_default=True,
-    help="Refine the designed controller: shrink the H2 (or, --h2-norm hinf, H∞) norm of "
+    help="Refine the designed controller: shrink the --h2-norm (H∞ or H2) norm of "
          "the step-to-step linearization from --h2-inputs to the section deviation and the "
          "stance foot's first-instant reaction, ρ(A11) kept ≤ 0.76 (beyond the paper; "
          "before the start refinement).",
@@ -413,7 +412,8 @@ H2_STARTS_OPTION = click.option(
     "--h2-starts", type=click.IntRange(1, MAX_H2_STARTS), default=_PLAN.h2_starts,
     show_default=True,
     help="The H2 refinement's starts: the designed controller and spectral designs from ξ0 "
-         "+ 0.05 N(0, 1) (seeds 1, 2, …); the least κ is kept (1: the designed one alone).",
+         f"+ {H2_START_SCALE} N(0, 1) (seeds 1, 2, …); the least κ is kept (1: the designed "
+         "one alone).",
 )  # fmt: skip
 SATURATED_STEPS = saturated_steps_option(
     "Clip in the walk's first N steps only (the observer's start-up, where its peaking is; "
@@ -479,7 +479,8 @@ def design(folder: Path, controller: bool, observer: bool, controller_method: st
            max_iter: int | None, max_growth: float | None, omega: float | None,
            sensors: str | None) -> None:  # fmt: skip
     """Design stabilizing virtual constraints (A11) and observer (A22) for the gait in
-    FOLDER, then refine the observer's transient, with the defaults of ``reproduce``;
+    FOLDER, and refine the controller against uneven ground, with the defaults of
+    ``reproduce``;
     checkpoint FOLDER/design.json and design.npz after every iteration.
 
     Finished parts that this run does not redesign are kept when still valid (same gait;
@@ -721,10 +722,8 @@ def reproduce(out: Path | None, model_name: str, quick: bool, controller_method:
         norms = h2_part["norms"]
         click.echo(
             f"h2         κ {h2_part['kick_initial']:.4g} → {h2_part['kick_final']:.4g} in "
-            f"{h2_part['iterations']} iterations"
-            + (f" from start {h2_part['candidate']} of {len(h2_part['candidates'])}"
-               if h2_part.get("candidates") else "")
-            + f", ρ(A11) {h2_part['rho_final']:.4g}, max‖A11ᵏ‖ "
+            f"{h2_part['iterations']} iterations{kept_start(h2_part)}, ρ(A11) "
+            f"{h2_part['rho_final']:.4g}, max‖A11ᵏ‖ "
             f"{norms.get('transient_growth', float('nan')):.4g} "
             f"({'H∞' if h2_part.get('norm') == 'hinf' else 'H2'} of "
             f"{','.join(h2_part['inputs'])} → section and first reaction; "

@@ -25,9 +25,12 @@ the final (ξ, η)), ``finished``,
 part refines the controller's ξ (``stabilize.design_controller_h2``) with the same fields
 as ``start`` less ``errors``, ``seed`` and ``mu``, plus ``inputs``, ``weight`` (of the
 first-instant reaction), ``horizon`` (of the H2 norm), ``norm`` ("hinf" where κ is the H∞
-norm, on ``frequencies`` points; absent: "h2") and ``norms`` at its final ξ (``h2``: the
+norm, on ``frequencies`` points; absent: "h2"), ``norms`` at its final ξ (``h2``: the
 H2 norm, ``hinf``: the H∞ norm for the ground input alone, ``section``: the H2 norm to
-the section deviation alone, ``transient_growth``: max‖A11ᵏ‖); the ``start``
+the section deviation alone, ``transient_growth``: max‖A11ᵏ‖) and, from several starts
+(``starts``), ``candidates`` (per start its ``seed``, ``controller_rho``, ``kick_initial``
+and ``kick_final`` or why it was ``skipped``) and ``candidate`` (the kept start's seed;
+while it runs, ``current`` is the start in progress); the ``start``
 part, when present, refines the ξ before it (the ``h2`` part's, else the controller's),
 and the last of them is the design's. After the parts,
 ``separation`` holds the augmented-Jacobian check at the final (ξ, η). ``design.npz``
@@ -48,9 +51,10 @@ from typing import TypeVar
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..control.constraints import NominalOrbit, selector, unvec, vec
+from ..control.constraints import ControlError, NominalOrbit, selector, unvec, vec
 from ..control.observer import default_gain
 from ..gait.files import GaitFileError, load_gait, unknown_sensors
+from ..hybrid.errors import SimulationError
 from ..storage import (
     ANY_NUMBER,
     BOOLEAN,
@@ -72,10 +76,11 @@ from ..storage import (
 from .analysis import augmented_jacobian
 from .bmi import Iteration, certificate, transient_growth
 from .kick import KICK_NORMS, KickIteration, KickNormName
-from .sensitivity import OrbitLinearization, spectral_radius
+from .sensitivity import OrbitLinearization, PassError, spectral_radius
 from .stabilize import (
     CONTROLLER_TARGET,
     DECOUPLING_GROWTH,
+    DECOUPLING_LIMIT,
     H2_HORIZON,
     H2_INPUTS,
     H2_NORMS,
@@ -114,6 +119,8 @@ FORMAT = "hybridstab-design/1"
 MAX_HORIZON = 200
 #: The most starts an H2 refinement may take (each a controller design and a refinement).
 MAX_H2_STARTS = 32
+#: What a further start of the H2 refinement may fail with, numerically: it is skipped.
+START_FAILURES = (ValueError, PassError, SimulationError)
 PARTS = ("controller", "observer")
 #: The refinements after the parts, in their order: the controller's H2 and start
 #: refinements (each refines the ξ before it), the observer's transient one.
@@ -221,9 +228,9 @@ class DesignPlan:
     def key(self) -> dict:
         """The plan as a dict for fingerprints (``reproduce``'s stage keys): its fields,
         less the kick's ``kick_directions``, ``kick_norm`` and ``kick_horizon`` where they
-        are what the plan did before those options existed, and the start refinement's
-        fields where it is off (likewise the H2 refinement's), so that such a plan keeps the
-        key it had."""
+        are what the plan did before those options existed, the start refinement's fields
+        where it is off (likewise the H2 refinement's), and ``h2_norm`` "h2" and
+        ``h2_starts`` 1, so that such a plan keeps the key it had."""
         data = asdict(self)
         if not data["start"]:
             del data["start"], data["max_iter_start"]
@@ -344,10 +351,11 @@ _START = _refinement("start", POSITIVE, {"errors": INTEGER, "seed": INTEGER, "mu
 #: One start of the H2 refinement (design.json's ``h2.candidates``; while it runs, each
 #: finished start also keeps its ``state``).
 _H2_START = obj(
-    {"seed": _COUNT, "controller_rho": NUMBER},
-    {"controller_iterations": _COUNT, "skipped": STRING, "kick_initial": NUMBER,
-     "kick_final": NUMBER, "finished": STRING},
-)  # fmt: skip
+    {"seed": _COUNT},
+    {"controller_rho": NUMBER, "controller_iterations": _COUNT, "skipped": STRING,
+     "kick_initial": NUMBER, "kick_final": NUMBER, "finished": STRING},
+) | {"anyOf": [{"required": ["skipped"]},
+               {"required": ["kick_initial", "kick_final"]}]}  # fmt: skip
 _H2 = _refinement(
     "h2", {"type": "number", "minimum": 0},
     {
@@ -672,23 +680,25 @@ class DesignRun:
         inputs: tuple[H2Input, ...] = ("ground",),
         max_iter: int = 8,
         progress: Callable[[KickIteration], None] = lambda it: None,
-        norm: H2Norm = "h2",
-        starts: int = 1,
-        max_iter_controller: int = 10,
+        norm: H2Norm = DesignPlan.h2_norm,
+        starts: int = DesignPlan.h2_starts,
+        max_iter_controller: int = DesignPlan.max_iter_controller,
     ) -> dict:
         """Run (or continue) the controller's H2 refinement for the ``inputs`` in ``norm``
         (``stabilize.design_controller_h2``) from ``starts`` controllers, and keep the one of
         least verified κ; returns its record. Start 0 is the designed ξ; start s ≥ 1 is a
         spectral controller design of up to ``max_iter_controller`` iterations from
-        ``stabilize.perturbed_selector(H0, s)``, skipped where it does not reach
-        ``CONTROLLER_TARGET``. The record holds the kept start's refinement (its
-        ``candidate``, ``state`` and ``iterations``) and every start's figures
-        (``candidates``). A checkpoint follows every iteration of every start; resuming
-        continues the unfinished start (a controller design of a start in progress is
-        redone). Resuming keeps a finished refinement; a fresh one replaces a finished one
-        (named through ``notify``). An unfinished one continues only with its own inputs,
-        norm and starts. Whenever it runs, it drops the start and transient refinements,
-        which followed a ξ that was not its final one."""
+        ``stabilize.perturbed_selector(H0, s)`` (:meth:`_further_start`), skipped where it
+        misses ``CONTROLLER_TARGET``, is worse conditioned than the designed controller
+        allows, or fails. The record holds the kept start's refinement (``state`` and
+        ``iterations``) and, for several starts, every start's figures (``candidates``) and
+        the kept one's seed (``candidate``); ties keep the earliest. A checkpoint follows
+        every iteration of every start; resuming continues the unfinished start (a
+        controller design of a start in progress is redone). Resuming keeps a finished
+        refinement; a fresh one replaces a finished one (named through ``notify``). An
+        unfinished one continues only with its own inputs, norm and starts. Whenever it
+        runs, it drops the start and transient refinements, which followed a ξ that was not
+        its final one."""
         path = self.folder / "design.json"
         saved = self.record.get("h2") if self.resume else None
         if saved is not None and saved["finished"]:
@@ -697,7 +707,8 @@ class DesignRun:
             for name, theirs, ours, says in (
                 ("inputs", ",".join(saved["inputs"]), ",".join(inputs), "is of {}"),
                 ("norm", saved.get("norm", "h2"), norm, "is of {}"),
-                ("starts", str(saved.get("starts", 1)), str(starts), "has {} starts"),
+                ("starts", str(saved.get("starts", 1)), str(starts),
+                 "has {} start" if saved.get("starts", 1) == 1 else "has {} starts"),
             ):
                 if theirs != ours:
                     raise DesignFileError(
@@ -725,50 +736,29 @@ class DesignRun:
         # Finished starts keep their state until the last one is done; "current" is the
         # start in progress (its seed, start ξ and controller figures).
         candidates: list[dict] = list(saved.get("candidates", [])) if saved else []
-        current = saved.get("current") if saved else None
-        # Every start is held to the designed controller's decoupling conditioning: a
-        # further start's own may be worse (five_link_3d's seed 2: its refinement's walk
-        # met a near-singular decoupling matrix off the orbit).
-        designed_p = np.array(self._refined_from("h2")["state"]["p"])
-        reference = self.nominal.check_decoupling(unvec(designed_p, m), count=51, limit=np.inf)
-        if saved is not None and current is None and not candidates:  # one start's record
-            current = {"seed": 0, "controller_rho": self._refined_from("h2")["rho_final"],
-                       "p": self._refined_from("h2")["state"]["p"]}  # fmt: skip
+        designed = self._refined_from("h2")
+        first = {"seed": 0, "controller_rho": designed["rho_final"], "p": designed["state"]["p"]}
+        current = (saved.get("current") or (None if candidates else first)) if saved else None
+        # Every start is held to the designed controller's decoupling conditioning (a further
+        # start's own may be worse, and off the orbit its walk then meets a near-singular one).
+        reference = self.nominal.check_decoupling(unvec(np.array(first["p"]), m), count=51)
+        limit = min(DECOUPLING_LIMIT, DECOUPLING_GROWTH * reference)
         for index in range(len(candidates), starts):
             resume = None
             if current is not None and current["seed"] == index:
-                entry = {k: v for k, v in current.items() if k != "p"}
-                H0 = unvec(np.array(current["p"]), m)
-                resume = DesignState.from_json(saved["state"], KickIteration.from_json)  # type: ignore[index]
+                at = current
+                assert saved is not None  # a current start comes from a saved record
+                resume = DesignState.from_json(saved["state"], KickIteration.from_json)
             elif index == 0:
-                entry = {"seed": 0, "controller_rho": self._refined_from("h2")["rho_final"]}
-                H0 = unvec(np.array(self._refined_from("h2")["state"]["p"]), m)
+                at = first
                 if starts > 1:
                     self.notify(f"h2 start 0 of {starts}: the designed controller")
             else:
-                designed = design_controller(
-                    self.lin, perturbed_selector(selector(self.nominal.robot), index),
-                    max_iter=max_iter_controller, method="spectral",
-                )  # fmt: skip
-                entry = {"seed": index, "controller_rho": designed.value,
-                         "controller_iterations": len(designed.iterations)}  # fmt: skip
-                self.notify(
-                    f"h2 start {index} of {starts}: controller from ξ0 + {H2_START_SCALE} "
-                    f"N(0, 1) (seed {index}): ρ(A11) {designed.value:.4g} in "
-                    f"{len(designed.iterations)} iterations"
-                )
-                if designed.value > CONTROLLER_TARGET:
-                    candidates.append(entry | {"skipped": f"ρ(A11) above {CONTROLLER_TARGET}"})
+                at, why = self._further_start(index, starts, max_iter_controller, limit)
+                if why:
+                    candidates.append({k: v for k, v in at.items() if k != "p"} | {"skipped": why})
                     continue
-                H0 = unvec(designed.p, m)
-                cond = self.nominal.check_decoupling(H0, count=51, limit=np.inf)
-                if cond > DECOUPLING_GROWTH * reference:
-                    candidates.append(entry | {"skipped": (
-                        f"decoupling condition number {cond:.4g} above {DECOUPLING_GROWTH} × "
-                        f"the designed controller's {reference:.4g}")})  # fmt: skip
-                    continue
-
-            at = entry | {"p": vec(H0).tolist()}
+            entry = {k: v for k, v in at.items() if k != "p"}
 
             def checkpoint(state: DesignState[KickIteration], at: dict = at) -> None:
                 data = state.to_json()
@@ -778,10 +768,17 @@ class DesignRun:
                      "current": at, "candidates": candidates}  # fmt: skip
                 self.save()
 
-            state = design_controller_h2(
-                self.lin, H0, inputs=inputs, norm=norm, max_iter=max_iter, resume=resume,
-                checkpoint=checkpoint, progress=progress, decoupling_reference=reference,
-            )  # fmt: skip
+            try:
+                state = design_controller_h2(
+                    self.lin, unvec(np.array(at["p"]), m), inputs=inputs, norm=norm,
+                    max_iter=max_iter, resume=resume, checkpoint=checkpoint, progress=progress,
+                    decoupling_reference=reference,
+                )  # fmt: skip
+            except START_FAILURES as exc:
+                if index == 0:
+                    raise
+                candidates.append(entry | {"skipped": f"refinement failed: {exc}"})
+                continue
             candidates.append(entry | {"kick_initial": state.value_initial,
                                        "kick_final": state.value, "finished": state.finished,
                                        "state": state.to_json()})  # fmt: skip
@@ -800,6 +797,38 @@ class DesignRun:
         }  # fmt: skip
         self.save()
         return self._finish("h2")
+
+    def _further_start(
+        self, seed: int, starts: int, max_iter: int, limit: float
+    ) -> tuple[dict, str]:
+        """Start ``seed`` ≥ 1 of the H2 refinement: a spectral controller design of up to
+        ``max_iter`` iterations from ``stabilize.perturbed_selector(H0, seed)``, as the
+        record's ``current`` (seed, start ξ ``p``, controller figures), and why it is
+        skipped ("" if it is not): its ρ(A11) above ``CONTROLLER_TARGET``, its decoupling
+        matrix's condition number along the orbit above ``limit``, or a failed design."""
+        entry: dict = {"seed": seed}
+        H0 = perturbed_selector(selector(self.nominal.robot), seed)
+        try:  # an inadmissible H0 first: the loop's flow is not defined there
+            self.nominal.check_decoupling(H0, count=51, limit=DECOUPLING_LIMIT)
+            designed = design_controller(self.lin, H0, max_iter=max_iter, method="spectral")
+        except START_FAILURES as exc:
+            return entry, f"controller design failed: {exc}"
+        entry |= {"controller_rho": designed.value, "controller_iterations":
+                  len(designed.iterations), "p": designed.p.tolist()}  # fmt: skip
+        self.notify(
+            f"h2 start {seed} of {starts}: controller from ξ0 + {H2_START_SCALE} N(0, 1) "
+            f"(seed {seed}): ρ(A11) {designed.value:.4g} in {len(designed.iterations)} "
+            "iterations"
+        )
+        if designed.value > CONTROLLER_TARGET:
+            return entry, f"ρ(A11) above {CONTROLLER_TARGET}"
+        try:
+            self.nominal.check_decoupling(unvec(designed.p, self.nominal.m), count=51,
+                                          limit=limit)  # fmt: skip
+        except ControlError as exc:
+            return entry, f"{exc}, above {limit:.4g} ({DECOUPLING_GROWTH} × the designed " \
+                "controller's, or the absolute limit)"
+        return entry, ""
 
     def design_transient(
         self,
@@ -1071,9 +1100,9 @@ def iteration_line(part: str, it) -> str:
     )
 
 
-def _kept_start(record: dict) -> str:
-    """", start S of N" for an H2 refinement of several starts (empty for one)."""
-    if "candidates" not in record:
+def kept_start(record: dict) -> str:
+    """" from start S of N" for an H2 refinement of several starts (empty for one)."""
+    if not record.get("candidates"):
         return ""
     return f" from start {record['candidate']} of {len(record['candidates'])}"
 
@@ -1090,7 +1119,7 @@ def part_line(part: str, record: dict) -> str:
         return (
             f"h2         κ ({name} of {','.join(record['inputs'])} → section and first reaction) "
             f"{record['kick_initial']:.4g} → {record['kick_final']:.4g} in "
-            f"{len(record['iterations'])} iterations{_kept_start(record)}, ρ(A11) "
+            f"{len(record['iterations'])} iterations{kept_start(record)}, ρ(A11) "
             f"{record['rho_final']:.4g}{extra} ({record['finished']})"
         )
     if part == "start":

@@ -53,6 +53,8 @@ from .trust_region import DesignState
 OBSERVER_TARGET = 0.0053
 #: The controller designs' bound on ρ(A11): the paper's designed value (§VI-B).
 CONTROLLER_TARGET = 0.76
+#: The largest condition number of the decoupling matrix along the orbit a design admits.
+DECOUPLING_LIMIT = 2e3
 
 
 def decoupling_check(nominal: NominalOrbit, limit: float) -> Callable[[np.ndarray], str]:
@@ -75,7 +77,7 @@ def design_controller(
     *,
     target: float = CONTROLLER_TARGET,
     max_iter: int = 10,
-    decoupling_limit: float = 2e3,
+    decoupling_limit: float = DECOUPLING_LIMIT,
     weight0: float = 500.0,
     radius: float = 0.6,
     **options,
@@ -328,7 +330,7 @@ def design_controller_start(
     target: float = START_TARGET,
     max_iter: int = 12,
     radius: float = 0.15,
-    decoupling_limit: float = 2e3,
+    decoupling_limit: float = DECOUPLING_LIMIT,
     errors: np.ndarray | None = None,
     **options,
 ) -> DesignState[KickIteration]:
@@ -565,7 +567,7 @@ def design_controller_h2(
     horizon: int = H2_HORIZON,
     max_iter: int = 8,
     radius: float = 0.15,
-    decoupling_limit: float = 2e3,
+    decoupling_limit: float = DECOUPLING_LIMIT,
     decoupling_reference: float | None = None,
     **options,
 ) -> DesignState[KickIteration]:

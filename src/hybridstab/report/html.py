@@ -8,7 +8,8 @@ kick refinement: ``kick_initial``, ``kick_final``, ``kick_target``, ``met``,
 ``rho_final``, ``rho_max``, ``iterations``, ``finished``; null when not run); ``start``
 (the controller's start refinement, the same fields and ``errors``; absent when not run);
 ``h2`` (the controller's H2 refinement, the same fields and ``inputs``, ``norm``,
-``norms``; absent when not run);
+``norms``, ``candidate`` and ``candidates``, its starts: empty for one; absent when not
+run);
 ``separation`` at the final (ξ, η);
 ``simulation`` (``steps``, ``fell``, ``fall``, ``section_error`` and ``estimation_error``
 per step, ``initial_estimation_error`` ‖x(0) − x̂(0)‖, ``section_error_ratio`` (last over
@@ -43,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ..control import NominalOrbit
+from ..design.stabilize import H2_START_SCALE
 from ..gait.orbit import ExactOrbit, orbit_profile
 from ..storage import atomic_write
 from . import animation, figures
@@ -437,7 +439,7 @@ def render_html(summary: dict, folder: Path, written: list[str]) -> str:
                 )  # fmt: skip
                 parts.append(
                     f"<p>Starts (0: the designed controller; s ≥ 1: a spectral design from ξ0 + "
-                    f"0.05 N(0, 1), seed s): {html.escape(starts)}; kept: start "
+                    f"{H2_START_SCALE} N(0, 1), seed s): {html.escape(starts)}; kept: start "
                     f"{h2['candidate']}.</p>"
                 )
         st = summary.get("start")
