@@ -744,7 +744,7 @@ class DesignRun:
         reference = self.nominal.check_decoupling(unvec(np.array(first["p"]), m), count=51)
         limit = min(DECOUPLING_LIMIT, DECOUPLING_GROWTH * reference)
         for index in range(len(candidates), starts):
-            resume = None
+            resume, why = None, ""
             if current is not None and current["seed"] == index:
                 at = current
                 assert saved is not None  # a current start comes from a saved record
@@ -755,10 +755,10 @@ class DesignRun:
                     self.notify(f"h2 start 0 of {starts}: the designed controller")
             else:
                 at, why = self._further_start(index, starts, max_iter_controller, limit)
-                if why:
-                    candidates.append({k: v for k, v in at.items() if k != "p"} | {"skipped": why})
-                    continue
             entry = {k: v for k, v in at.items() if k != "p"}
+            if why:
+                candidates.append(entry | {"skipped": why})
+                continue
 
             def checkpoint(state: DesignState[KickIteration], at: dict = at) -> None:
                 data = state.to_json()
@@ -787,8 +787,7 @@ class DesignRun:
         # on ξ) keep the designed controller.
         least = min(c["kick_final"] for c in kept)
         best = next(c for c in kept if c["kick_final"] <= least * (1 + 1e-9))
-        state = DesignState.from_json(best["state"], KickIteration.from_json)
-        data = state.to_json()
+        state, data = DesignState.from_json(best["state"], KickIteration.from_json), best["state"]
         self.record["h2"] = _kick_header("h2", state, H2_TARGET, CONTROLLER_TARGET, **extra) | {
             "finished": state.finished, "iterations": data["iterations"], "state": data,
             **({"candidate": best["seed"], "candidates": [
